@@ -88,9 +88,10 @@ def lp_feasible(
     """Our own LP (rust/lp.rs): is there t with A t <= b + margin and |t|_inf <= t_max?
 
     Solves min_{t,s} s subject to A t - b <= s, |t|_inf <= t_max (rows are used as given).
-    Returns {feasible: bool, t: (3,), residual: s* (float), certificate: (k,) int64 row indices
-    (empty when feasible), multipliers: (k,) float64 (Farkas weights y >= 0 of the certificate
-    rows: sum y_k A_k = 0 up to box terms, sum y = 1)}; feasible iff s* <= margin.
+    Returns {feasible: bool, t: (3,), residual: s* (float, the smallest achievable max_k
+    (A_k t - b_k) in the box), certificate: (k,) int64 row indices (empty when feasible; at most a
+    few rows: the LP restricted to those rows and the box is already infeasible at the margin)};
+    feasible iff s* <= margin.
     """
 
 def seed_rotation(
