@@ -1,0 +1,447 @@
+"""Reading and writing corr.npz files (FORMAT.md), with every check on the input.
+
+:func:`load_corr` turns a corr.npz into a validated :class:`~bbhec.problem.Problem`, or
+raises one :class:`~bbhec.errors.InputError` whose one-line message names the key and the
+fault.  The same checks run for :meth:`Problem.from_arrays` (in-memory input).
+"""
+from __future__ import annotations
+
+import hashlib
+import io as _io
+import os
+import tempfile
+import warnings
+import zipfile
+from pathlib import Path
+from typing import Any, Mapping, Optional, Union
+
+import numpy as np
+
+from .camera import DIST_LENGTHS, undistort_points
+from .errors import InputError
+from .geometry import RIGID_TOL, axis_angle_between, rigid_fault, rotation_angle, rotation_fault, rotvec_from_R
+from .problem import SETUPS, Problem
+
+__all__ = [
+    "load_corr",
+    "save_corr",
+    "problem_from_mapping",
+    "atomic_write_bytes",
+    "observability",
+    "MIN_MOTION_ROTATION_DEG",
+    "MIN_AXIS_ANGLE_DEG",
+    "UNDISTORT_TOL",
+]
+
+#: The format_version this bbhec reads and writes.
+FORMAT_VERSION = 1
+#: Keys of FORMAT.md; everything else goes to ``Problem.extras``.
+KNOWN_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_index", "K", "dist",
+              "setup", "R_cam_rel", "X_true", "units")
+REQUIRED_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_index")
+#: A motion whose gripper rotation is at most this angle does not count as rotating for the
+#: observability check (it still constrains the translation).
+MIN_MOTION_ROTATION_DEG = 0.5
+#: Two rotating motions count as having non-parallel axes when their axes differ by more.
+MIN_AXIS_ANGLE_DEG = 0.5
+#: Largest accepted residual of the undistortion (normalised units; ≈1e-6 px at f = 1000).
+UNDISTORT_TOL = 1e-9
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+class _Checker:
+    """Validation of one mapping of arrays; every fault raises one InputError."""
+
+    def __init__(self, data: Mapping[str, Any], source: str):
+        self.data = data
+        self.source = source
+
+    def fail(self, key: Optional[str], msg: str) -> "InputError":
+        where = f"'{key}': " if key else ""
+        return InputError(f"{self.source}: {where}{msg}", key=key)
+
+    # -- raw access --------------------------------------------------------------------
+    def raw(self, key: str) -> Any:
+        try:
+            return self.data[key]
+        except ValueError as exc:  # np.load refuses object arrays without pickle
+            raise self.fail(key, "is stored as a pickled object array; bbhec reads files with "
+                                 f"allow_pickle=False, store a plain numeric/string array ({exc})")
+
+    def array(self, key: str) -> np.ndarray:
+        value = self.raw(key)
+        try:
+            arr = np.asarray(value)
+        except Exception as exc:  # ragged lists and the like
+            raise self.fail(key, f"cannot be read as an array ({exc})")
+        if arr.dtype == object:
+            raise self.fail(key, "is an object array; expected a numeric array")
+        return arr
+
+    def float_array(self, key: str, ndim: Optional[int] = None, shape_text: str = "") -> np.ndarray:
+        arr = self.array(key)
+        if arr.dtype.kind not in "fiu":
+            raise self.fail(key, f"must be a real numeric (float64) array, got dtype {arr.dtype}")
+        if ndim is not None and arr.ndim != ndim:
+            raise self.fail(key, f"must have shape {shape_text}, got {tuple(arr.shape)}")
+        arr = arr.astype(np.float64)
+        if not np.all(np.isfinite(arr)):
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            idx = ", ".join(str(int(i)) for i in bad)
+            raise self.fail(key, f"contains non-finite values (first at [{idx}]: {arr[tuple(bad)]})")
+        return arr
+
+    def int_array(self, key: str, ndim: int, shape_text: str) -> np.ndarray:
+        arr = self.array(key)
+        if arr.dtype.kind not in "iu":
+            raise self.fail(key, f"must be an integer (int64) array, got dtype {arr.dtype}")
+        if arr.ndim != ndim:
+            raise self.fail(key, f"must have shape {shape_text}, got {tuple(arr.shape)}")
+        if arr.dtype.kind == "u" and arr.size and arr.max() > np.iinfo(np.int64).max:
+            raise self.fail(key, "has values too large for int64")
+        return arr.astype(np.int64)
+
+    def string(self, key: str) -> str:
+        arr = self.array(key)
+        if arr.dtype.kind not in "US" or arr.shape != ():
+            raise self.fail(key, f"must be a string (0-d str array), got dtype {arr.dtype} "
+                                 f"with shape {tuple(arr.shape)}")
+        value = arr.item()
+        if isinstance(value, bytes):
+            try:
+                value = value.decode("utf-8")
+            except UnicodeDecodeError:
+                raise self.fail(key, "is not valid UTF-8 text")
+        return str(value)
+
+
+def _rigid_stack(ck: _Checker, key: str, T: np.ndarray) -> None:
+    for v in range(T.shape[0]):
+        fault = rigid_fault(T[v], RIGID_TOL)
+        if fault:
+            raise ck.fail(key, f"{key}[{v}] (view {v}) is not a rigid transform: {fault}")
+
+
+def _rays(ck: _Checker, key: str, x: np.ndarray, K: Optional[np.ndarray],
+          dist: Optional[np.ndarray]) -> np.ndarray:
+    if K is not None:
+        xy, res = undistort_points(x, K, dist)
+        bad = np.flatnonzero(~(res <= UNDISTORT_TOL))
+        if bad.size:
+            i = int(bad[0])
+            raise ck.fail("dist", f"the distortion model cannot be inverted at {key}[{i}] = "
+                                  f"pixel ({x[i, 0]:.6g}, {x[i, 1]:.6g}) (residual {res[i]:.3g}); "
+                                  f"{bad.size} point(s) affected: check K/dist and the pixel units")
+        x = xy
+    if x.shape[1] == 2:
+        x = np.column_stack([x, np.ones(len(x))])
+    n = np.linalg.norm(x, axis=1)
+    zero = np.flatnonzero(~(n > 1e-300))
+    if zero.size:
+        raise ck.fail(key, f"{key}[{int(zero[0])}] is the zero vector, not a ray direction")
+    return x / n[:, None]
+
+
+def observability(R_B: np.ndarray) -> tuple[int, float]:
+    """(number of rotating motions, largest angle in degrees between their rotation axes).
+
+    A motion rotates when its angle exceeds :data:`MIN_MOTION_ROTATION_DEG`.  The rotation
+    of the hand-eye transform is observable iff the count is >= 2 and the angle exceeds
+    :data:`MIN_AXIS_ANGLE_DEG` (two motions with non-parallel rotation axes).
+    """
+    angles = np.degrees(rotation_angle(R_B))
+    axes = [rotvec_from_R(R) for R, a in zip(R_B, angles) if a > MIN_MOTION_ROTATION_DEG]
+    spread = 0.0
+    for a in range(len(axes)):
+        for b in range(a + 1, len(axes)):
+            spread = max(spread, np.degrees(axis_angle_between(axes[a], axes[b])))
+            if spread >= 45.0:  # enough to decide; spares O(M^2) on long sequences
+                return len(axes), spread
+    return len(axes), spread
+
+
+def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
+                         path: Optional[str] = None, sha256: Optional[str] = None,
+                         check_observability: bool = True) -> Problem:
+    """Validate a mapping of corr.npz arrays and build the :class:`Problem` (see load_corr)."""
+    ck = _Checker(data, source)
+    keys = list(data.keys())
+
+    # format_version first, so a file of another version gets that message, not a shape fault.
+    if "format_version" in keys:
+        fv = ck.array("format_version")
+        if fv.dtype.kind not in "iu" or fv.shape != ():
+            raise ck.fail("format_version", f"must be a 0-d integer, got dtype {fv.dtype} with "
+                                            f"shape {tuple(fv.shape)}")
+        if int(fv) != FORMAT_VERSION:
+            raise ck.fail("format_version", f"is {int(fv)}; this bbhec reads format_version "
+                                            f"{FORMAT_VERSION} only")
+    missing = [k for k in REQUIRED_KEYS if k not in keys]
+    if missing:
+        names = ", ".join(f"'{k}'" for k in missing)
+        raise ck.fail(None, f"missing required key{'s' if len(missing) > 1 else ''} {names} "
+                            "(see FORMAT.md: format_version, T_base_gripper, pairs, x1, x2, pair_index)")
+
+    # Robot poses.
+    T = ck.float_array("T_base_gripper", 3, "(V, 4, 4)")
+    if T.shape[1:] != (4, 4):
+        raise ck.fail("T_base_gripper", f"must have shape (V, 4, 4), got {tuple(T.shape)}")
+    V = T.shape[0]
+    if V < 2:
+        raise ck.fail("T_base_gripper", f"needs at least 2 views, got {V}")
+    _rigid_stack(ck, "T_base_gripper", T)
+
+    # Motions.
+    pairs = ck.int_array("pairs", 2, "(M, 2)")
+    if pairs.shape[1] != 2:
+        raise ck.fail("pairs", f"must have shape (M, 2), got {tuple(pairs.shape)}")
+    M = pairs.shape[0]
+    if M < 1:
+        raise ck.fail("pairs", "is empty: at least one motion (pair of views) is needed")
+    out = np.flatnonzero(((pairs < 0) | (pairs >= V)).any(axis=1))
+    if out.size:
+        k = int(out[0])
+        raise ck.fail("pairs", f"pairs[{k}] = ({pairs[k, 0]}, {pairs[k, 1]}) references a view out "
+                               f"of range: T_base_gripper has {V} views (0..{V - 1})")
+    same = np.flatnonzero(pairs[:, 0] == pairs[:, 1])
+    if same.size:
+        k = int(same[0])
+        raise ck.fail("pairs", f"pairs[{k}] = ({pairs[k, 0]}, {pairs[k, 1]}) pairs a view with itself")
+
+    # Correspondences.
+    x1 = ck.float_array("x1", 2, "(N, 2) or (N, 3)")
+    x2 = ck.float_array("x2", 2, "(N, 2) or (N, 3)")
+    for key, x in (("x1", x1), ("x2", x2)):
+        if x.shape[1] not in (2, 3):
+            raise ck.fail(key, f"must have shape (N, 2) or (N, 3), got {tuple(x.shape)}")
+    if x1.shape != x2.shape:
+        raise ck.fail("x2", f"has shape {tuple(x2.shape)} but x1 has shape {tuple(x1.shape)}; "
+                            "they must match (one row per correspondence)")
+    N = x1.shape[0]
+    if N < 1:
+        raise ck.fail("x1", "has no correspondences (N = 0)")
+    pair_index = ck.int_array("pair_index", 1, "(N,)")
+    if pair_index.shape[0] != N:
+        raise ck.fail("pair_index", f"has {pair_index.shape[0]} entries but x1/x2 have {N} rows; "
+                                    "they must have the same length")
+    bad = np.flatnonzero((pair_index < 0) | (pair_index >= M))
+    if bad.size:
+        i = int(bad[0])
+        raise ck.fail("pair_index", f"pair_index[{i}] = {pair_index[i]} is out of range: there are "
+                                    f"{M} motions (rows of pairs, 0..{M - 1})")
+    counts = np.bincount(pair_index, minlength=M)
+    empty = np.flatnonzero(counts == 0)
+    if empty.size:
+        k = int(empty[0])
+        raise ck.fail("pair_index", f"motion {k} (pairs[{k}] = ({pairs[k, 0]}, {pairs[k, 1]})) has "
+                                    f"no correspondences ({empty.size} motion(s) without any); "
+                                    "remove the pair or add its correspondences")
+
+    # Intrinsics and distortion.
+    K = dist = None
+    if "K" in keys:
+        K = ck.float_array("K", 2, "(3, 3)")
+        if K.shape != (3, 3):
+            raise ck.fail("K", f"must have shape (3, 3), got {tuple(K.shape)}")
+        if abs(K[2, 0]) > 1e-12 or abs(K[2, 1]) > 1e-12 or abs(K[2, 2] - 1.0) > 1e-12 or \
+                abs(K[1, 0]) > 1e-12:
+            raise ck.fail("K", "must be upper triangular with last row [0, 0, 1] "
+                               f"(got rows {K.tolist()})")
+        if not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise ck.fail("K", f"focal lengths must be positive, got fx = {K[0, 0]}, fy = {K[1, 1]}")
+        if x1.shape[1] != 2:
+            raise ck.fail("K", f"is given, so x1/x2 must be (N, 2) pixel coordinates, got "
+                               f"{tuple(x1.shape)}")
+    if "dist" in keys:
+        if K is None:
+            raise ck.fail("dist", "is given without 'K' (distortion applies to pixel input only)")
+        dist = ck.float_array("dist", 1, "(k,)")
+        if dist.shape[0] not in DIST_LENGTHS:
+            raise ck.fail("dist", f"must have 4, 5 or 8 OpenCV coefficients (k1 k2 p1 p2 [k3 [k4 k5 "
+                                  f"k6]]), got {dist.shape[0]}")
+    rays1 = _rays(ck, "x1", x1, K, dist)
+    rays2 = _rays(ck, "x2", x2, K, dist)
+    input_kind = "pixels" if K is not None else ("rays" if x1.shape[1] == 3 else "normalised")
+
+    # Optional metadata.
+    setup = "eye-in-hand"
+    if "setup" in keys:
+        setup = ck.string("setup")
+        if setup not in SETUPS:
+            raise ck.fail("setup", f"unknown setup {setup!r}; expected 'eye-in-hand' or 'eye-to-hand'")
+    units = ck.string("units") if "units" in keys else None
+    R_cam_rel = None
+    if "R_cam_rel" in keys:
+        R_cam_rel = ck.float_array("R_cam_rel", 3, "(M, 3, 3)")
+        if R_cam_rel.shape != (M, 3, 3):
+            raise ck.fail("R_cam_rel", f"must have shape (M, 3, 3) = ({M}, 3, 3), got "
+                                       f"{tuple(R_cam_rel.shape)}")
+        for k in range(M):
+            fault = rotation_fault(R_cam_rel[k], RIGID_TOL)
+            if fault:
+                raise ck.fail("R_cam_rel", f"R_cam_rel[{k}] (motion {k}) is not a rotation: {fault}")
+    X_true = None
+    if "X_true" in keys:
+        X_true = ck.float_array("X_true", 2, "(4, 4)")
+        if X_true.shape != (4, 4):
+            raise ck.fail("X_true", f"must have shape (4, 4), got {tuple(X_true.shape)}")
+        fault = rigid_fault(X_true, RIGID_TOL)
+        if fault:
+            raise ck.fail("X_true", f"is not a rigid transform: {fault}")
+
+    extras: dict[str, Any] = {}
+    for key in keys:
+        if key in KNOWN_KEYS:
+            continue
+        try:
+            value = data[key]
+        except ValueError:
+            warnings.warn(f"{source}: extra key '{key}' is a pickled object array; it is ignored "
+                          "(bbhec reads with allow_pickle=False)", stacklevel=3)
+            continue
+        if isinstance(value, np.ndarray) and value.shape == ():
+            value = value.item()
+        extras[key] = value
+
+    problem = Problem(
+        T_base_gripper=np.ascontiguousarray(T),
+        pairs=np.ascontiguousarray(pairs),
+        rays1=np.ascontiguousarray(rays1),
+        rays2=np.ascontiguousarray(rays2),
+        pair_index=np.ascontiguousarray(pair_index),
+        setup=setup,
+        units=units,
+        R_cam_rel=R_cam_rel,
+        X_true=X_true,
+        path=path,
+        sha256=sha256,
+        extras=extras,
+        input_kind=input_kind,
+        K=K,
+        dist=dist,
+    )
+    if check_observability:
+        n_rot, spread = observability(problem.R_B)
+        if n_rot < 2 or spread <= MIN_AXIS_ANGLE_DEG:
+            if n_rot < 2:
+                why = (f"only {n_rot} of {M} motion(s) rotate the gripper by more than "
+                       f"{MIN_MOTION_ROTATION_DEG}°")
+            else:
+                why = (f"the {n_rot} rotating motions (of {M}) all have rotation axes within "
+                       f"{spread:.3g}° of each other")
+            raise ck.fail("pairs", f"unobservable: {why}; hand-eye calibration needs at least two "
+                                   "motions with non-parallel rotation axes (from T_base_gripper "
+                                   "and pairs; `bbhec inspect` lists the motions)")
+    return problem
+
+
+
+
+def load_corr(path: Union[PathLike, Problem], *, check_observability: bool = True) -> Problem:
+    """Read and validate a corr.npz file (FORMAT.md); returns a :class:`Problem`.
+
+    A :class:`Problem` passed in is returned unchanged (so every API accepts either).
+
+    Checks, each failing with one :class:`InputError` that names the key: missing keys, wrong
+    shapes or dtypes, non-finite values, poses that are not rigid transforms (orthonormality,
+    determinant and last row within 1e-6; the view is named), pair indices out of range, pairs
+    referencing views out of range, motions without correspondences, x1/x2/pair_index length
+    mismatches, an unknown ``setup``, ``format_version`` other than 1, and (unless
+    ``check_observability=False``) fewer than two motions with non-parallel rotation axes.
+
+    Pixel input (``K``, optional ``dist``) is undistorted to rays; (N, 2) input is taken as
+    normalised image coordinates (ray ``(x, y, 1)/norm``); (N, 3) rays are normalised.  For
+    eye-to-hand the poses are inverted when forming motions (``Problem.R_B``/``t_B``).  Keys not
+    in FORMAT.md are kept in ``Problem.extras``.  Files are read with ``allow_pickle=False``.
+    """
+    if isinstance(path, Problem):
+        return path
+    p = Path(os.fspath(path))
+    label = str(p)
+    if not p.exists():
+        raise InputError(f"{label}: no such file", key=None)
+    if p.is_dir():
+        raise InputError(f"{label}: is a directory, expected a corr.npz file", key=None)
+    try:
+        with open(p, "rb") as f:
+            blob = f.read()
+    except OSError as exc:
+        raise InputError(f"{label}: cannot read ({exc.strerror or exc})", key=None)
+    sha = hashlib.sha256(blob).hexdigest()
+    try:
+        npz = np.load(_io.BytesIO(blob), allow_pickle=False)
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"{label}: not a readable .npz archive ({exc})", key=None)
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise InputError(f"{label}: is a single .npy array, expected an .npz archive with the keys "
+                         "of FORMAT.md", key=None)
+    with npz:
+        try:
+            data = _NpzMapping(npz)
+            return problem_from_mapping(data, source=label, path=str(p), sha256=sha,
+                                        check_observability=check_observability)
+        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            raise InputError(f"{label}: corrupt .npz archive ({exc})", key=None)
+
+
+class _NpzMapping(Mapping):
+    """Read-once view of an NpzFile (each key is decompressed at most once)."""
+
+    def __init__(self, npz: "np.lib.npyio.NpzFile"):
+        self._npz = npz
+        self._cache: dict[str, Any] = {}
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self._cache:
+            if key not in self._npz.files:
+                raise KeyError(key)
+            self._cache[key] = self._npz[key]
+        return self._cache[key]
+
+    def __iter__(self):
+        return iter(self._npz.files)
+
+    def __len__(self) -> int:
+        return len(self._npz.files)
+
+
+def atomic_write_bytes(path: PathLike, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` atomically: a temporary file in the same folder, fsync,
+    then rename over the target.  A crash leaves either the old file or the new one, never a
+    partial file."""
+    p = Path(os.fspath(path))
+    directory = p.parent if str(p.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_corr(path: PathLike, **arrays: Any) -> None:
+    """Write a corr.npz (compressed) from keyword arrays, after validating them.
+
+    The arrays are first checked exactly like :func:`load_corr` would check the file (so an
+    invalid file is never written); strings are stored as 0-d str arrays.  The write is atomic.
+    """
+    arrays = dict(arrays)
+    arrays.setdefault("format_version", np.int64(FORMAT_VERSION))
+    problem_from_mapping(arrays, source=str(path), check_observability=False)
+    prepared = {}
+    for k, v in arrays.items():
+        if isinstance(v, str):
+            v = np.array(v)
+        prepared[k] = np.asarray(v)
+    buf = _io.BytesIO()
+    np.savez_compressed(buf, **prepared)
+    atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,177 @@
+"""The validated hand-eye problem (what :func:`bbhec.load_corr` returns)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Optional
+
+import numpy as np
+
+from .geometry import inv_T
+
+__all__ = ["Problem", "SETUPS"]
+
+#: The two setups of ALGORITHM.md §1.
+SETUPS = ("eye-in-hand", "eye-to-hand")
+
+
+@dataclass(eq=False)
+class Problem:
+    """A validated hand-eye calibration problem, in the solver's terms (ALGORITHM.md §1).
+
+    Build one with :func:`bbhec.load_corr` (from a corr.npz file) or
+    :meth:`Problem.from_arrays` (from arrays in memory, same keys and the same checks).
+    Do not construct it directly: the fields are assumed valid.
+    """
+
+    #: (V, 4, 4) robot pose of each view, gripper -> base, exactly as given in the input
+    #: (not inverted for eye-to-hand; :attr:`R_B`/:attr:`t_B` are).
+    T_base_gripper: np.ndarray
+    #: (M, 2) int64, the views (i, j) of each motion.
+    pairs: np.ndarray
+    #: (N, 3) unit rays of each correspondence in camera i of its motion (camera frame).
+    rays1: np.ndarray
+    #: (N, 3) unit rays of the same scene point in camera j.
+    rays2: np.ndarray
+    #: (N,) int64, the motion (row of :attr:`pairs`) of each correspondence.
+    pair_index: np.ndarray
+    #: ``"eye-in-hand"`` (X = T_gripper_cam) or ``"eye-to-hand"`` (X = T_base_cam).
+    setup: str = "eye-in-hand"
+    #: Unit of the robot translations (e.g. ``"m"``), or None when the input does not say.
+    units: Optional[str] = None
+    #: (M, 3, 3) relative camera rotations from SfM (camera j -> camera i), or None.
+    R_cam_rel: Optional[np.ndarray] = None
+    #: (4, 4) ground truth X, for evaluation only, or None.
+    X_true: Optional[np.ndarray] = None
+    #: The corr.npz path this problem was read from (None when built in memory).
+    path: Optional[str] = None
+    #: SHA-256 (hex) of the corr.npz file's bytes (None when built in memory).
+    sha256: Optional[str] = None
+    #: Keys of the input that bbhec does not use (e.g. ``X_reference``, ``source``): arrays as
+    #: stored, 0-d arrays as Python scalars/strings.
+    extras: dict = field(default_factory=dict)
+    #: How x1/x2 were given: ``"normalised"`` ((N, 2) normalised image coordinates),
+    #: ``"rays"`` ((N, 3) directions) or ``"pixels"`` ((N, 2) pixels with ``K``).
+    input_kind: str = "normalised"
+    #: (3, 3) intrinsics of pixel input (None otherwise).
+    K: Optional[np.ndarray] = None
+    #: OpenCV distortion coefficients of pixel input (None when absent).
+    dist: Optional[np.ndarray] = None
+
+    # ----------------------------------------------------------------------------------
+    @classmethod
+    def from_arrays(
+        cls,
+        T_base_gripper: Any,
+        pairs: Any,
+        x1: Any,
+        x2: Any,
+        pair_index: Any,
+        *,
+        K: Any = None,
+        dist: Any = None,
+        setup: Optional[str] = None,
+        units: Optional[str] = None,
+        R_cam_rel: Any = None,
+        X_true: Any = None,
+        format_version: int = 1,
+        extras: Optional[Mapping[str, Any]] = None,
+        check_observability: bool = True,
+    ) -> "Problem":
+        """Build and validate a problem from arrays in memory (the keys of FORMAT.md).
+
+        ``x1``/``x2`` are (N, 2) normalised image coordinates, (N, 3) ray directions, or (N, 2)
+        pixels when ``K`` (and optionally ``dist``) is given; see :func:`bbhec.load_corr` for
+        every check.  Raises :class:`bbhec.InputError` on bad input.
+        """
+        from .io import problem_from_mapping
+
+        data: dict[str, Any] = dict(extras or {})
+        data.update(
+            format_version=format_version,
+            T_base_gripper=T_base_gripper,
+            pairs=pairs,
+            x1=x1,
+            x2=x2,
+            pair_index=pair_index,
+        )
+        for key, value in (("K", K), ("dist", dist), ("setup", setup), ("units", units),
+                           ("R_cam_rel", R_cam_rel), ("X_true", X_true)):
+            if value is not None:
+                data[key] = value
+        return problem_from_mapping(data, source="Problem.from_arrays",
+                                    check_observability=check_observability)
+
+    # ----------------------------------------------------------------------------------
+    @property
+    def n_views(self) -> int:
+        """V, the number of robot poses."""
+        return int(self.T_base_gripper.shape[0])
+
+    @property
+    def n_motions(self) -> int:
+        """M, the number of motions (pairs)."""
+        return int(self.pairs.shape[0])
+
+    @property
+    def n_corr(self) -> int:
+        """N, the number of correspondences."""
+        return int(self.rays1.shape[0])
+
+    @property
+    def solver_poses(self) -> np.ndarray:
+        """(V, 4, 4) the poses the solver uses: T_base_gripper, inverted for eye-to-hand."""
+        if self.setup == "eye-to-hand":
+            return inv_T(self.T_base_gripper)
+        return self.T_base_gripper
+
+    @property
+    def B(self) -> np.ndarray:
+        """(M, 4, 4) gripper motion of each pair, ``inv(P[i]) @ P[j]`` (P = solver poses)."""
+        P = self.solver_poses
+        return inv_T(P[self.pairs[:, 0]]) @ P[self.pairs[:, 1]]
+
+    @property
+    def R_B(self) -> np.ndarray:
+        """(M, 3, 3) rotation of each gripper motion (already inverted for eye-to-hand)."""
+        return np.ascontiguousarray(self.B[:, :3, :3])
+
+    @property
+    def t_B(self) -> np.ndarray:
+        """(M, 3) translation of each gripper motion, in the robot's units."""
+        return np.ascontiguousarray(self.B[:, :3, 3])
+
+    @property
+    def corr_counts(self) -> np.ndarray:
+        """(M,) number of correspondences of each motion."""
+        return np.bincount(self.pair_index, minlength=self.n_motions)
+
+    def to_arrays(self) -> dict[str, Any]:
+        """The problem as corr.npz arrays (rays as (N, 3) x1/x2), for :func:`bbhec.io.save_corr`.
+
+        Extras are included; the pixel form (K/dist) is not (the rays are already undistorted).
+        """
+        out: dict[str, Any] = {}
+        for k, v in self.extras.items():
+            out[k] = v
+        out.update(
+            format_version=np.int64(1),
+            T_base_gripper=self.T_base_gripper,
+            pairs=self.pairs,
+            x1=self.rays1,
+            x2=self.rays2,
+            pair_index=self.pair_index,
+            setup=np.array(self.setup),
+        )
+        if self.units is not None:
+            out["units"] = np.array(self.units)
+        if self.R_cam_rel is not None:
+            out["R_cam_rel"] = self.R_cam_rel
+        if self.X_true is not None:
+            out["X_true"] = self.X_true
+        return out
+
+    def __repr__(self) -> str:
+        src = self.path if self.path is not None else "<memory>"
+        return (f"Problem({src!r}, setup={self.setup!r}, views={self.n_views}, "
+                f"motions={self.n_motions}, correspondences={self.n_corr}, "
+                f"input={self.input_kind}, units={self.units!r})")
