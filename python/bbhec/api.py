@@ -1,0 +1,309 @@
+"""The Python API: :class:`Options`, :func:`solve` and :func:`evaluate`.
+
+Both functions take a :class:`~bbhec.problem.Problem` or a path to a corr.npz.  They call the
+compiled core ``bbhec._core`` (Rust) and wrap its plain dicts in dataclasses.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Callable, Mapping, Optional, Union
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import RIGID_TOL, rigid_fault
+from .io import load_corr
+from .problem import Problem
+from .solution import Evaluation, InputInfo, Solution, per_motion_table
+
+__all__ = ["Options", "solve", "evaluate", "core"]
+
+ProblemLike = Union[Problem, str, "os.PathLike[str]"]
+
+
+def core():
+    """The compiled extension ``bbhec._core``; a clear ImportError when it is not built."""
+    try:
+        from . import _core  # type: ignore[attr-defined]
+    except ImportError as exc:
+        raise ImportError(
+            "bbhec._core (the compiled Rust extension) is not available: install the package "
+            "with `pip install .` (or `maturin develop --release` for development)"
+            f" [{exc}]") from exc
+    return _core
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+@dataclass
+class Options:
+    """Solver options (the keys of ``bbhec._core.solve``).  Angles are radians.
+
+    ``None`` means "let the core choose" (the resolved value is reported in
+    ``Solution.options``).
+    """
+
+    #: Relative optimality tolerance: stop when the gap is below ``rel_tol * upper bound``
+    #: (or below ``abs_tol``).  Dimensionless, default 1e-3.
+    rel_tol: float = 1e-3
+    #: Absolute optimality tolerance on the max error, radians, default 1e-9.
+    abs_tol: float = 1e-9
+    #: Bound t_max on |t|_∞ of the hand-eye translation, robot units; the certificate holds
+    #: for |t|_∞ <= t_max.  Default None: 10 x the largest robot translation of any motion.
+    max_translation: Optional[float] = None
+    #: Wall-clock limit in seconds; None (default) = no limit (status "time_limit" when hit).
+    time_limit_s: Optional[float] = None
+    #: Limit on the number of cubes visited; None (default) = no limit (status "node_limit").
+    node_limit: Optional[int] = None
+    #: Worker threads; 0 (default) = all cores.
+    threads: int = 0
+    #: Seed of the randomised parts (LP ordering); any integer >= 0, default 0.
+    seed: int = 0
+    #: Smallest half-side of a rotation cube, radians, default 1e-9; cubes that reach it while
+    #: still feasible are reported and lower the certified bound.
+    min_half_side: float = 1e-9
+    #: LP infeasibility margin, relative to the largest robot translation, default 1e-9.
+    lp_margin: float = 1e-9
+    #: Polish the incumbent rotation locally (derivative-free) to improve the upper bound early.
+    #: Default True.
+    polish: bool = True
+    #: Without a prior, estimate relative camera rotations from the rays to seed the upper
+    #: bound (ALGORITHM.md §5).  Default True.
+    sfm_seed: bool = True
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> "Options":
+        """Options from a dict, with a clear InputError for an unknown key."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise InputError(f"unknown option(s) {', '.join(map(repr, unknown))}; known: "
+                             f"{', '.join(sorted(names))}", key=unknown[0])
+        return cls(**dict(values))
+
+    def check(self) -> "Options":
+        """Raise :class:`InputError` (naming the option) for a bad value; returns self."""
+
+        def bad(name: str, why: str) -> InputError:
+            return InputError(f"option '{name}': {why}, got {getattr(self, name)!r}", key=name)
+
+        def real(name: str, allow_none: bool = False) -> Optional[float]:
+            v = getattr(self, name)
+            if v is None and allow_none:
+                return None
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise bad(name, "must be a number")
+            v = float(v)
+            if not math.isfinite(v):
+                raise bad(name, "must be finite")
+            return v
+
+        def integer(name: str, allow_none: bool = False) -> Optional[int]:
+            v = getattr(self, name)
+            if v is None and allow_none:
+                return None
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise bad(name, "must be an integer")
+            return int(v)
+
+        rel = real("rel_tol")
+        if rel < 0:
+            raise bad("rel_tol", "must be >= 0")
+        ab = real("abs_tol")
+        if ab < 0:
+            raise bad("abs_tol", "must be >= 0 (radians)")
+        if rel == 0 and ab == 0:
+            raise bad("abs_tol", "and rel_tol are both 0: the search could never stop; give a "
+                                 "positive tolerance")
+        mt = real("max_translation", allow_none=True)
+        if mt is not None and mt <= 0:
+            raise bad("max_translation", "must be > 0 (robot units)")
+        tl = real("time_limit_s", allow_none=True)
+        if tl is not None and tl <= 0:
+            raise bad("time_limit_s", "must be > 0 seconds")
+        nl = integer("node_limit", allow_none=True)
+        if nl is not None and nl < 1:
+            raise bad("node_limit", "must be >= 1")
+        th = integer("threads")
+        if th < 0:
+            raise bad("threads", "must be >= 0 (0 = all cores)")
+        sd = integer("seed")
+        if not (0 <= sd < 2**64):
+            raise bad("seed", "must be in 0 .. 2**64 - 1")
+        mh = real("min_half_side")
+        if mh <= 0:
+            raise bad("min_half_side", "must be > 0 (radians)")
+        lm = real("lp_margin")
+        if lm < 0:
+            raise bad("lp_margin", "must be >= 0")
+        for name in ("polish", "sfm_seed"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise bad(name, "must be True or False")
+        return self
+
+    def to_core(self) -> dict[str, Any]:
+        """The options dict for ``_core.solve`` (None values left out: the core's default)."""
+        out: dict[str, Any] = {}
+        for k, v in asdict(self).items():
+            if v is None:
+                continue
+            if isinstance(v, np.generic):
+                v = v.item()
+            if k in ("rel_tol", "abs_tol", "max_translation", "time_limit_s", "min_half_side",
+                     "lp_margin"):
+                v = float(v)
+            elif k in ("node_limit", "threads", "seed"):
+                v = int(v)
+            elif k in ("polish", "sfm_seed"):
+                v = bool(v)
+            out[k] = v
+        return out
+
+
+def _core_arrays(problem: Problem) -> tuple[np.ndarray, ...]:
+    return (
+        np.ascontiguousarray(problem.rays1, dtype=np.float64),
+        np.ascontiguousarray(problem.rays2, dtype=np.float64),
+        np.ascontiguousarray(problem.pair_index, dtype=np.int64),
+        np.ascontiguousarray(problem.R_B, dtype=np.float64),
+        np.ascontiguousarray(problem.t_B, dtype=np.float64),
+    )
+
+
+def _as_options(options: Union[None, Options, Mapping[str, Any]]) -> Options:
+    if options is None:
+        return Options()
+    if isinstance(options, Options):
+        return options
+    if isinstance(options, Mapping):
+        return Options.from_mapping(options)
+    raise InputError(f"options must be a bbhec.Options or a dict, got {type(options).__name__}",
+                     key="options")
+
+
+def solve(
+    problem: ProblemLike,
+    options: Union[None, Options, Mapping[str, Any]] = None,
+    progress: Optional[Callable[[dict], None]] = None,
+    *,
+    prior_rotation: Optional[np.ndarray] = None,
+    use_R_cam_rel: bool = True,
+) -> Solution:
+    """Globally optimal L∞ hand-eye calibration (ALGORITHM.md §4) with a certified bound.
+
+    ``problem``: a :class:`Problem` or the path of a corr.npz.  ``options``: :class:`Options`
+    or a dict of its fields.  ``progress``: called about 5 times a second with a dict
+    ``{upper_bound, lower_bound, gap, cubes_visited, cubes_pruned, frontier, depth,
+    elapsed_s}`` (radians); see :mod:`bbhec.progress`.  The upper bound is seeded with
+    ``prior_rotation`` when given, else (``use_R_cam_rel``) with the rotation-only estimate
+    from the file's ``R_cam_rel`` when present, else the core seeds itself.  Ctrl-C returns
+    the best answer so far with status "cancelled".
+    """
+    problem = load_corr(problem)
+    opts = _as_options(options).check()
+    c = core()
+    arrays = _core_arrays(problem)
+    prior_label = "none"
+    if prior_rotation is not None:
+        prior = np.asarray(prior_rotation, dtype=np.float64)
+        if prior.shape != (3, 3) or not np.all(np.isfinite(prior)):
+            raise InputError(f"prior_rotation must be a finite (3, 3) rotation, got shape "
+                             f"{prior.shape}", key="prior_rotation")
+        T = np.eye(4)
+        T[:3, :3] = prior
+        fault = rigid_fault(T, RIGID_TOL)
+        if fault:
+            raise InputError(f"prior_rotation is not a rotation: {fault}", key="prior_rotation")
+        prior_label = "prior_rotation"
+    elif use_R_cam_rel and problem.R_cam_rel is not None:
+        prior = c.seed_rotation(*arrays, np.ascontiguousarray(problem.R_cam_rel, dtype=np.float64))
+        if prior is not None:
+            prior = np.asarray(prior, dtype=np.float64)
+            prior_label = "R_cam_rel"
+    else:
+        prior = None
+    try:
+        raw = c.solve(*arrays, opts.to_core(), prior_rotation=prior, progress=progress)
+    except ValueError as exc:
+        raise InputError(f"solver rejected the input: {exc}") from exc
+    return _solution(problem, raw, prior_label)
+
+
+def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str) -> Solution:
+    R = np.asarray(raw["R"], dtype=np.float64).reshape(3, 3)
+    t = np.asarray(raw["t"], dtype=np.float64).reshape(3)
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = t
+    errors = np.asarray(raw["errors"], dtype=np.float64).reshape(-1)
+    error = float(raw["error"])
+    # E >= 0 always, so max(0, L) is as certified as L itself.
+    lower = max(0.0, float(raw["lower_bound"]))
+    options = dict(raw.get("options", {}))
+    max_t = float(raw.get("max_translation", options.get("max_translation", float("nan"))))
+    options["max_translation"] = max_t
+    options["prior"] = prior_label
+    return Solution(
+        X=X,
+        error_rad=error,
+        lower_bound_rad=lower,
+        gap_rad=max(0.0, error - lower),
+        tolerance_rad=float(raw.get("tolerance", float("nan"))),
+        status=str(raw["status"]),
+        errors_rad=errors,
+        support=np.asarray(raw.get("support", []), dtype=np.int64).reshape(-1),
+        per_motion=per_motion_table(problem.pairs, problem.pair_index, errors),
+        max_translation=max_t,
+        stats=dict(raw.get("stats", {})),
+        options=options,
+        setup=problem.setup,
+        units=problem.units,
+        input=InputInfo(path=problem.path, sha256=problem.sha256, N=problem.n_corr, M=problem.n_motions),
+        bbhec_version=_version(),
+    )
+
+
+def as_transform(X: Any, key: str = "X") -> np.ndarray:
+    """A validated (4, 4) rigid transform from an array-like (4x4 or 3x4) or a Solution."""
+    if isinstance(X, (Solution, Evaluation)):
+        X = X.X
+    try:
+        arr = np.asarray(X, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"'{key}': cannot be read as a 4x4 matrix ({exc})", key=key)
+    if arr.shape == (3, 4):
+        arr = np.vstack([arr, [0.0, 0.0, 0.0, 1.0]])
+    if arr.shape != (4, 4):
+        raise InputError(f"'{key}': must be a 4x4 (or 3x4) transform, got shape {arr.shape}", key=key)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"'{key}': contains non-finite values", key=key)
+    fault = rigid_fault(arr, RIGID_TOL)
+    if fault:
+        raise InputError(f"'{key}': is not a rigid transform: {fault}", key=key)
+    return arr
+
+
+def evaluate(problem: ProblemLike, X: Any) -> Evaluation:
+    """Score a hand-eye transform X (4x4, or a Solution) on a problem: the exact error of every
+    correspondence (ALGORITHM.md §2), its max E(X) and a per-motion table.  Use it to compare
+    another tool's answer with bbhec's."""
+    problem = load_corr(problem)
+    T = as_transform(X)
+    c = core()
+    try:
+        errors = c.evaluate(*_core_arrays(problem), np.ascontiguousarray(T[:3, :3]),
+                            np.ascontiguousarray(T[:3, 3]))
+    except ValueError as exc:
+        raise InputError(f"evaluation rejected the input: {exc}") from exc
+    errors = np.asarray(errors, dtype=np.float64).reshape(-1)
+    emax = float(errors.max())
+    support = np.flatnonzero(errors >= emax - 1e-12).astype(np.int64)
+    return Evaluation(X=T, errors_rad=errors,
+                      per_motion=per_motion_table(problem.pairs, problem.pair_index, errors),
+                      support=support)

@@ -1,0 +1,127 @@
+"""``bbhec inspect``: what is in a corr.npz, with warnings about weak motions."""
+from __future__ import annotations
+
+import argparse
+from typing import Optional
+
+import numpy as np
+
+HELP = "describe a corr.npz (views, motions, correspondences) and warn about weak motions"
+
+#: A rotating motion below this angle is weak (it barely constrains the rotation axis).
+WEAK_ROTATION_DEG = 5.0
+#: All rotation axes within this angle of each other: the rotation is weakly observable.
+NEAR_PARALLEL_DEG = 10.0
+#: Fewer correspondences than this in a motion is worth a warning.
+FEW_CORR = 8
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from ..cli import add_verbosity
+
+    p = subparsers.add_parser("inspect", help=HELP, description=HELP + ". Exit code 0 when the "
+                              "file is valid (warnings or not), 3 when it is not.")
+    p.add_argument("corr", metavar="CORR.npz", help="the file to describe")
+    add_verbosity(p)
+    return p
+
+
+def analyse(problem) -> tuple[list[dict], list[str], Optional[str]]:
+    """Per-motion rows, warnings, and the unobservability reason (None when observable)."""
+    from ..geometry import axis_angle_between, rotation_angle, rotvec_from_R
+    from ..io import MIN_AXIS_ANGLE_DEG, MIN_MOTION_ROTATION_DEG, observability
+
+    R_B, t_B = problem.R_B, problem.t_B
+    angles = np.degrees(rotation_angle(R_B))
+    tlen = np.linalg.norm(t_B, axis=1)
+    scale = max(float(tlen.max()), 1e-300)
+    counts = problem.corr_counts
+    rows, warnings = [], []
+    rotating = []
+    for k in range(problem.n_motions):
+        r = rotvec_from_R(R_B[k])
+        axis = r / np.linalg.norm(r) if np.linalg.norm(r) > 0 else None
+        note = ""
+        pair = (int(problem.pairs[k, 0]), int(problem.pairs[k, 1]))
+        if angles[k] <= MIN_MOTION_ROTATION_DEG:
+            if tlen[k] <= 1e-9 * scale:
+                note = "no motion"
+                warnings.append(f"motion {k} {pair}: the robot did not move; "
+                                "the motion carries no information")
+            else:
+                note = "pure translation"
+                warnings.append(f"motion {k} {pair}: pure translation "
+                                f"(rotation {angles[k]:.3g}°): adds no rotation axis")
+        else:
+            rotating.append((k, axis))
+            if tlen[k] <= 1e-6 * scale:
+                note = "pure rotation"
+            if angles[k] < WEAK_ROTATION_DEG:
+                note = "weak rotation"
+                warnings.append(f"motion {k} {pair}: weak rotation "
+                                f"({angles[k]:.6g}°, below {WEAK_ROTATION_DEG:g}°)")
+        if counts[k] < FEW_CORR:
+            warnings.append(f"motion {k} {pair}: only {counts[k]} correspondences")
+        rows.append({"index": k, "pair": pair,
+                     "corr": int(counts[k]), "rotation_deg": float(angles[k]), "axis": axis,
+                     "translation": float(tlen[k]), "note": note})
+    # Near-parallel rotation axes.
+    n_rot, spread = observability(R_B)
+    for a in range(1, len(rotating)):
+        ka, axa = rotating[a]
+        kb, axb = rotating[a - 1]
+        ang = np.degrees(axis_angle_between(axa, axb))
+        if ang < NEAR_PARALLEL_DEG:
+            warnings.append(f"motions {kb} and {ka}: near-parallel rotation axes ({ang:.3g}° apart)")
+    if n_rot >= 2 and MIN_AXIS_ANGLE_DEG < spread < NEAR_PARALLEL_DEG:
+        warnings.append(f"all {n_rot} rotating motions have rotation axes within {spread:.3g}° of "
+                        "each other: the rotation is weakly observable")
+    unused = sorted(set(range(problem.n_views)) - set(problem.pairs.reshape(-1).tolist()))
+    if unused:
+        warnings.append(f"views not used by any motion: {unused}")
+    reason = None
+    if n_rot < 2:
+        reason = (f"unobservable: only {n_rot} of {problem.n_motions} motion(s) rotate by more than "
+                  f"{MIN_MOTION_ROTATION_DEG}°; at least two motions with non-parallel rotation "
+                  "axes are needed")
+    elif spread <= MIN_AXIS_ANGLE_DEG:
+        reason = (f"unobservable: the {n_rot} rotating motions all have rotation axes within "
+                  f"{spread:.3g}° of each other; at least two non-parallel axes are needed")
+    return rows, warnings, reason
+
+
+def run(args) -> int:
+    from ..errors import InputError
+    from ..io import load_corr
+
+    problem = load_corr(args.corr, check_observability=False)
+    rows, warnings, reason = analyse(problem)
+    unit = problem.units or "robot units"
+    counts = problem.corr_counts
+    if not getattr(args, "quiet", False):
+        print(f"{problem.path}")
+        print(f"  sha256 {problem.sha256}")
+        kind = {"normalised": "normalised image coordinates (N, 2)", "rays": "rays (N, 3)",
+                "pixels": "pixels with K" + (f" and {problem.dist.size} distortion coefficients"
+                                             if problem.dist is not None else " (no distortion)")}
+        print(f"  setup {problem.setup}, units {problem.units or '(not given)'}, "
+              f"input {kind[problem.input_kind]}")
+        print(f"  views {problem.n_views}, motions {problem.n_motions}, correspondences "
+              f"{problem.n_corr} (per motion min {counts.min()}, median {int(np.median(counts))}, "
+              f"max {counts.max()})")
+        present = [k for k, v in (("R_cam_rel", problem.R_cam_rel), ("X_true", problem.X_true)) if v is not None]
+        print(f"  optional keys: {', '.join(present) if present else '(none)'}; extra keys: "
+              f"{', '.join(sorted(problem.extras)) if problem.extras else '(none)'}")
+        print(f"  motion  pair        corr  rotation [deg]  axis                        translation [{unit}]")
+        for r in rows:
+            ax = ("(" + ", ".join(f"{v:+.3f}" for v in r["axis"]) + ")"
+                  if r["axis"] is not None and r["note"] not in ("pure translation", "no motion") else "-")
+            print(f"  {r['index']:6d}  {str(r['pair']):10s}  {r['corr']:4d}  {r['rotation_deg']:14.3f}  "
+                  f"{ax:26s}  {r['translation']:.6g}  {r['note']}")
+        for w in warnings:
+            print(f"  warning: {w}")
+        if not warnings and reason is None:
+            print("  no warnings")
+    if reason is not None:
+        raise InputError(f"{problem.path}: 'pairs': {reason}", key="pairs")
+    return 0

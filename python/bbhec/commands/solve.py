@@ -1,0 +1,115 @@
+"""``bbhec solve``: solve a corr.npz and write result.json."""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+
+from ..errors import InputError, UsageError
+
+HELP = "solve a corr.npz (globally optimal, certified) and write result.json"
+
+
+def default_out(corr: str) -> Path:
+    """``<folder>/<stem>.result.json`` next to the input (``data/sample.npz`` ->
+    ``data/sample.result.json``)."""
+    p = Path(corr)
+    return p.with_name(p.stem + ".result.json")
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from ..cli import add_verbosity
+
+    p = subparsers.add_parser(
+        "solve", help=HELP, description=HELP + ". The summary goes to stdout, progress to "
+        "stderr. Exit code 0 when solved to tolerance, 4 when a limit stopped the search "
+        "(result.json is still written, with its status and certified bound), 3 on bad input "
+        "(nothing written).")
+    p.add_argument("--corr", required=True, metavar="CORR.npz", help="input correspondences (FORMAT.md)")
+    p.add_argument("--out", metavar="RESULT.json",
+                   help="output file (default: <input stem>.result.json next to the input); "
+                        "written atomically")
+    p.add_argument("--tol", type=float, metavar="REL", default=None,
+                   help="relative optimality tolerance (default 1e-3)")
+    p.add_argument("--abs-tol", type=float, metavar="DEG", default=None,
+                   help="absolute optimality tolerance in degrees (default 1e-9 rad = 5.7e-8 deg)")
+    p.add_argument("--threads", type=int, metavar="N", default=None, help="worker threads (default 0 = all cores)")
+    p.add_argument("--time-limit", type=float, metavar="S", default=None, help="wall-clock limit in seconds")
+    p.add_argument("--node-limit", type=int, metavar="N", default=None, help="limit on cubes visited")
+    p.add_argument("--max-translation", type=float, metavar="T", default=None,
+                   help="bound on |t|_inf of the hand-eye translation, robot units "
+                        "(default 10 x the largest robot translation)")
+    p.add_argument("--seed", type=int, metavar="S", default=None, help="seed of the randomised parts (default 0)")
+    p.add_argument("--no-prior", action="store_true",
+                   help="do not seed the search from R_cam_rel even if the file has it")
+    add_verbosity(p)
+    return p
+
+
+def options_from_args(args) -> "Options":
+    from ..api import Options
+
+    o = Options()
+    if args.tol is not None:
+        o.rel_tol = args.tol
+    if args.abs_tol is not None:
+        o.abs_tol = math.radians(args.abs_tol)
+    if args.threads is not None:
+        o.threads = args.threads
+    if args.time_limit is not None:
+        o.time_limit_s = args.time_limit
+    if args.node_limit is not None:
+        o.node_limit = args.node_limit
+    if args.max_translation is not None:
+        o.max_translation = args.max_translation
+    if args.seed is not None:
+        o.seed = args.seed
+    flag = {"rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
+            "time_limit_s": "--time-limit", "node_limit": "--node-limit",
+            "max_translation": "--max-translation", "seed": "--seed"}
+    try:
+        o.check()
+    except InputError as exc:
+        raise UsageError(f"{flag.get(exc.key, exc.key)}: {exc}") from exc
+    return o
+
+
+def check_writable(out: Path) -> None:
+    """Fail early (before a long solve) when the output cannot be written."""
+    parent = out.parent if str(out.parent) else Path(".")
+    if out.is_dir():
+        raise UsageError(f"--out {out}: is a directory")
+    if not parent.is_dir():
+        raise UsageError(f"--out {out}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"--out {out}: folder {parent} is not writable")
+
+
+def run(args) -> int:
+    from .. import api
+    from ..cli import EXIT_NOT_SOLVED, EXIT_OK
+    from ..io import load_corr
+    from ..progress import Progress
+
+    quiet = bool(getattr(args, "quiet", False))
+    verbose = bool(getattr(args, "verbose", False))
+    options = options_from_args(args)
+    out = Path(args.out) if args.out else default_out(args.corr)
+    check_writable(out)
+    problem = load_corr(args.corr)
+    with Progress(quiet=quiet) as progress:
+        sol = api.solve(problem, options, progress=None if quiet else progress,
+                        use_R_cam_rel=not args.no_prior)
+    sol.save_json(out)
+    if not quiet:
+        print(sol.summary(per_motion=verbose))
+        if verbose:
+            print("  stats: " + ", ".join(f"{k} {v}" for k, v in sol.stats.items()))
+        print(f"wrote {out}")
+    if not sol.optimal:
+        print(f"bbhec: not solved to tolerance: status {sol.status}, gap {sol.gap_deg:.3g} deg "
+              f"(the certified lower bound {sol.lower_bound_deg:.6g} deg still holds)", file=sys.stderr)
+        return EXIT_NOT_SOLVED
+    return EXIT_OK

@@ -1,0 +1,105 @@
+"""Progress reporting for long solves.
+
+:class:`Progress` is a callable for ``bbhec.solve(..., progress=...)``.  It shows a tqdm bar
+(cubes visited, with the upper/lower bound in degrees, the gap and the frontier size as
+postfix) when tqdm is installed and the stream is a terminal; otherwise it prints a plain line
+to the stream every ``interval`` seconds.  ``quiet=True`` prints nothing.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any, Optional, TextIO
+
+__all__ = ["Progress", "format_update"]
+
+
+def _deg(v: Any) -> str:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return "?"
+    if not math.isfinite(f):
+        return "inf" if f > 0 else "-inf" if f < 0 else "nan"
+    return f"{math.degrees(f):.6g}°"
+
+
+def format_update(u: dict) -> str:
+    """One line: ``UB 0.0123° LB 0.0121° gap 0.0002° cubes 12345 (frontier 678) 3.2 s``."""
+    parts = [f"UB {_deg(u.get('upper_bound'))}", f"LB {_deg(u.get('lower_bound'))}",
+             f"gap {_deg(u.get('gap'))}", f"cubes {int(u.get('cubes_visited', 0))}"]
+    if "frontier" in u:
+        parts[-1] += f" (frontier {int(u['frontier'])})"
+    if "elapsed_s" in u:
+        parts.append(f"{float(u['elapsed_s']):.1f} s")
+    return " ".join(parts)
+
+
+class Progress:
+    """Progress callback: tqdm bar or periodic plain lines on ``stream`` (stderr by default).
+
+    Use as a context manager, or call :meth:`close` at the end (finishes the bar/line).
+    ``use_tqdm``: None = tqdm if installed and ``stream`` is a terminal.
+    """
+
+    def __init__(self, quiet: bool = False, stream: Optional[TextIO] = None,
+                 use_tqdm: Optional[bool] = None, interval: float = 2.0):
+        self.quiet = quiet
+        self.stream = stream if stream is not None else sys.stderr
+        self.interval = float(interval)
+        self.updates = 0
+        self._last_print = -math.inf
+        self._last_line = ""
+        self._bar = None
+        self._count = 0
+        if quiet:
+            return
+        if use_tqdm is None:
+            isatty = getattr(self.stream, "isatty", None)
+            use_tqdm = bool(isatty and isatty())
+        if use_tqdm:
+            try:
+                from tqdm import tqdm
+            except ImportError:
+                tqdm = None
+            if tqdm is not None:
+                self._bar = tqdm(total=None, unit=" cubes", file=self.stream, dynamic_ncols=True,
+                                 desc="bbhec", leave=False, mininterval=0.2)
+
+    @property
+    def uses_tqdm(self) -> bool:
+        """True when a tqdm bar is shown."""
+        return self._bar is not None
+
+    def __call__(self, update: dict) -> None:
+        self.updates += 1
+        if self.quiet:
+            return
+        if self._bar is not None:
+            n = int(update.get("cubes_visited", 0))
+            if n > self._count:
+                self._bar.update(n - self._count)
+                self._count = n
+            self._bar.set_postfix_str(
+                f"UB {_deg(update.get('upper_bound'))} LB {_deg(update.get('lower_bound'))} "
+                f"gap {_deg(update.get('gap'))} frontier {int(update.get('frontier', 0))}",
+                refresh=False)
+            return
+        now = time.monotonic()
+        self._last_line = format_update(update)
+        if now - self._last_print >= self.interval:
+            self._last_print = now
+            print(f"bbhec: {self._last_line}", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        """Finish the display (closes the tqdm bar)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
