@@ -13,7 +13,7 @@ WEAK_ROTATION_DEG = 5.0
 #: All rotation axes within this angle of each other: the rotation is weakly observable.
 NEAR_PARALLEL_DEG = 10.0
 #: Fewer correspondences than this in a motion is worth a warning.
-FEW_CORR = 8
+FEW_CORR = 5
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -69,10 +69,10 @@ def analyse(problem) -> tuple[list[dict], list[str], Optional[str]]:
     n_rot, spread = observability(R_B)
     for a in range(1, len(rotating)):
         ka, axa = rotating[a]
-        kb, axb = rotating[a - 1]
-        ang = np.degrees(axis_angle_between(axa, axb))
-        if ang < NEAR_PARALLEL_DEG:
-            warnings.append(f"motions {kb} and {ka}: near-parallel rotation axes ({ang:.3g}° apart)")
+        near = min(((np.degrees(axis_angle_between(axa, axb)), kb) for kb, axb in rotating[:a]))
+        if near[0] < NEAR_PARALLEL_DEG:
+            warnings.append(f"motions {near[1]} and {ka}: near-parallel rotation axes "
+                            f"({near[0]:.3g}° apart)")
     if n_rot >= 2 and MIN_AXIS_ANGLE_DEG < spread < NEAR_PARALLEL_DEG:
         warnings.append(f"all {n_rot} rotating motions have rotation axes within {spread:.3g}° of "
                         "each other: the rotation is weakly observable")

@@ -1,0 +1,141 @@
+"""Solution / result.json form (built from a core-style dict, so no solver is needed)."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import bbhec
+from bbhec.api import Options, _solution, as_transform
+from bbhec.geometry import R_from_quat_wxyz, quat_wxyz_from_R, random_rotation, rotvec_from_R, R_from_rotvec
+from bbhec.solution import RESULT_KEYS, jsonable
+from bbhec.synth import make_problem
+from result_schema import check_result
+
+
+def raw_result(problem, status="optimal", lower=None):
+    X = problem.X_true
+    rng = np.random.default_rng(0)
+    errors = rng.uniform(0, 1e-4, size=problem.n_corr)
+    errors[[3, 17]] = 2e-4
+    return {
+        "R": X[:3, :3], "t": X[:3, 3], "error": 2e-4,
+        "lower_bound": 1.9e-4 if lower is None else lower, "gap": 1e-5, "tolerance": 2e-7,
+        "status": status, "errors": errors, "support": np.array([3, 17], dtype=np.int64),
+        "max_translation": 12.5,
+        "stats": {"cubes_visited": 1000, "cubes_pruned": 900, "lps": 5000, "cut_rounds": 3,
+                  "max_depth": 9, "min_size_cubes": 0, "ub_updates": 4, "wall_time_s": 0.5,
+                  "threads": 2},
+        "options": {"rel_tol": 1e-3, "abs_tol": 1e-9, "max_translation": 12.5, "time_limit_s": None,
+                    "node_limit": None, "threads": 0, "seed": 0, "min_half_side": 1e-9,
+                    "lp_margin": 1e-9, "polish": True, "sfm_seed": True},
+    }
+
+
+@pytest.fixture()
+def problem():
+    return make_problem(seed=1, motions=4, points=6)
+
+
+def test_to_dict_is_format_md_result(problem, tmp_path):
+    sol = _solution(problem, raw_result(problem), "none")
+    d = sol.to_dict()
+    assert tuple(d) == RESULT_KEYS
+    check_result(d, problem)
+    assert d["status"] == "optimal" and sol.optimal
+    assert d["support"] == [3, 17]
+    assert np.allclose(d["X"], problem.X_true)
+    assert math.isclose(d["error_deg"], math.degrees(2e-4))
+    assert d["options"]["max_translation"] == 12.5 and d["options"]["prior"] == "none"
+    assert d["input"] == {"path": None, "sha256": None, "N": 24, "M": 4}
+    assert d["bbhec_version"] == bbhec.__version__
+    # per-motion rows
+    assert d["per_motion"][0]["pair"] == [0, 1] and d["per_motion"][0]["correspondences"] == 6
+    e = np.degrees(raw_result(problem)["errors"])
+    assert math.isclose(d["per_motion"][1]["median_error_deg"], float(np.median(e[6:12])))
+    # save_json writes strict JSON, atomically
+    sol.save_json(tmp_path / "r.json")
+    assert json.loads((tmp_path / "r.json").read_text()) == json.loads(json.dumps(d))
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+def test_non_finite_values_become_null(problem):
+    raw = raw_result(problem, status="cancelled")
+    raw["tolerance"] = float("nan")
+    raw["stats"]["wall_time_s"] = float("inf")
+    sol = _solution(problem, raw, "none")
+    text = sol.to_json()  # allow_nan=False inside: must not raise
+    d = json.loads(text)
+    assert d["stats"]["wall_time_s"] is None and d["status"] == "cancelled" and not sol.optimal
+
+
+def test_negative_core_bound_is_clamped(problem):
+    sol = _solution(problem, raw_result(problem, lower=-1e-9), "none")
+    assert sol.lower_bound_rad == 0.0 and math.isclose(sol.gap_rad, 2e-4)
+
+
+def test_summary_and_repr_name_the_quaternion_order(problem):
+    sol = _solution(problem, raw_result(problem), "R_cam_rel")
+    s = sol.summary()
+    assert "quaternion (w, x, y, z)" in s
+    assert "certified lower bound" in s and "gap" in s and "status optimal" in s
+    assert "1000 cubes" in s and "time 0.50 s" in s and " m," in s
+    q = quat_wxyz_from_R(problem.X_true[:3, :3])
+    assert f"{q[0]:.9f}" in s
+    r = repr(sol)
+    assert r.startswith("Solution(status='optimal'") and "quat_wxyz=(" in r
+    assert "motion" in sol.summary(per_motion=True)
+
+
+def test_quaternion_and_rotvec_conversions():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        R = random_rotation(rng)
+        q = quat_wxyz_from_R(R)
+        assert q[0] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-12
+        assert np.abs(R_from_quat_wxyz(q) - R).max() < 1e-12
+        assert np.abs(R_from_rotvec(rotvec_from_R(R)) - R).max() < 1e-10
+    # quaternion order: 90° about z is (cos45, 0, 0, sin45)
+    Rz = R_from_rotvec([0, 0, np.pi / 2])
+    assert np.allclose(quat_wxyz_from_R(Rz), [np.sqrt(0.5), 0, 0, np.sqrt(0.5)])
+    # near-π rotations
+    for axis in (np.array([1.0, 2.0, -0.5]), np.array([0, 0, 1.0])):
+        axis = axis / np.linalg.norm(axis)
+        for ang in (np.pi - 1e-9, np.pi - 1e-4, np.pi):
+            R = R_from_rotvec(ang * axis)
+            assert np.abs(R_from_rotvec(rotvec_from_R(R)) - R).max() < 1e-8
+
+
+def test_jsonable():
+    assert jsonable({"a": np.int64(3), "b": np.array([1.5, np.nan]), "c": (np.bool_(True),)}) == \
+        {"a": 3, "b": [1.5, None], "c": [True]}
+
+
+def test_options_check():
+    Options().check()
+    Options(rel_tol=0, abs_tol=1e-6).check()
+    bad = [dict(rel_tol=-1), dict(abs_tol=-1e-9), dict(rel_tol=0, abs_tol=0), dict(threads=-1),
+           dict(threads=1.5), dict(threads=True), dict(seed=-1), dict(time_limit_s=0),
+           dict(node_limit=0), dict(max_translation=0), dict(min_half_side=0), dict(lp_margin=-1),
+           dict(polish="yes"), dict(rel_tol=float("inf")), dict(abs_tol="1")]
+    for kw in bad:
+        with pytest.raises(bbhec.InputError) as ei:
+            Options(**kw).check()
+        key = "abs_tol" if kw == dict(rel_tol=0, abs_tol=0) else next(iter(kw))
+        assert ei.value.key == key and f"'{key}'" in str(ei.value)
+    with pytest.raises(bbhec.InputError, match="unknown option"):
+        Options.from_mapping({"reltol": 1e-3})
+    core_opts = Options(max_translation=2, node_limit=10).to_core()
+    assert core_opts["max_translation"] == 2.0 and isinstance(core_opts["max_translation"], float)
+    assert "time_limit_s" not in core_opts  # None = core default
+
+
+def test_as_transform():
+    X = np.eye(4)
+    assert np.array_equal(as_transform(X[:3]), X)
+    with pytest.raises(bbhec.InputError, match="'X'"):
+        as_transform(np.eye(3))
+    with pytest.raises(bbhec.InputError, match="rigid"):
+        as_transform(np.diag([1.0, 1.0, -1.0, 1.0]))
