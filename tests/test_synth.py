@@ -162,3 +162,20 @@ def test_sample_file_matches_documented_command(tmp_path, cli):
             assert np.array_equal(a[k], b[k]), k
     p = load_corr(sample)
     assert p.n_motions == 6 and p.n_corr == 180
+
+
+@pytest.mark.parametrize("setup", ["eye-in-hand", "eye-to-hand"])
+def test_exact_error_at_X_true_is_zero(setup):
+    """ALGORITHM.md §2 error (numpy reference implementation): 0 at X_true on noise-free data,
+    clearly positive for a perturbed X and for noisy data — the Problem conventions
+    (rays, R_B/t_B, eye-to-hand inversion) are those of the solver."""
+    from bbhec.reference import exact_errors
+
+    p = make_problem(seed=2, motions=6, points=20, setup=setup)
+    X = p.X_true
+    args = (p.rays1, p.rays2, p.pair_index, p.R_B, p.t_B)
+    assert exact_errors(*args, X[:3, :3], X[:3, 3]).max() < 1e-12
+    assert exact_errors(*args, X[:3, :3], X[:3, 3] + 0.01).max() > 1e-4
+    noisy = make_problem(seed=2, motions=6, points=20, setup=setup, noise_px=1.0)
+    e = exact_errors(noisy.rays1, noisy.rays2, noisy.pair_index, noisy.R_B, noisy.t_B, X[:3, :3], X[:3, 3])
+    assert 1e-4 < e.max() < np.radians(1.0)

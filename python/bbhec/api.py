@@ -222,7 +222,11 @@ def solve(
             raise InputError(f"prior_rotation is not a rotation: {fault}", key="prior_rotation")
         prior_label = "prior_rotation"
     elif use_R_cam_rel and problem.R_cam_rel is not None:
-        prior = c.seed_rotation(*arrays, np.ascontiguousarray(problem.R_cam_rel, dtype=np.float64))
+        try:
+            prior = c.seed_rotation(*arrays, np.ascontiguousarray(problem.R_cam_rel, dtype=np.float64))
+        except ValueError as exc:
+            raise InputError(f"R_cam_rel: the rotation seed rejected the input: {exc}",
+                             key="R_cam_rel") from exc
         if prior is not None:
             prior = np.asarray(prior, dtype=np.float64)
             prior_label = "R_cam_rel"
