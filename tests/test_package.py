@@ -25,9 +25,14 @@ def test_version_matches_pyproject():
     assert bbhec.__version__ == meta["project"]["version"]
 
 
-def test_import_without_core_is_possible():
-    # The pure-Python parts must not import the extension at import time.
-    assert "bbhec._core" not in sys.modules or bbhec.api.core() is not None
+def test_import_does_not_load_the_extension():
+    """Importing bbhec (validation, synth, CLI parsing) must not need the compiled core."""
+    import subprocess
+
+    code = ("import sys, bbhec, bbhec.cli, bbhec.synth, bbhec.commands.solve; "
+            "sys.exit(1 if 'bbhec._core' in sys.modules else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.skipif(not IN_CI, reason="only meaningful for the installed package (CI=true)")

@@ -92,7 +92,7 @@ def _format_table(rows: Sequence[MotionError], limit: Optional[int] = None) -> l
     shown = rows if limit is None or len(rows) <= limit else rows[:limit]
     for r in shown:
         lines.append(f"  {r.index:6d}  {f'({r.pair[0]}, {r.pair[1]})':10s}  {r.n_corr:5d}   "
-                     f"{r.max_error_deg:13.6f}  {r.median_error_deg:16.6f}")
+                     f"{r.max_error_deg:13.6g}  {r.median_error_deg:16.6g}")
     if len(shown) < len(rows):
         lines.append(f"  ... {len(rows) - len(shown)} more motions")
     return lines
