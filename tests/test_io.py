@@ -299,6 +299,8 @@ def test_bad_input_names_key(tmp_path, case, key, fragment):
     assert fragment in msg, msg
     assert "\n" not in msg
     assert msg.startswith(str(p) + ": ")
+    if key.startswith("'"):
+        assert ei.value.key == key.strip("'")
 
 
 @pytest.mark.parametrize("case,key,fragment", BAD, ids=[b[0] for b in BAD])

@@ -180,8 +180,9 @@ def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
     missing = [k for k in REQUIRED_KEYS if k not in keys]
     if missing:
         names = ", ".join(f"'{k}'" for k in missing)
-        raise ck.fail(None, f"missing required key{'s' if len(missing) > 1 else ''} {names} "
-                            "(see FORMAT.md: format_version, T_base_gripper, pairs, x1, x2, pair_index)")
+        raise InputError(f"{source}: missing required key{'s' if len(missing) > 1 else ''} {names} "
+                         "(see FORMAT.md: format_version, T_base_gripper, pairs, x1, x2, pair_index)",
+                         key=missing[0])
 
     # Robot poses.
     T = ck.float_array("T_base_gripper", 3, "(V, 4, 4)")
