@@ -1,0 +1,75 @@
+"""Which views are paired into motions (``--pairs``), and the robot's rotation per pair.
+
+* ``consecutive`` (default): each usable view with the next usable one, in image order;
+* ``all``: every pair ``i < j`` of usable views;
+* ``FILE``: one pair per line, two 0-based view indices or two image file names, separated by
+  a comma or whitespace (``#`` comments, blank lines ignored).
+"""
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+
+from ._common import InputError
+
+__all__ = ["select_pairs", "robot_rotation_deg"]
+
+
+def robot_rotation_deg(T: np.ndarray, i: int, j: int) -> float:
+    """Rotation angle (degrees) of the gripper motion ``inv(T[i]) @ T[j]`` (same for eye-to-hand)."""
+    R = T[i, :3, :3].T @ T[j, :3, :3]
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(np.degrees(np.arctan2(0.5 * np.linalg.norm(w), 0.5 * (np.trace(R) - 1.0))))
+
+
+def _read_pair_file(path: str, names: list) -> list:
+    if not os.path.isfile(path):
+        raise InputError(
+            f"--pairs {path!r}: not 'consecutive', 'all' or an existing file", key="pairs"
+        )
+    lookup = {n: k for k, n in enumerate(names)}
+    lookup.update({os.path.splitext(n)[0]: k for k, n in enumerate(names)})
+    out = []
+    with open(path, "r", encoding="utf-8") as f:
+        for lineno, raw in enumerate(f, 1):
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            toks = [t for t in re.split(r"[,;\s]+", line) if t]
+            if len(toks) != 2:
+                raise InputError(f"{path}: line {lineno}: expected two views, got {line!r}", key="pairs")
+            ij = []
+            for t in toks:
+                if re.fullmatch(r"\d+", t):
+                    k = int(t)
+                    if k >= len(names):
+                        raise InputError(f"{path}: line {lineno}: view {k} out of range (0..{len(names) - 1})", key="pairs")
+                elif t in lookup:
+                    k = lookup[t]
+                else:
+                    raise InputError(f"{path}: line {lineno}: {t!r} is neither a view index nor an image name", key="pairs")
+                ij.append(k)
+            if ij[0] == ij[1]:
+                raise InputError(f"{path}: line {lineno}: a pair needs two different views", key="pairs")
+            out.append((ij[0], ij[1]))
+    if not out:
+        raise InputError(f"{path}: no pairs listed", key="pairs")
+    return out
+
+
+def select_pairs(spec: str, names: list, usable: list) -> list:
+    """The candidate pairs ``(i, j)`` (view indices into ``names``) for ``--pairs spec``.
+
+    ``usable[v]`` is False for views that cannot take part (board not detected): such views are
+    skipped by ``consecutive`` / ``all``; pairs from a FILE that use them are kept (and are then
+    reported as skipped by the caller).
+    """
+    s = str(spec).strip()
+    live = [v for v in range(len(names)) if usable[v]]
+    if s == "consecutive":
+        return [(live[k], live[k + 1]) for k in range(len(live) - 1)]
+    if s == "all":
+        return [(a, b) for ia, a in enumerate(live) for b in live[ia + 1 :]]
+    return _read_pair_file(s, names)

@@ -1,0 +1,402 @@
+"""``bbhec match``: images + robot poses + intrinsics -> corr.npz (FORMAT.md, format_version 1).
+
+The file holds undistorted normalised image coordinates ``x1``/``x2`` (no ``K``), the pairs
+kept, ``T_base_gripper`` of every view, ``R_cam_rel`` (relative camera rotations, camera-j
+directions to camera-i, for the solver's seed of ALGORITHM.md §5) and metadata keys that
+``load_corr`` ignores: ``source``, ``match_mode``, ``image_files``, ``camera_matrix``,
+``distortion_coefficients``, ``image_size``, ``match_options`` and ``match_summary`` (JSON),
+and per correspondence ``match_score`` (Lowe ratio; 0 for board corners) and ``corner_id``
+(board corner identity; -1 for natural features).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+from ._common import InputError, require_cv2
+from .camera import Camera, load_camera
+from .pairs import robot_rotation_deg, select_pairs
+from .poses import load_poses
+
+__all__ = ["IMAGE_EXTENSIONS", "list_images", "MatchOptions", "PairReport", "MatchResult", "MatchFailed", "match_images"]
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
+
+
+def _natural_key(name: str):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+def list_images(folder: str) -> list:
+    """Image file names in ``folder`` (png/jpg/jpeg/bmp), sorted by name.
+
+    Names whose order as text differs from their order with numbers read as numbers
+    (``img10.png`` before ``img2.png``) are refused: the pose rows would silently be paired
+    with the wrong images under one of the two readings.
+    """
+    if not os.path.isdir(folder):
+        raise InputError(f"image folder {folder!r} does not exist or is not a folder", key="images")
+    names = sorted(n for n in os.listdir(folder)
+                   if n.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(os.path.join(folder, n)))
+    if not names:
+        raise InputError(f"image folder {folder!r} holds no images ({', '.join(IMAGE_EXTENSIONS)})", key="images")
+    nat = sorted(names, key=_natural_key)
+    if nat != names:
+        k = next(i for i in range(len(names)) if nat[i] != names[i])
+        raise InputError(
+            f"image names in {folder!r} sort differently as text and by number ({names[k]!r} vs {nat[k]!r}); "
+            "zero-pad the numbers so that the pose rows map to the images unambiguously",
+            key="images",
+        )
+    return names
+
+
+@dataclass
+class MatchOptions:
+    """Parameters of a match run (CLI flags of the same names)."""
+
+    pose_format: str = "matrix"
+    units: str = "m"
+    setup: str = "eye-in-hand"
+    board: Optional[str] = None
+    pairs: str = "consecutive"
+    min_matches: int = 20
+    min_rotation_deg: float = 1.0
+    max_matches: int = 500
+    ratio: float = 0.8
+    ransac_px: float = 1.0
+    max_features: int = 4000
+    max_angle_mismatch_deg: float = 5.0
+    seed: int = 0
+
+    def check(self) -> None:
+        if self.units not in ("m", "mm"):
+            raise InputError(f"--units {self.units!r}: use m or mm", key="units")
+        if self.setup not in ("eye-in-hand", "eye-to-hand"):
+            raise InputError(f"--setup {self.setup!r}: use eye-in-hand or eye-to-hand", key="setup")
+        for name, lo in (("min_matches", 5), ("max_matches", 5), ("max_features", 0)):
+            v = getattr(self, name)
+            if int(v) != v or v < lo:
+                raise InputError(f"--{name.replace('_', '-')} must be an integer >= {lo}, got {v}", key=name)
+        if self.max_matches < self.min_matches:
+            raise InputError(f"--max-matches ({self.max_matches}) is below --min-matches ({self.min_matches})", key="max_matches")
+        if not (0 < self.ratio <= 1):
+            raise InputError(f"--ratio must be in (0, 1], got {self.ratio}", key="ratio")
+        if not (self.ransac_px > 0):
+            raise InputError(f"--ransac-px must be positive, got {self.ransac_px}", key="ransac_px")
+        if not (0 <= self.min_rotation_deg < 180):
+            raise InputError(f"--min-rotation-deg must be in [0, 180), got {self.min_rotation_deg}", key="min_rotation_deg")
+        if not (self.max_angle_mismatch_deg > 0):
+            raise InputError("--max-angle-mismatch-deg must be positive", key="max_angle_mismatch_deg")
+
+
+@dataclass
+class PairReport:
+    pair: tuple
+    names: tuple
+    matches: int = 0  # candidate matches (ratio + mutual) or common board corners
+    kept: int = 0
+    inlier_ratio: Optional[float] = None  # RANSAC inliers / candidates (natural features)
+    rot_robot_deg: float = float("nan")
+    rot_cam_deg: Optional[float] = None
+    skipped: str = ""  # reason; empty when the pair is kept
+
+
+class Progress:
+    """Progress over a known number of steps: a tqdm bar when tqdm is installed and the stream
+    is a terminal, else a plain line every ~10 % of the steps or 5 s."""
+
+    def __init__(self, total: int, desc: str, enabled: bool, stream=None):
+        self.total, self.desc, self.enabled = total, desc, enabled
+        self.stream = stream if stream is not None else sys.stderr
+        self.n = 0
+        self.bar = None
+        self.t_last = time.monotonic()
+        self.n_last = 0
+        isatty = getattr(self.stream, "isatty", None)
+        if enabled and isatty is not None and isatty():
+            try:
+                from tqdm import tqdm  # type: ignore
+
+                self.bar = tqdm(total=total, desc=desc, file=self.stream, leave=False, dynamic_ncols=True)
+            except ImportError:
+                self.bar = None
+
+    def step(self, info: str = "") -> None:
+        self.n += 1
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            if info:
+                self.bar.set_postfix_str(info, refresh=False)
+            self.bar.update(1)
+            return
+        now = time.monotonic()
+        if self.n == self.total or now - self.t_last >= 5.0 or (self.n - self.n_last) * 10 >= max(self.total, 1):
+            print(f"{self.desc}: {self.n}/{self.total}" + (f" ({info})" if info else ""), file=self.stream, flush=True)
+            self.t_last, self.n_last = now, self.n
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@dataclass
+class MatchResult:
+    arrays: dict
+    reports: list
+    view_notes: dict = field(default_factory=dict)  # view index -> note (not detected, ...)
+    notes: list = field(default_factory=list)
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.arrays.get("pairs", ()))
+
+    def save(self, path: str) -> None:
+        """Write the corr.npz (compressed; strings as numpy unicode, readable without pickle)."""
+        d = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(d):
+            raise InputError(f"--out {path!r}: folder {d!r} does not exist", key="out")
+        tmp = path + ".tmp.npz"
+        np.savez_compressed(tmp, **self.arrays)
+        os.replace(tmp, path)
+
+    def summary_table(self) -> str:
+        rows = [("pair", "images", "matches", "kept", "inliers", "rot robot", "rot cam", "status")]
+        for r in self.reports:
+            rows.append((
+                f"{r.pair[0]}-{r.pair[1]}",
+                f"{r.names[0]} {r.names[1]}",
+                str(r.matches),
+                str(r.kept),
+                "-" if r.inlier_ratio is None else f"{r.inlier_ratio:.2f}",
+                f"{r.rot_robot_deg:.2f}°",
+                "-" if r.rot_cam_deg is None else f"{r.rot_cam_deg:.2f}°",
+                "ok" if not r.skipped else "skipped: " + r.skipped,
+            ))
+        widths = [max(len(row[c]) for row in rows) for c in range(len(rows[0]) - 1)]
+        lines = []
+        for row in rows:
+            lines.append("  ".join(cell.rjust(w) if 2 <= c <= 6 else cell.ljust(w) for c, (cell, w) in enumerate(zip(row, widths))) + "  " + row[-1])
+        kept = [r for r in self.reports if not r.skipped]
+        n = sum(r.kept for r in kept)
+        lines.append(f"{len(kept)} of {len(self.reports)} pairs kept, {n} correspondences")
+        for v, note in sorted(self.view_notes.items()):
+            lines.append(f"view {v}: {note}")
+        lines.extend(self.notes)
+        return "\n".join(lines)
+
+
+class MatchFailed(InputError):
+    """Too few usable pairs to write a solvable file; ``result`` holds the per-pair reports."""
+
+    def __init__(self, message: str, result: MatchResult):
+        super().__init__(message, key="pairs")
+        self.result = result
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(np.degrees(np.arctan2(0.5 * np.linalg.norm(w), 0.5 * (np.trace(R) - 1.0))))
+
+
+def _read_gray(cv2, folder: str, name: str, camera: Camera) -> np.ndarray:
+    path = os.path.join(folder, name)
+    img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(f"image {path!r} cannot be read as an image", key="images")
+    if camera.width is not None and (img.shape[1], img.shape[0]) != (camera.width, camera.height):
+        raise InputError(
+            f"image {name!r} is {img.shape[1]}x{img.shape[0]} but {camera.path} says {camera.width}x{camera.height}",
+            key="image_width",
+        )
+    return img
+
+
+def match_images(
+    images_dir: str,
+    poses_path: str,
+    camera_path: str,
+    options: Optional[MatchOptions] = None,
+    progress: bool = True,
+    stream=None,
+) -> MatchResult:
+    """Run the whole match (see the module docstring); raises InputError / MissingOpenCV."""
+    opt = options or MatchOptions()
+    opt.check()
+    board_spec = None
+    if opt.board:
+        from .board import parse_board_spec
+
+        board_spec = parse_board_spec(opt.board)
+    names = list_images(images_dir)
+    T, pose_notes = load_poses(poses_path, opt.pose_format)
+    if len(T) != len(names):
+        raise InputError(
+            f"{poses_path} has {len(T)} poses but {images_dir!r} has {len(names)} images (one pose per image, in file-name order)",
+            key="poses",
+        )
+    camera = load_camera(camera_path)
+    cv2 = require_cv2()
+    cv2.setRNGSeed(int(opt.seed))
+    V = len(names)
+    view_notes: dict = {}
+
+    # Per-view detection.
+    feats: list = [None] * V
+    boards: list = [None] * V
+    prog = Progress(V, "match: views", progress, stream)
+    try:
+        for v, name in enumerate(names):
+            gray = _read_gray(cv2, images_dir, name, camera)
+            if board_spec is None:
+                from .features import detect_features
+
+                f = detect_features(gray, opt.max_features)
+                f.norm = camera.undistort(f.uv)
+                feats[v] = f
+                prog.step(f"{len(f.uv)} keypoints")
+            else:
+                from .board import detect_board
+
+                bv = detect_board(gray, board_spec, camera)
+                if bv is None:
+                    view_notes[v] = f"{name}: board not detected"
+                boards[v] = bv
+                prog.step("board found" if bv is not None else "no board")
+    finally:
+        prog.close()
+    if board_spec is not None and board_spec.kind == "chessboard":
+        from .board import canonicalise_chessboards
+
+        before = list(boards)
+        boards = canonicalise_chessboards(boards, T[:, :3, :3])
+        for v in range(V):
+            if before[v] is not None and boards[v] is None:
+                view_notes[v] = f"{names[v]}: {before[v].note}"
+            elif boards[v] is not None and boards[v].note:
+                view_notes[v] = f"{names[v]}: {boards[v].note}"
+    usable = [True] * V if board_spec is None else [b is not None for b in boards]
+    cand = select_pairs(opt.pairs, names, usable)
+
+    reports: list = []
+    X1, X2, PI, SCORE, CID, PAIRS, RREL = [], [], [], [], [], [], []
+    thr = opt.ransac_px / camera.focal
+    prog = Progress(len(cand), "match: pairs", progress, stream)
+    try:
+        for (i, j) in cand:
+            rep = PairReport(pair=(i, j), names=(names[i], names[j]))
+            reports.append(rep)
+            rep.rot_robot_deg = robot_rotation_deg(T, i, j)
+            if rep.rot_robot_deg < opt.min_rotation_deg:
+                rep.skipped = f"robot rotation {rep.rot_robot_deg:.2f}° < --min-rotation-deg {opt.min_rotation_deg:g}"
+                prog.step()
+                continue
+            if board_spec is None:
+                from .features import essential_filter, match_descriptors
+
+                idx, ratio = match_descriptors(feats[i].desc, feats[j].desc, opt.ratio)
+                rep.matches = len(idx)
+                if len(idx) < opt.min_matches:
+                    rep.skipped = f"{len(idx)} matches < --min-matches {opt.min_matches}"
+                    prog.step()
+                    continue
+                n1 = feats[i].norm[idx[:, 0]]
+                n2 = feats[j].norm[idx[:, 1]]
+                pm = essential_filter(n1, n2, thr, seed=opt.seed)
+                if pm.R is None:
+                    rep.skipped = pm.reason
+                    prog.step()
+                    continue
+                inl = np.flatnonzero(pm.inliers)
+                rep.inlier_ratio = len(inl) / len(idx)
+                R_rel = pm.R.T  # recoverPose: camera-i -> camera-j; FORMAT.md wants camera-j -> camera-i
+                keep = inl[: opt.max_matches]  # idx is sorted by ratio: best first
+                x1, x2, score = n1[keep], n2[keep], ratio[keep]
+                cid = np.full(len(keep), -1, np.int64)
+                n_good = len(inl)
+            else:
+                bi, bj = boards[i], boards[j]
+                if bi is None or bj is None:
+                    rep.skipped = "board not detected in " + " and ".join(
+                        names[v] for v, b in ((i, bi), (j, bj)) if b is None)
+                    prog.step()
+                    continue
+                common, ia, ja = np.intersect1d(bi.ids, bj.ids, return_indices=True)
+                rep.matches = len(common)
+                x1, x2 = bi.norm[ia], bj.norm[ja]
+                score = np.zeros(len(common))
+                cid = common.astype(np.int64)
+                R_rel = bi.R_cam_board @ bj.R_cam_board.T  # camera-j -> board -> camera-i
+                n_good = len(common)
+                if len(common) > opt.max_matches:
+                    # Keep a spread-out subset (every k-th corner id) rather than one corner of the board.
+                    sel = np.round(np.linspace(0, len(common) - 1, opt.max_matches)).astype(int)
+                    x1, x2, score, cid = x1[sel], x2[sel], score[sel], cid[sel]
+            rep.rot_cam_deg = _angle_deg(R_rel)
+            if n_good < opt.min_matches:
+                rep.skipped = f"{n_good} {'inliers' if board_spec is None else 'common corners'} < --min-matches {opt.min_matches}"
+                prog.step()
+                continue
+            mism = abs(rep.rot_cam_deg - rep.rot_robot_deg)
+            if mism > opt.max_angle_mismatch_deg:
+                # A = X⁻¹ B X: the camera's rotation angle must equal the gripper's.  A large
+                # mismatch means the essential matrix (or PnP) found a wrong motion.
+                rep.skipped = (f"camera rotation {rep.rot_cam_deg:.2f}° vs robot {rep.rot_robot_deg:.2f}° "
+                               f"(> --max-angle-mismatch-deg {opt.max_angle_mismatch_deg:g})")
+                prog.step()
+                continue
+            rep.kept = len(x1)
+            m = len(PAIRS)
+            PAIRS.append((i, j))
+            RREL.append(R_rel)
+            X1.append(x1)
+            X2.append(x2)
+            SCORE.append(score)
+            CID.append(cid)
+            PI.append(np.full(len(x1), m, np.int64))
+            prog.step(f"{rep.kept} kept")
+    finally:
+        prog.close()
+
+    mode = "sift" if board_spec is None else board_spec.text
+    params = asdict(opt)
+    summary = [asdict(r) for r in reports]
+    arrays = {
+        "format_version": np.array(1, dtype=np.int64),
+        "T_base_gripper": np.ascontiguousarray(T, dtype=np.float64),
+        "pairs": np.asarray(PAIRS, dtype=np.int64).reshape(-1, 2),
+        "x1": np.concatenate(X1).astype(np.float64) if X1 else np.zeros((0, 2)),
+        "x2": np.concatenate(X2).astype(np.float64) if X2 else np.zeros((0, 2)),
+        "pair_index": np.concatenate(PI) if PI else np.zeros(0, np.int64),
+        "R_cam_rel": np.asarray(RREL, dtype=np.float64).reshape(-1, 3, 3),
+        "setup": np.array(opt.setup),
+        "units": np.array(opt.units),
+        "source": np.array(os.path.abspath(images_dir)),
+        "match_mode": np.array(mode),
+        "image_files": np.array(names),
+        "camera_matrix": camera.K.copy(),
+        "distortion_coefficients": camera.dist.copy(),
+        "distortion_model": np.array(camera.model),
+        "image_size": np.array([camera.width or 0, camera.height or 0], dtype=np.int64),
+        "match_score": np.concatenate(SCORE).astype(np.float64) if SCORE else np.zeros(0),
+        "corner_id": np.concatenate(CID) if CID else np.zeros(0, np.int64),
+        "match_options": np.array(json.dumps(params, allow_nan=False)),
+        "match_summary": np.array(json.dumps(summary, default=float)),
+    }
+    result = MatchResult(arrays=arrays, reports=reports, view_notes=view_notes, notes=list(pose_notes))
+    if len(PAIRS) < 2:
+        reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
+        raise MatchFailed(
+            f"only {len(PAIRS)} of {len(reports)} pairs are usable (a solve needs at least 2 motions)"
+            + (f": {reasons}" if reasons else ""),
+            result,
+        )
+    return result
