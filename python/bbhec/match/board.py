@@ -144,11 +144,35 @@ class BoardView:
 
 
 def _chessboard_corners(cv2, gray, spec: BoardSpec) -> Optional[np.ndarray]:
-    flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-    ok, corners = cv2.findChessboardCornersSB(gray, (spec.cols, spec.rows), flags=flags)
+    """Inner corners (K, 2) in the detector's order, or None.
+
+    A cascade, first success wins: the sector-based detector (``findChessboardCornersSB``,
+    exhaustive + accuracy) on the image, then with image normalisation, then on a
+    CLAHE-equalised copy; finally the classic ``findChessboardCorners`` (adaptive threshold)
+    refined by ``cornerSubPix`` with a window of about a third of the smallest square.  On the
+    koide_calib_a images the SB detector alone misses 4 of 22 views (glare, dark corners).
+    """
+    size = (spec.cols, spec.rows)
+    ex_acc = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    clahe = None
+    for flags, use_clahe in ((ex_acc, False), (ex_acc | cv2.CALIB_CB_NORMALIZE_IMAGE, False), (ex_acc, True)):
+        img = gray
+        if use_clahe:
+            clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(gray)
+            img = clahe
+        ok, corners = cv2.findChessboardCornersSB(img, size, flags=flags)
+        if ok and corners is not None:
+            return np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    ok, corners = cv2.findChessboardCorners(gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok or corners is None:
         return None
-    return np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    c = np.asarray(corners, dtype=np.float32).reshape(-1, 1, 2)
+    g = c.reshape(spec.rows, spec.cols, 2)
+    step = min(np.linalg.norm(np.diff(g, axis=0), axis=2).min(), np.linalg.norm(np.diff(g, axis=1), axis=2).min())
+    win = int(np.clip(step / 3.0, 2, 11))
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-3)
+    c = cv2.cornerSubPix(gray, c, (win, win), (-1, -1), crit)
+    return np.asarray(c, dtype=np.float64).reshape(-1, 2)
 
 
 def pnp(norm: np.ndarray, obj: np.ndarray, focal: float):

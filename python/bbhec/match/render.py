@@ -1,17 +1,18 @@
 """Test scenes for ``bbhec match``: textured planes seen through known robot poses and a known X.
 
-The scene is a set of textured rectangles in the robot base frame: a floor, a back wall and a
-box on the floor (natural-feature mode), optionally with a chessboard or ChArUco board lying on
-the floor (board mode).  Each image is rendered by casting one ray per pixel through the
-camera model (OpenCV pinhole + distortion, the same model ``bbhec match`` undistorts), so the
-distortion is exact, occlusion is a per-pixel depth test, and each rectangle's texture is
-sampled with ``cv2.remap``.  Images are rendered at ``supersample`` times the resolution and
-reduced with ``cv2.INTER_AREA`` (anti-aliasing), then get a little Gaussian noise.
+The scene is a set of textured rectangles in the scene frame (the robot base for eye-in-hand,
+the gripper for eye-to-hand): a floor, a back wall and a box on the floor (natural-feature
+mode), optionally with a chessboard or ChArUco board lying on the floor (board mode).  Each
+image is rendered by casting one ray per pixel through the camera model (OpenCV pinhole +
+distortion, the same model ``bbhec match`` undistorts), so the distortion is exact, occlusion
+is a per-pixel depth test, and each rectangle's texture is sampled with ``cv2.remap``.  Images
+are rendered at ``supersample`` times the resolution and reduced with ``cv2.INTER_AREA``
+(anti-aliasing), then get a little Gaussian noise (1 grey level).
 
 :func:`make_dataset` writes a folder that ``bbhec match`` reads: ``images/view_XX.png``,
 ``poses.csv`` (``T_base_gripper``, 16 numbers per row), ``camera.yaml`` (written by OpenCV
-``FileStorage``) and ``X_true.txt`` (``T_gripper_cam``), and returns the ground truth.
-Eight 640x480 views render in well under a second.
+``FileStorage``) and ``X_true.txt``, and returns the ground truth.  Eight 640x480 views take
+about two seconds (textures included).
 """
 from __future__ import annotations
 
@@ -182,7 +183,7 @@ def add_board(scene: Scene, spec: str, origin=(-0.02, -0.31), texel: float = 0.0
 
 
 def look_at(C, target, roll_deg: float = 0.0) -> np.ndarray:
-    """``T_base_cam`` of a camera at ``C`` looking at ``target`` (x right, y down, z forward)."""
+    """``T_scene_cam`` of a camera at ``C`` looking at ``target`` (x right, y down, z forward)."""
     C = np.asarray(C, float)
     z = np.asarray(target, float) - C
     z /= np.linalg.norm(z)
@@ -200,7 +201,7 @@ def look_at(C, target, roll_deg: float = 0.0) -> np.ndarray:
 def orbit_poses(n: int, seed: int = 0, target=(0.0, 0.05, 0.08), radius: float = 0.75,
                 az_range=(-32.0, 32.0), el_range=(38.0, 62.0), roll_range=(-25.0, 25.0),
                 rolls: Optional[list] = None) -> np.ndarray:
-    """``n`` camera poses ``T_base_cam`` around ``target``: azimuth sweeps, elevation and roll vary.
+    """``n`` camera poses ``T_scene_cam`` around ``target``: azimuth sweeps, elevation and roll vary.
 
     Consecutive views differ by roughly 10-25 degrees (varied axes), as a robot calibration
     sequence would.  ``rolls`` overrides the random roll angles (degrees).
@@ -235,9 +236,9 @@ def _pixel_rays(camera: Camera, ss: int) -> np.ndarray:
     return _RAY_CACHE[key]
 
 
-def render(scene: Scene, camera: Camera, T_base_cam: np.ndarray, supersample: int = 2,
+def render(scene: Scene, camera: Camera, T_scene_cam: np.ndarray, supersample: int = 2,
            noise: float = 1.0, rng: Optional[np.random.Generator] = None) -> np.ndarray:
-    """Render one grayscale uint8 image of ``scene`` from the camera pose ``T_base_cam``.
+    """Render one grayscale uint8 image of ``scene`` from the camera pose ``T_scene_cam``.
 
     Per plane, a point ``o + s u + t v`` has camera coordinates ``G (s, t, 1)`` with
     ``G = Rᵀ [u  v  o − C]``; the ray of normalised image point ``q = (x, y, 1)`` meets the
@@ -249,7 +250,7 @@ def render(scene: Scene, camera: Camera, T_base_cam: np.ndarray, supersample: in
     x = np.ascontiguousarray(xy[..., 0], dtype=np.float32)
     y = np.ascontiguousarray(xy[..., 1], dtype=np.float32)
     Hs, Ws = x.shape
-    R, C = T_base_cam[:3, :3], T_base_cam[:3, 3]
+    R, C = T_scene_cam[:3, :3], T_scene_cam[:3, 3]
     inv_depth = np.zeros((Hs, Ws), np.float32)  # 1/λ of the nearest surface so far (0 = none)
     out = np.full((Hs, Ws), float(scene.background), np.float32)
     for pl in scene.planes:
@@ -281,13 +282,17 @@ def render(scene: Scene, camera: Camera, T_base_cam: np.ndarray, supersample: in
 def make_dataset(folder: str, kind: str = "texture", n_views: int = 8, seed: int = 0,
                  board: Optional[str] = None, X: Optional[np.ndarray] = None,
                  rolls: Optional[list] = None, camera: Optional[Camera] = None,
-                 ext: str = ".png") -> dict:
+                 ext: str = ".png", setup: str = "eye-in-hand") -> dict:
     """Render a dataset folder (see the module docstring) and return its ground truth.
 
     ``kind``: ``"texture"`` (floor, wall, box) or ``"board"`` (the same scene with the board
-    ``board`` on the floor).  Returns a dict: ``images`` (folder), ``poses`` (csv path),
-    ``camera`` (yaml path), ``X`` (4x4), ``T_base_gripper`` (V,4,4), ``T_base_cam`` (V,4,4),
-    ``camera_model`` (:class:`Camera`), ``scene`` and ``names`` (image file names).
+    ``board`` on the floor).  ``setup``: for ``"eye-in-hand"`` the scene is static in the base
+    frame and X is ``T_gripper_cam``; for ``"eye-to-hand"`` the scene is carried by the gripper
+    (scene frame = gripper frame), the camera is static and X is ``T_base_cam``, so that
+    ``T_base_gripper[v] = X @ inv(T_scene_cam[v])``.  Returns a dict: ``images`` (folder),
+    ``poses`` (csv path), ``camera`` (yaml path), ``X`` (4x4), ``T_base_gripper`` (V,4,4),
+    ``T_scene_cam`` (V,4,4: camera poses in the scene frame), ``camera_model``
+    (:class:`Camera`), ``scene`` and ``names`` (image file names).
     """
     cv2 = require_cv2()
     cam = camera or default_camera()
@@ -302,7 +307,12 @@ def make_dataset(folder: str, kind: str = "texture", n_views: int = 8, seed: int
     elif kind != "texture":
         raise ValueError(f"unknown scene kind {kind!r}")
     T_bc = orbit_poses(n_views, seed=seed + 1, rolls=rolls, target=target)
-    T_bg = T_bc @ np.linalg.inv(X)
+    if setup == "eye-in-hand":
+        T_bg = T_bc @ np.linalg.inv(X)
+    elif setup == "eye-to-hand":
+        T_bg = X @ np.linalg.inv(T_bc)
+    else:
+        raise ValueError(f"unknown setup {setup!r}")
     img_dir = os.path.join(folder, "images")
     os.makedirs(img_dir, exist_ok=True)
     rng = np.random.default_rng(seed + 2)
@@ -324,6 +334,7 @@ def make_dataset(folder: str, kind: str = "texture", n_views: int = 8, seed: int
     fs.write("camera_matrix", cam.K)
     fs.write("distortion_coefficients", cam.dist.reshape(1, -1))
     fs.release()
-    np.savetxt(os.path.join(folder, "X_true.txt"), X, header="T_gripper_cam (ground truth)")
+    what = "T_gripper_cam" if setup == "eye-in-hand" else "T_base_cam"
+    np.savetxt(os.path.join(folder, "X_true.txt"), X, header=f"{what} (ground truth, {setup})")
     return {"images": img_dir, "poses": poses, "camera": cam_path, "X": X, "T_base_gripper": T_bg,
-            "T_base_cam": T_bc, "camera_model": cam, "scene": scene, "names": names}
+            "T_scene_cam": T_bc, "camera_model": cam, "scene": scene, "names": names, "setup": setup}

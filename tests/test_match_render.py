@@ -1,0 +1,258 @@
+"""bbhec match on scenes the project renders itself (bbhec.match.render), with known X.
+
+Checked against the ground truth: epipolar distances under the true X, R_cam_rel against the
+true relative camera rotations, board corners against the projected true corners, and, when the
+extension is built, that match + solve recovers X (0.5 deg, 5 mm).
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+IN_CI = os.environ.get("CI", "").strip().lower() == "true"
+
+def need_cv2():
+    try:
+        import cv2
+    except ImportError:
+        msg = "OpenCV (opencv-python-headless, extra bbhec[vision]) is not installed"
+        if IN_CI:
+            pytest.fail(msg + " (CI=true: required)", pytrace=False)
+        pytest.skip(msg)
+    return cv2
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _opencv():
+    need_cv2()
+
+
+from bbhec.match.board import _grid_perm, detect_board, parse_board_spec
+from bbhec.match.verify import epipolar_px, rotation_angle_deg, rotation_errors_deg
+
+FOCAL = 524.0  # mean focal length of render.default_camera()
+ROLLS = [0, 50, 110, 170, 220, 280, 330, 20]  # wide wrist turns: the detector's labelling flips
+
+
+def _match(cli, d, out, *extra):
+    code, stdout, stderr = cli("match", d["images"], "--poses", d["poses"], "--camera", d["camera"], "--out", out, *extra)
+    assert code == 0, stderr
+    return dict(np.load(out, allow_pickle=False)), stdout, stderr
+
+
+@pytest.fixture(scope="module")
+def texture_set(tmp_path_factory):
+    from bbhec.match.render import make_dataset
+
+    return make_dataset(str(tmp_path_factory.mktemp("texture")), kind="texture", n_views=8, seed=0)
+
+
+@pytest.fixture(scope="module")
+def chess_set(tmp_path_factory):
+    from bbhec.match.render import make_dataset
+
+    return make_dataset(str(tmp_path_factory.mktemp("chess")), kind="board", board="chessboard:9x7:0.03", rolls=ROLLS)
+
+
+@pytest.fixture()
+def texture_corr(cli, texture_set, tmp_path):
+    out = str(tmp_path / "corr.npz")
+    arrays, stdout, stderr = _match(cli, texture_set, out)
+    return out, arrays, stdout, stderr
+
+
+def _true_rel(d, pairs):
+    """True relative camera rotations (camera-j -> camera-i) from the rendered camera poses."""
+    P = d["T_scene_cam"]
+    return np.stack([P[i, :3, :3].T @ P[j, :3, :3] for i, j in pairs])
+
+
+def test_natural_features_file_and_geometry(texture_corr, texture_set):
+    out, a, stdout, _ = texture_corr
+    assert int(a["format_version"]) == 1 and str(a["setup"]) == "eye-in-hand" and str(a["units"]) == "m"
+    assert str(a["match_mode"]) == "sift" and "K" not in a and "dist" not in a
+    assert a["pairs"].dtype == np.int64 and a["pair_index"].dtype == np.int64
+    assert a["pairs"].tolist() == [[k, k + 1] for k in range(7)]
+    N = len(a["pair_index"])
+    assert a["x1"].shape == a["x2"].shape == (N, 2)
+    counts = np.bincount(a["pair_index"], minlength=7)
+    assert counts.min() >= 300 and counts.max() <= 500  # rich texture; capped at --max-matches
+    np.testing.assert_allclose(a["T_base_gripper"], texture_set["T_base_gripper"], atol=1e-12)
+    # Correspondences: every kept match lies on its epipolar line under the true X (the images
+    # carry 1 grey level of noise; RANSAC's threshold is 1 px against the *estimated* E).
+    e = epipolar_px(a, texture_set["X"], FOCAL)
+    assert np.median(e) < 0.3 and np.percentile(e, 99) < 1.2 and e.max() < 2.5, (np.median(e), e.max())
+    # R_cam_rel maps camera-j directions to camera-i (= recoverPose's R transposed).
+    err = rotation_errors_deg(a, texture_set["X"])
+    assert err.max() < 0.1, err
+    np.testing.assert_allclose(a["R_cam_rel"], _true_rel(texture_set, a["pairs"]), atol=3e-3)
+    # The transposed convention would be far off (the motions rotate 10-35 degrees).
+    wrong = rotation_angle_deg(np.einsum("mij,mjk->mik", a["R_cam_rel"], _true_rel(texture_set, a["pairs"])))
+    assert wrong.min() > 10
+    # The summary table lists every pair; the file loads with the package's validator.
+    assert "pair" in stdout and "inliers" in stdout and "7 of 7 pairs kept" in stdout
+    import bbhec
+
+    prob = bbhec.load_corr(out)
+    assert prob.n_motions == 7 and prob.n_corr == N and prob.R_cam_rel.shape == (7, 3, 3)
+
+
+def test_natural_features_match_then_solve_recovers_X(texture_corr, texture_set, core):
+    import bbhec
+
+    out = texture_corr[0]
+    sol = bbhec.solve(bbhec.load_corr(out), bbhec.Options(time_limit_s=60, rel_tol=1e-2))
+    X = texture_set["X"]
+    rot = float(rotation_angle_deg(sol.X[:3, :3].T @ X[:3, :3]))
+    trans_mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))
+    print(f"rendered natural features: status {sol.status}, E {sol.error_deg:.4f} deg, "
+          f"rotation error {rot:.4f} deg, translation error {trans_mm:.3f} mm")
+    assert rot < 0.5 and trans_mm < 5.0, (rot, trans_mm, sol.status)
+
+
+def test_chessboard_symmetry_resolved_by_robot_motion(cli, chess_set, tmp_path):
+    d = chess_set
+    spec = parse_board_spec("chessboard:9x7")
+    rows, cols = spec.rows, spec.cols
+    cam = d["camera_model"]
+    perms = {n: _grid_perm(rows, cols, n) for n in ("id", "rot180", "mirror")}
+    perms["mirror180"] = perms["mirror"][perms["rot180"]]
+
+    def truth_px(v):
+        Tc = np.linalg.inv(d["T_scene_cam"][v])
+        Q = d["scene"].board_points @ Tc[:3, :3].T + Tc[:3, 3]
+        return Q[:, :2] / Q[:, 2:]
+
+    # The raw detections do NOT share one labelling (else this test would prove nothing): the
+    # 9x7 board (10x8 squares) looks the same turned by 180 degrees.
+    cv2 = need_cv2()
+    raw = []
+    for v, name in enumerate(d["names"]):
+        gray = cv2.imread(os.path.join(d["images"], name), cv2.IMREAD_GRAYSCALE)
+        bv = detect_board(gray, spec, cam)
+        assert bv is not None
+        t = truth_px(v)
+        raw.append(min(perms, key=lambda k: np.abs(t[perms[k]] - bv.norm).max()))
+    assert len(set(raw)) == 2, raw
+
+    a, stdout, _ = _match(cli, d, str(tmp_path / "board.npz"), "--board", "chessboard:9x7")
+    assert str(a["match_mode"]) == "chessboard:9x7"
+    assert "relabelled: rot180" in stdout
+    assert len(a["pairs"]) == 7 and len(a["x1"]) == 7 * rows * cols
+    # After canonicalisation one global labelling fits every view: same index = same corner.
+    worst = {k: 0.0 for k in perms}
+    for m, (i, j) in enumerate(a["pairs"]):
+        sel = a["pair_index"] == m
+        ids = a["corner_id"][sel]
+        for v, x in ((i, a["x1"][sel]), (j, a["x2"][sel])):
+            t = truth_px(v)
+            for k, p in perms.items():
+                worst[k] = max(worst[k], float(np.abs(t[p][ids] - x).max() * FOCAL))
+    best = min(worst, key=worst.get)
+    assert worst[best] < 1.0 and sorted(worst.values())[1] > 50, worst
+    assert epipolar_px(a, d["X"], FOCAL).max() < 0.6
+    assert rotation_errors_deg(a, d["X"]).max() < 0.3  # R_cam_rel from the PnP poses
+
+
+def test_charuco_corner_ids(cli, tmp_path):
+    from bbhec.match.render import make_dataset
+
+    spec = "charuco:7x5:0.045:0.034:DICT_4X4_50"
+    d = make_dataset(str(tmp_path / "ch"), kind="board", board=spec, n_views=4, rolls=ROLLS[:4], seed=3)
+    a, stdout, _ = _match(cli, d, str(tmp_path / "ch.npz"), "--board", spec, "--min-matches", "12")
+    assert len(a["pairs"]) == 3
+    for m, (i, j) in enumerate(a["pairs"]):
+        sel = a["pair_index"] == m
+        ids = a["corner_id"][sel]
+        assert len(ids) >= 12 and len(np.unique(ids)) == len(ids)
+        for v, x in ((i, a["x1"][sel]), (j, a["x2"][sel])):
+            Tc = np.linalg.inv(d["T_scene_cam"][v])
+            Q = d["scene"].board_points @ Tc[:3, :3].T + Tc[:3, 3]
+            assert np.abs(Q[ids, :2] / Q[ids, 2:] - x).max() * FOCAL < 1.0
+    assert rotation_errors_deg(a, d["X"]).max() < 0.3
+
+
+def test_eye_to_hand_board(cli, tmp_path):
+    from bbhec.match.render import make_dataset
+
+    d = make_dataset(str(tmp_path / "e2h"), kind="board", board="chessboard:9x7:0.03", rolls=ROLLS, seed=5,
+                     setup="eye-to-hand")
+    out = str(tmp_path / "e2h.npz")
+    a, _, _ = _match(cli, d, out, "--board", "chessboard:9x7", "--setup", "eye-to-hand")
+    assert str(a["setup"]) == "eye-to-hand"
+    # verify.camera_motions inverts the poses for eye-to-hand, as load_corr does
+    assert epipolar_px(a, d["X"], FOCAL).max() < 0.6
+    assert rotation_errors_deg(a, d["X"]).max() < 0.3
+    np.testing.assert_allclose(a["R_cam_rel"], _true_rel(d, a["pairs"]), atol=6e-3)
+
+
+def test_pose_formats_and_units_round_trip(cli, chess_set, tmp_path):
+    from bbhec.geometry import quat_wxyz_from_R
+
+    d = chess_set
+    T = d["T_base_gripper"]
+    q = np.stack([quat_wxyz_from_R(P[:3, :3]) for P in T])
+    p1 = tmp_path / "xyzw.csv"
+    p1.write_text("x,y,z,qx,qy,qz,qw\n" + "\n".join(
+        ",".join(repr(float(v)) for v in [*P[:3, 3], *qq[1:], qq[0]]) for P, qq in zip(T, q)))
+    p2 = tmp_path / "wxyz.json"
+    p2.write_text(json.dumps([[*map(float, P[:3, 3]), *map(float, qq)] for P, qq in zip(T, q)]))
+    runs = []
+    for path, fmt in ((p1, "xyz-qxyzw"), (p2, "xyz-qwxyz")):
+        dd = dict(d, poses=str(path))
+        a, _, _ = _match(cli, dd, str(tmp_path / f"{fmt}.npz"), "--board", "chessboard:9x7",
+                         "--pose-format", fmt, "--units", "mm", "-q")
+        runs.append(a)
+        assert str(a["units"]) == "mm"
+        np.testing.assert_allclose(a["T_base_gripper"], T, atol=1e-9)
+    np.testing.assert_array_equal(runs[0]["x1"], runs[1]["x1"])
+
+
+def test_pairs_all_file_and_skip_reasons(cli, texture_set, tmp_path):
+    d = texture_set
+    a, stdout, _ = _match(cli, d, str(tmp_path / "all.npz"), "--pairs", "all", "--min-rotation-deg", "20",
+                          "--max-matches", "100")
+    rows = [ln for ln in stdout.splitlines() if "view_" in ln]
+    assert len(rows) == 28  # every i < j of 8 views appears in the summary
+    from bbhec.match.pairs import robot_rotation_deg
+
+    T = d["T_base_gripper"]
+    small = [(i, j) for i in range(8) for j in range(i + 1, 8) if robot_rotation_deg(T, i, j) < 20]
+    assert small  # the flag really removes pairs here
+    kept = [tuple(p) for p in a["pairs"].tolist()]
+    assert not set(small) & set(kept)
+    for i, j in small:
+        assert any(r.startswith(f"{i}-{j} ") and "< --min-rotation-deg 20" in r for r in rows)
+    # wide-baseline pairs that still match are kept, each capped at 100
+    assert np.bincount(a["pair_index"]).max() <= 100
+    summary = json.loads(str(a["match_summary"]))
+    assert len(summary) == 28 and sum(1 for s in summary if not s["skipped"]) == len(kept)
+    # --pairs FILE and --min-matches
+    f = tmp_path / "pairs.txt"
+    f.write_text("0 2\nview_03.png view_05.png\n1,7\n")
+    a2, stdout2, _ = _match(cli, d, str(tmp_path / "file.npz"), "--pairs", str(f), "--min-matches", "400",
+                            "--max-matches", "2000")
+    summ = {tuple(s["pair"]): s for s in json.loads(str(a2["match_summary"]))}
+    assert set(summ) == {(0, 2), (3, 5), (1, 7)}
+    for (i, j), s in summ.items():
+        if s["skipped"]:
+            assert "< --min-matches 400" in s["skipped"] or "rotation" in s["skipped"]
+        else:
+            assert s["kept"] >= 400
+    assert [tuple(p) for p in a2["pairs"].tolist()] == [p for p in [(0, 2), (3, 5), (1, 7)] if not summ[p]["skipped"]]
+
+
+def test_progress_lines_and_quiet(cli, texture_set, tmp_path):
+    d = texture_set
+    code, out, err = cli("match", d["images"], "--poses", d["poses"], "--camera", d["camera"],
+                         "--out", str(tmp_path / "a.npz"), "--max-matches", "50")
+    assert code == 0
+    assert "match: pairs: 7/7" in err and "match: views: 8/8" in err  # plain lines: stderr is no tty
+    assert "7 of 7 pairs kept, 350 correspondences" in out
+    code, out, err = cli("match", d["images"], "--poses", d["poses"], "--camera", d["camera"],
+                         "--out", str(tmp_path / "b.npz"), "--max-matches", "50", "-q")
+    assert code == 0 and out == "" and err == ""
+    assert os.path.exists(tmp_path / "b.npz")
