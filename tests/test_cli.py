@@ -168,3 +168,16 @@ def test_evaluate_bad_X_file_exit_3(cli, tmp_path):
 def test_python_m_and_console_script_entry_point():
     r = subprocess.run([sys.executable, "-m", "bbhec", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.startswith("bbhec ")
+
+
+def test_inspect_warns_about_few_correspondences_and_unused_views(cli, tmp_path):
+    a = make_arrays(seed=1, motions=4, points=6)
+    keep = (a["pair_index"] != 1) | (np.arange(len(a["pair_index"])) % 6 < 3)
+    for k in ("x1", "x2", "pair_index"):
+        a[k] = a[k][keep]
+    a["T_base_gripper"] = np.concatenate([a["T_base_gripper"], a["T_base_gripper"][:1]])
+    code, out, err = cli("inspect", write(tmp_path / "c.npz", a))
+    assert code == 0, err
+    assert "warning: motion 1 (1, 2): only 3 correspondences" in out
+    assert "warning: views not used by any motion: [5]" in out
+    assert "per motion min 3, median 6, max 6" in out
