@@ -256,3 +256,33 @@ def test_progress_lines_and_quiet(cli, texture_set, tmp_path):
                          "--out", str(tmp_path / "b.npz"), "--max-matches", "50", "-q")
     assert code == 0 and out == "" and err == ""
     assert os.path.exists(tmp_path / "b.npz")
+
+
+def test_slipped_corners_are_repaired_or_dropped(chess_set):
+    from bbhec.match.board import check_corners
+
+    cv2 = need_cv2()
+    d = chess_set
+    cam = d["camera_model"]
+    spec = parse_board_spec("chessboard:9x7")
+    gray = cv2.imread(os.path.join(d["images"], d["names"][0]), cv2.IMREAD_GRAYSCALE)
+    bv = detect_board(gray, spec, cam)
+    obj = spec.object_points()[:, :2]
+    # detect_board's labelling is a grid symmetry of the detector's; refit in its own order
+    uv0, norm0 = bv.uv.copy(), bv.norm.copy()
+    _, _, valid, fixed = check_corners(gray, uv0, norm0, obj, cam)
+    assert valid.all() and fixed == 0  # a clean detection is left alone
+    uv = uv0.copy()
+    uv[[5, 40]] += [[8.0, -3.0], [-2.0, 9.0]]  # two corners slip onto the next square
+    uv[20] = uv0[20] + [60.0, 60.0]  # one far off: refined from the prediction as well
+    norm = cam.undistort(uv)
+    new_uv, new_norm, valid, fixed = check_corners(gray, uv, norm, obj, cam)
+    assert fixed == 3 and valid.all()
+    assert np.abs(new_uv - uv0).max() < 0.05
+    # a corner whose image content is gone cannot be repaired: it is dropped, not guessed
+    blank = gray.copy()
+    x, y = np.round(uv0[33]).astype(int)
+    blank[y - 12 : y + 13, x - 12 : x + 13] = 128
+    uv[33] += [7.0, 7.0]
+    _, _, valid, _ = check_corners(blank, uv, cam.undistort(uv), obj, cam)
+    assert not valid[33] and valid.sum() == len(valid) - 1

@@ -140,6 +140,7 @@ class BoardView:
     t_cam_board: Optional[np.ndarray] = None
     reproj_px: float = float("nan")  # RMS PnP reprojection error, pixels
     note: str = ""
+    valid: Optional[np.ndarray] = None  # (K,) bool: corner passed the homography check (None = all)
     hypotheses: list = field(default_factory=list)  # chessboard: remaining labellings (perm, R)
 
 
@@ -237,6 +238,58 @@ def _first_square_dark(gray: np.ndarray, uv: np.ndarray, rows: int, cols: int) -
     return bool(a < b)
 
 
+#: A corner farther than this (pixels) from the board homography fitted to the others is re-refined
+#: from the predicted position, and dropped if it stays off.  Real detections fit to < 2 px.
+HOMOGRAPHY_TOL_PX = 3.0
+
+
+def check_corners(gray: np.ndarray, uv: np.ndarray, norm: np.ndarray, obj_xy: np.ndarray, camera,
+                  tol_px: float = HOMOGRAPHY_TOL_PX):
+    """Repair or flag corners that break the board's planarity.
+
+    A planar board maps to the undistorted image by a homography.  Fit one robustly (RANSAC)
+    to all corners; a corner farther than ``tol_px`` from its prediction (a detector slip, e.g.
+    onto the neighbouring square near glare) is refined again by ``cv2.cornerSubPix`` started at
+    the predicted position; if it is still off it is marked invalid.  Returns ``(uv, norm,
+    valid, n_repaired)``.  (Seen on koide_calib_a: 3 corners of 006_image.jpg slip by ~8 px.)
+    """
+    cv2 = require_cv2()
+    f = camera.focal
+    valid = np.ones(len(uv), bool)
+    if len(uv) < 6:
+        return uv, norm, valid, 0
+    src = np.ascontiguousarray(obj_xy, dtype=np.float64).reshape(-1, 1, 2)
+    H, _ = cv2.findHomography(src, norm.reshape(-1, 1, 2), cv2.RANSAC, tol_px / f)
+    if H is None:
+        return uv, norm, valid, 0
+    pred = cv2.perspectiveTransform(src, H).reshape(-1, 2)
+    bad = np.linalg.norm(norm - pred, axis=1) * f > tol_px
+    if not np.any(bad):
+        return uv, norm, valid, 0
+    # window: a third of the typical corner spacing in pixels
+    d = np.linalg.norm(uv[:, None, :] - uv[None, :, :], axis=2)
+    np.fill_diagonal(d, np.inf)
+    win = int(np.clip(np.median(d.min(axis=1)) / 3.0, 2, 11))
+    start = camera.project(pred[bad]).astype(np.float32).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-3)
+    new_uv = cv2.cornerSubPix(gray, start, (win, win), (-1, -1), crit).reshape(-1, 2).astype(np.float64)
+    new_norm = camera.undistort(new_uv)
+    ok = np.linalg.norm(new_norm - pred[bad], axis=1) * f <= tol_px
+    # cornerSubPix leaves a point where it started when the patch has no structure (occlusion,
+    # glare): demand corner evidence, a min-eigenvalue of the structure tensor of at least a
+    # fifth of the median over the good corners, so that no corner is invented.
+    eig = cv2.cornerMinEigenVal(gray, 2 * win + 1, ksize=3)
+    def strength(pts):
+        q = np.clip(np.round(pts).astype(int), 0, [gray.shape[1] - 1, gray.shape[0] - 1])
+        return eig[q[:, 1], q[:, 0]]
+    ok &= strength(new_uv) >= 0.2 * float(np.median(strength(uv[~bad])))
+    uv, norm = uv.copy(), norm.copy()
+    idx = np.flatnonzero(bad)
+    uv[idx[ok]], norm[idx[ok]] = new_uv[ok], new_norm[ok]
+    valid[idx[~ok]] = False
+    return uv, norm, valid, int(ok.sum())
+
+
 def detect_board(gray: np.ndarray, spec: BoardSpec, camera) -> Optional[BoardView]:
     """Detect the board in one grayscale image; None when it is not found."""
     cv2 = require_cv2()
@@ -246,6 +299,8 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, camera) -> Optional[BoardVie
             return None
         rows, cols = spec.rows, spec.cols
         norm = camera.undistort(uv)
+        obj = spec.object_points()
+        uv, norm, valid, repaired = check_corners(gray, uv, norm, obj[:, :2], camera)
         # Handedness: the detector may start the labelling at any grid corner.  Make the board's
         # x (along a row) and y (down a column) axes a right-handed frame with z pointing away from
         # the camera, i.e. a positive 2-D cross product of the axes in normalised coordinates
@@ -255,7 +310,7 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, camera) -> Optional[BoardVie
         dy = (g[-1, :] - g[0, :]).mean(axis=0)
         if dx[0] * dy[1] - dx[1] * dy[0] < 0:
             p = _grid_perm(rows, cols, "mirror")
-            uv, norm = uv[p], norm[p]
+            uv, norm, valid = uv[p], norm[p], valid[p]
         names = ["id", "rot180"] + (["rot90", "rot270"] if rows == cols else [])
         # Colour: by convention the interior squares of parity class 0 are dark.  A symmetry
         # changes the parities by (rows + cols) mod 2 (180° turn) or rows mod 2 (90° turn of a
@@ -267,10 +322,10 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, camera) -> Optional[BoardVie
             if keep:
                 names = keep
         hyps = []
-        obj = spec.object_points()
         for name in names:
             p = _grid_perm(rows, cols, name)
-            sol = pnp(norm[p], obj, camera.focal)
+            vp = valid[p]
+            sol = pnp(norm[p][vp], obj[vp], camera.focal)
             if sol is None:
                 continue
             hyps.append((name, p, sol))
@@ -278,7 +333,9 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, camera) -> Optional[BoardVie
             return None
         name, p, (R, t, rms) = hyps[0]
         view = BoardView(ids=np.arange(len(uv), dtype=np.int64), uv=uv[p], norm=norm[p], R_cam_board=R,
-                         t_cam_board=t, reproj_px=rms)
+                         t_cam_board=t, reproj_px=rms, valid=valid[p])
+        if repaired or not valid.all():
+            view.note = f"{repaired} corner(s) re-refined, {int((~valid).sum())} dropped (off the board homography)"
         # Remaining labellings relative to the chosen one (perm on the chosen labelling).
         base = p
         inv_base = np.argsort(base)
@@ -296,11 +353,18 @@ def detect_board(gray: np.ndarray, spec: BoardSpec, camera) -> Optional[BoardVie
     uv, ids = uv[order], ids[order]
     norm = camera.undistort(uv)
     obj = spec.object_points()[ids]
+    uv, norm, valid, repaired = check_corners(gray, uv, norm, obj[:, :2], camera)
+    uv, norm, ids, obj = uv[valid], norm[valid], ids[valid], obj[valid]
+    if len(ids) < 6:
+        return None
     sol = pnp(norm, obj, camera.focal)
     if sol is None:
         return None
     R, t, rms = sol
-    return BoardView(ids=ids, uv=uv, norm=norm, R_cam_board=R, t_cam_board=t, reproj_px=rms)
+    view = BoardView(ids=ids, uv=uv, norm=norm, R_cam_board=R, t_cam_board=t, reproj_px=rms)
+    if repaired or not valid.all():
+        view.note = f"{repaired} corner(s) re-refined, {int((~valid).sum())} dropped (off the board homography)"
+    return view
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:
@@ -376,8 +440,9 @@ def canonicalise_chessboards(views: list, gripper_rot: np.ndarray, tol_deg: floa
             out.append(None)
             continue
         name, p, (R, t, rms) = bv.hypotheses[chosen[v]]
+        notes = [n for n in (bv.note, ("relabelled: " + name) if name != bv.hypotheses[0][0] else "") if n]
         nv = BoardView(ids=bv.ids.copy(), uv=bv.uv[p], norm=bv.norm[p], R_cam_board=R, t_cam_board=t,
-                       reproj_px=rms, note=("relabelled: " + name) if name != bv.hypotheses[0][0] else "")
+                       reproj_px=rms, note="; ".join(notes), valid=None if bv.valid is None else bv.valid[p])
         nv.hypotheses = bv.hypotheses
         out.append(nv)
     return out

@@ -281,7 +281,9 @@ def match_images(
         for v in range(V):
             if before[v] is not None and boards[v] is None:
                 view_notes[v] = f"{names[v]}: {before[v].note}"
-            elif boards[v] is not None and boards[v].note:
+    if board_spec is not None:
+        for v in range(V):
+            if boards[v] is not None and boards[v].note:
                 view_notes[v] = f"{names[v]}: {boards[v].note}"
     usable = [True] * V if board_spec is None else [b is not None for b in boards]
     cand = select_pairs(opt.pairs, names, usable)
@@ -329,9 +331,11 @@ def match_images(
                         names[v] for v, b in ((i, bi), (j, bj)) if b is None)
                     prog.step()
                     continue
-                common, ia, ja = np.intersect1d(bi.ids, bj.ids, return_indices=True)
+                vi = np.ones(len(bi.ids), bool) if bi.valid is None else bi.valid
+                vj = np.ones(len(bj.ids), bool) if bj.valid is None else bj.valid
+                common, ia, ja = np.intersect1d(bi.ids[vi], bj.ids[vj], return_indices=True)
                 rep.matches = len(common)
-                x1, x2 = bi.norm[ia], bj.norm[ja]
+                x1, x2 = bi.norm[vi][ia], bj.norm[vj][ja]
                 score = np.zeros(len(common))
                 cid = common.astype(np.int64)
                 R_rel = bi.R_cam_board @ bj.R_cam_board.T  # camera-j -> board -> camera-i
