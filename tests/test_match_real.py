@@ -1,0 +1,140 @@
+"""bbhec match on the real images ../shared/data/images/koide_calib_a (read in place, never copied).
+
+* board mode: the corners agree with the per-view corners of ../shared/data/views/koide_calib_a.npz
+  (within 1 px), except where that file's corners are themselves off the board's homography;
+* natural-feature mode: R_cam_rel and the epipolar geometry agree with X_reference, and (with
+  the extension built) match + solve gives an X within 1.5 deg and 15 mm of X_reference.
+
+Skipped with a reason when the data or OpenCV are absent; failures when CI=true.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+IN_CI = os.environ.get("CI", "").strip().lower() == "true"
+
+
+def _missing(reason):
+    if IN_CI:
+        pytest.fail(f"{reason} (CI=true: required)", pytrace=False)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="module")
+def koide(shared_data):
+    try:
+        import cv2  # noqa: F401
+    except ImportError:
+        _missing("OpenCV (opencv-python-headless, extra bbhec[vision]) is not installed")
+    d = shared_data / "images" / "koide_calib_a"
+    views = shared_data / "views" / "koide_calib_a.npz"
+    if not d.is_dir() or not views.is_file():
+        _missing(f"{d} or {views} is absent")
+    return {"dir": d, "images": str(d), "poses": str(d / "poses.csv"), "camera": str(d / "camera_info.yaml"),
+            "X_ref": np.loadtxt(d / "X_reference.txt"), "views": dict(np.load(views, allow_pickle=False))}
+
+
+def _run(koide, out, *extra):
+    from bbhec.cli import main
+
+    code = main(["match", koide["images"], "--poses", koide["poses"], "--camera", koide["camera"],
+                 "--out", str(out), "-q", *extra])
+    assert code == 0
+    return dict(np.load(out, allow_pickle=False))
+
+
+@pytest.fixture(scope="module")
+def board_corr(koide, tmp_path_factory):
+    return _run(koide, tmp_path_factory.mktemp("kb") / "board.npz", "--board", "chessboard:11x9")
+
+
+@pytest.fixture(scope="module")
+def sift_corr(koide, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ks") / "sift.npz"
+    return out, _run(koide, out, "--max-matches", "150")
+
+
+def _homography_residual_px(obj_xy, norm, f):
+    import cv2
+
+    H, _ = cv2.findHomography(obj_xy, norm, 0)
+    pred = cv2.perspectiveTransform(obj_xy.reshape(-1, 1, 2), H).reshape(-1, 2)
+    return np.linalg.norm(pred - norm, axis=1) * f
+
+
+def test_board_mode_agrees_with_the_views_file(koide, board_corr):
+    a, v = board_corr, koide["views"]
+    f = float(v["K"][0, 0])
+    assert list(a["image_files"]) == list(v["image_files"])
+    np.testing.assert_allclose(a["T_base_gripper"], v["robot_poses_T_base_gripper"], atol=1e-9)
+    # all 22 views found (the SB detector alone misses 4), all 21 consecutive pairs, 99 corners each
+    assert a["pairs"].tolist() == v["pairs"].tolist()
+    assert len(a["x1"]) == 21 * 99
+    obj = v["board_points"][:, :2]
+    # each view's corners (taken from the first pair that contains it)
+    per_view = {}
+    for m, (i, j) in enumerate(a["pairs"]):
+        sel = a["pair_index"] == m
+        per_view.setdefault(int(i), (a["corner_id"][sel], a["x1"][sel]))
+        per_view.setdefault(int(j), (a["corner_id"][sel], a["x2"][sel]))
+    assert sorted(per_view) == list(range(22))
+    labelling = set()
+    defects = {}
+    for vv, (ids, x) in per_view.items():
+        theirs = v["points_norm"][vv]
+        # same corner identity: the nearest of their corners carries our index (one global symmetry)
+        dist = np.linalg.norm(x[:, None, :] - theirs[None, :, :], axis=2)
+        near = dist.argmin(axis=1)
+        labelling.add("same" if np.array_equal(near, ids) else "rot180" if np.array_equal(near, 98 - ids) else "other")
+        diff = np.linalg.norm(x - theirs[ids], axis=1) * f
+        # Where the two disagree, the views file is the one off the board's homography.
+        their_res = _homography_residual_px(obj, theirs, f)
+        our_res = _homography_residual_px(obj[ids], x, f)
+        assert our_res.max() < 2.0, (vv, our_res.max())
+        off = diff > 1.0
+        if off.any():
+            defects[str(v["image_files"][vv])] = int(off.sum())
+            assert np.all(their_res[ids[off]] > 5.0), (vv, their_res[ids[off]])
+        assert np.median(diff) < 0.4
+    assert labelling == {"same"}
+    print("views-file corners off the board homography (ours agree with it):", defects)
+    assert sum(defects.values()) <= 10  # measured: 002_image.jpg 5 corners, 006_image.jpg 3
+    # R_cam_rel (PnP) vs X_reference: conjugate of the robot motion within the rig's noise
+    from bbhec.match.verify import rotation_errors_deg
+
+    err = rotation_errors_deg(a, koide["X_ref"])
+    assert np.median(err) < 0.6 and err.max() < 3.0, err
+
+
+def test_natural_features_geometry(koide, sift_corr):
+    from bbhec.match.verify import epipolar_px, rotation_errors_deg
+
+    out, a = sift_corr
+    assert str(a["match_mode"]) == "sift" and len(a["pairs"]) >= 12
+    assert np.bincount(a["pair_index"]).max() <= 150
+    err = rotation_errors_deg(a, koide["X_ref"])
+    e = epipolar_px(a, koide["X_ref"], 698.3)
+    print(f"koide natural features: {len(a['pairs'])} pairs, {len(e)} correspondences, R_cam_rel vs X_ref "
+          f"median {np.median(err):.3f} max {err.max():.3f} deg, epipolar px under X_ref median {np.median(e):.2f}")
+    assert np.median(err) < 0.6 and err.max() < 3.0, err
+    # X_reference is ~0.5 deg / 5 mm from the truth and the robot poses are noisy (README: the
+    # board corners' epipolar error under X_reference reaches 27 px), so this is loose.
+    assert np.median(e) < 3.0
+
+
+def test_natural_features_match_then_solve(koide, sift_corr, core):
+    import bbhec
+
+    from bbhec.match.verify import rotation_angle_deg
+
+    out, _ = sift_corr
+    sol = bbhec.solve(bbhec.load_corr(str(out)), bbhec.Options(time_limit_s=90, rel_tol=2e-2))
+    X = koide["X_ref"]
+    rot = float(rotation_angle_deg(sol.X[:3, :3].T @ X[:3, :3]))
+    mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))
+    print(f"koide natural features + solve: status {sol.status}, E {sol.error_deg:.4f} deg, "
+          f"LB {sol.lower_bound_deg:.4f} deg; vs X_reference {rot:.3f} deg, {mm:.2f} mm")
+    assert rot < 1.5 and mm < 15.0, (rot, mm, sol.status)
