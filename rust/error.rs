@@ -1,0 +1,156 @@
+//! The exact error of a correspondence (ALGORITHM.md §2).
+//!
+//! Under a hand-eye transform `(R, t)` a correspondence of motion `k` gives, in the gripper-i
+//! frame, the rays `b = R x_i`, `c = R_B R x_j` and the baseline `tau = (R_B − I) t + t_B`. Its
+//! error is the smallest angle by which both rays must turn so that they meet in front of both
+//! cameras:
+//!
+//! ```text
+//! e(b, c, tau) = min { ε ≥ 0 : tau ∈ K(b, ε) + K(−c, ε) }
+//! ```
+//!
+//! `tau` lies in that cone iff `max_{n ∈ Λ(b, c, ε)} n · tau ≤ 0` ([`crate::lens`]); membership
+//! is monotone in `ε`, and `e ≤ γ/2` (`γ = ∠(b, c)`: above `γ/2` the cone is all of space), so
+//! bisection on `[0, γ/2]` gives `e` to [`ERROR_TOL`]. A zero baseline gives `e = 0`.
+
+use crate::lens::{angle_between, Lens};
+use crate::problem::Problem;
+use nalgebra::{Matrix3, Vector3};
+
+/// Accuracy of the bisection of [`correspondence_error`], radians.
+pub const ERROR_TOL: f64 = 1e-12;
+
+/// Whether `tau ∈ K(b, ε) + K(−c, ε)` (`b`, `c` unit).
+pub fn in_cone(b: &Vector3<f64>, c: &Vector3<f64>, eps: f64, tau: &Vector3<f64>) -> bool {
+    match Lens::new(b, c, eps) {
+        None => true,
+        Some(lens) => lens.support(tau).0 <= 0.0,
+    }
+}
+
+/// The exact error `e(b, c, tau)` of ALGORITHM.md §2, radians (to [`ERROR_TOL`]).
+pub fn correspondence_error(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> f64 {
+    if tau.norm() == 0.0 || in_cone(b, c, 0.0, tau) {
+        return 0.0;
+    }
+    let mut lo = 0.0; // tau is not in the cone at lo
+    let mut hi = angle_between(b, c) / 2.0; // ... and is at hi (the whole space just above γ/2)
+    while hi - lo > ERROR_TOL {
+        let mid = 0.5 * (lo + hi);
+        if in_cone(b, c, mid, tau) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    hi
+}
+
+/// The exact error of every correspondence of `problem` under `gripper_from_camera = (R, t)`,
+/// radians, in input order.
+pub fn errors(problem: &Problem, rotation: &Matrix3<f64>, translation: &Vector3<f64>) -> Vec<f64> {
+    let taus: Vec<Vector3<f64>> = problem
+        .motions
+        .iter()
+        .map(|m| (m.rotation - Matrix3::identity()) * translation + m.translation)
+        .collect();
+    problem
+        .correspondences
+        .iter()
+        .map(|c| {
+            let m = &problem.motions[c.motion];
+            let b = rotation * c.ray_i;
+            let cc = m.rotation * (rotation * c.ray_j);
+            correspondence_error(&b, &cc, &taus[c.motion])
+        })
+        .collect()
+}
+
+/// `E(R, t)`, the largest exact error over all correspondences (radians).
+pub fn max_error(problem: &Problem, rotation: &Matrix3<f64>, translation: &Vector3<f64>) -> f64 {
+    errors(problem, rotation, translation)
+        .into_iter()
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{nelder_mead, Rng};
+
+    /// The error of a given scene point: the larger of the angles between each ray and the
+    /// direction from its camera centre to the point (camera i at 0, camera j at tau).
+    fn point_error(
+        b: &Vector3<f64>,
+        c: &Vector3<f64>,
+        tau: &Vector3<f64>,
+        x: &Vector3<f64>,
+    ) -> f64 {
+        let ai = angle_between(b, &x.normalize());
+        let aj = angle_between(c, &(x - tau).normalize());
+        ai.max(aj)
+    }
+
+    /// Minimum of the point error over 3D points: a grid of directions and depths, then
+    /// Nelder–Mead from the best few.
+    fn brute_force(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>, rng: &mut Rng) -> f64 {
+        let f = |x: &Vector3<f64>| point_error(b, c, tau, x);
+        let bis = (b + c).normalize();
+        let mut starts: Vec<(f64, Vector3<f64>)> = vec![(f(&(bis * 1e9)), bis * 1e9)];
+        for _ in 0..400 {
+            let dir =
+                (b + (c - b) * rng.uniform(0.0, 1.0) + rng.unit_vector() * rng.uniform(0.0, 0.3))
+                    .normalize();
+            for k in 0..25 {
+                let x = dir * 10f64.powf(-2.0 + 0.25 * k as f64);
+                starts.push((f(&x), x));
+            }
+        }
+        starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut best = starts[0].0;
+        for &(_, x0) in starts.iter().take(3) {
+            best = best.min(nelder_mead(f, x0, 0.05 * x0.norm(), 3000).0);
+        }
+        best
+    }
+
+    /// Brute force over 3D points: the error is never beaten, and is reached.
+    #[test]
+    fn exact_error_agrees_with_brute_force_over_points() {
+        let mut rng = Rng::new(11);
+        for trial in 0..200 {
+            let b = rng.unit_vector();
+            let c = (b + rng.unit_vector() * rng.uniform(0.0, 1.5)).normalize();
+            let tau = rng.unit_vector() * rng.uniform(0.05, 2.0);
+            let e = correspondence_error(&b, &c, &tau);
+            assert!(e <= angle_between(&b, &c) / 2.0 + 1e-12);
+            let best = brute_force(&b, &c, &tau, &mut rng);
+            assert!(
+                best >= e - 1e-9,
+                "trial {trial}: a point with error {best} beats e = {e}"
+            );
+            assert!(
+                best <= e + 1e-6,
+                "trial {trial}: brute force {best} above e = {e}; b={b:?} c={c:?} tau={tau:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn degenerate_cases() {
+        let b = Vector3::new(0.0, 0.0, 1.0);
+        let c = Vector3::new(0.1, 0.0, 1.0).normalize();
+        // Zero baseline: the camera only rotated about its centre.
+        assert_eq!(correspondence_error(&b, &c, &Vector3::zeros()), 0.0);
+        // Parallel rays: a point at infinity explains them whatever the baseline.
+        assert!(correspondence_error(&b, &b, &Vector3::new(1.0, 2.0, 3.0)) <= 1e-12);
+        // A consistent point: rays through X from 0 and from tau.
+        let x = Vector3::new(0.3, -0.2, 2.0);
+        let tau = Vector3::new(0.5, 0.1, 0.0);
+        let e = correspondence_error(&x.normalize(), &(x - tau).normalize(), &tau);
+        assert!(e < 1e-11, "{e}");
+        // The same point behind camera j: cheirality violated, a positive error.
+        let e = correspondence_error(&x.normalize(), &(tau - x).normalize(), &tau);
+        assert!(e > 0.01);
+    }
+}

@@ -1,0 +1,286 @@
+//! The feasibility test of a cube (ALGORITHM.md §3, "Feasibility test"), made exact for the
+//! cone relaxation by cutting planes.
+//!
+//! Question: is there `t` with `|t|_∞ ≤ t_max` and `tau_k(t) ∈ K(p_k, α) + K(−q_k, α)` for every
+//! correspondence `k` (within the margin of §6)? The four lens rows per correspondence are only
+//! an outer polyhedral bound of each cone (loose by up to a factor √2 in the angle between the
+//! sampled lens points), which would stop the search short of the optimum. So after each LP we
+//! compute, for the witness `t`, the exact maximiser `n*` of `n · tau_k` over every lens in
+//! closed form ([`Lens::support`]); where `n* · tau_k` exceeds the margin, `n*` (a point of the
+//! lens, hence a valid row by §3) is added and the LP solved again. The loop ends with a witness
+//! that satisfies every exact cone — *feasible* — or with an infeasible LP whose rows all come
+//! from lenses — *infeasible*, with the LP's certificate. Rows are only ever added from lenses,
+//! so an infeasible answer is always valid; a test that runs out of rounds answers feasible,
+//! which only costs time (§6).
+
+use crate::bound::{centre_rays, push_lens_rows, MotionRows};
+use crate::lens::Lens;
+use crate::lp::{self, LpRow, Workspace};
+use crate::problem::Problem;
+use nalgebra::{Matrix3, Vector3};
+
+/// The answer of a feasibility test.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Verdict {
+    /// A witness `t` (robot units) whose every exact cone residual is at most the margin;
+    /// `proven = false` when the cutting planes ran out of rounds first.
+    Feasible {
+        /// The witness translation.
+        t: [f64; 3],
+        /// Largest exact residual `max_k max_{n ∈ Λ_k} n · tau_k(t)` (robot units).
+        residual: f64,
+        /// Whether every exact cone holds (else the round limit was hit).
+        proven: bool,
+    },
+    /// No `t` in the box: the LP over rows from the lenses is infeasible beyond the margin.
+    Infeasible {
+        /// The LP's lower bound of the residual (robot units, above the margin).
+        residual: f64,
+        /// Rows (lens normals and the motion of each) that alone are infeasible.
+        certificate: Vec<(usize, Vector3<f64>)>,
+    },
+}
+
+impl Verdict {
+    /// Whether the verdict is feasible.
+    pub fn is_feasible(&self) -> bool {
+        matches!(self, Verdict::Feasible { .. })
+    }
+}
+
+/// Counters of feasibility tests.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TestCounts {
+    /// LPs solved.
+    pub lps: u64,
+    /// Rounds that added cutting planes.
+    pub cut_rounds: u64,
+    /// Tests answered by the warm witness alone.
+    pub witness_hits: u64,
+}
+
+impl std::ops::AddAssign for TestCounts {
+    fn add_assign(&mut self, o: TestCounts) {
+        self.lps += o.lps;
+        self.cut_rounds += o.cut_rounds;
+        self.witness_hits += o.witness_hits;
+    }
+}
+
+/// Reusable per-thread buffers of [`Tester::test`].
+#[derive(Default)]
+pub struct Scratch {
+    lp: Workspace,
+    p: Vec<Vector3<f64>>,
+    q: Vec<Vector3<f64>>,
+    lenses: Vec<(u32, Lens)>,
+    rows: Vec<LpRow>,
+    row_source: Vec<(u32, Vector3<f64>)>,
+    taus: Vec<Vector3<f64>>,
+    violated: Vec<(f64, u32, Vector3<f64>)>,
+}
+
+/// Most cutting planes added per round (the most violated first).
+const MAX_CUTS_PER_ROUND: usize = 1024;
+
+/// Feasibility tests of one problem.
+pub struct Tester<'a> {
+    problem: &'a Problem,
+    motions: MotionRows,
+    /// `t_max`, robot units.
+    pub t_max: f64,
+    /// The margin of §6 in robot units (`lp_margin × scale`).
+    pub margin: f64,
+    /// Most LP rounds per test.
+    pub max_rounds: usize,
+}
+
+impl<'a> Tester<'a> {
+    /// A tester for `problem` with box `t_max` and absolute margin `margin` (robot units).
+    pub fn new(problem: &'a Problem, t_max: f64, margin: f64, max_rounds: usize) -> Tester<'a> {
+        Tester {
+            problem,
+            motions: MotionRows::new(problem),
+            t_max,
+            margin,
+            max_rounds,
+        }
+    }
+
+    /// The problem tested.
+    pub fn problem(&self) -> &Problem {
+        self.problem
+    }
+
+    /// Largest exact residual at `t` over the current lenses; fills `violated` with the lenses
+    /// whose residual exceeds the margin.
+    fn separate(&self, s: &mut Scratch, t: &[f64; 3]) -> f64 {
+        self.motions.baselines(t, &mut s.taus);
+        s.violated.clear();
+        let mut worst = f64::NEG_INFINITY;
+        for &(k, ref lens) in &s.lenses {
+            let motion = self.problem.correspondences[k as usize].motion;
+            let (v, n) = lens.support(&s.taus[motion]);
+            worst = worst.max(v);
+            if v > self.margin {
+                s.violated.push((v, k, n));
+            }
+        }
+        worst
+    }
+
+    fn add_cuts(&self, s: &mut Scratch) {
+        if s.violated.len() > MAX_CUTS_PER_ROUND {
+            s.violated
+                .select_nth_unstable_by(MAX_CUTS_PER_ROUND, |a, b| b.0.total_cmp(&a.0));
+            s.violated.truncate(MAX_CUTS_PER_ROUND);
+        }
+        for &(_, k, n) in &s.violated {
+            let motion = self.problem.correspondences[k as usize].motion;
+            s.rows.push(self.motions.row(motion, &n));
+            s.row_source.push((motion as u32, n));
+        }
+    }
+
+    /// Tests the cube with centre rotation `rotation` at angle `alpha = ε + δ` (radians).
+    /// `warm` is a translation to try first (e.g. the parent cube's witness); `seed` drives the
+    /// LP's random order.
+    pub fn test(
+        &self,
+        rotation: &Matrix3<f64>,
+        alpha: f64,
+        warm: Option<[f64; 3]>,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Verdict {
+        let problem = self.problem;
+        centre_rays(problem, rotation, &mut s.p, &mut s.q);
+        s.lenses.clear();
+        for k in 0..problem.correspondences.len() {
+            if let Some(lens) = Lens::new(&s.p[k], &s.q[k], alpha) {
+                s.lenses.push((k as u32, lens));
+            }
+        }
+        let start = warm.unwrap_or([0.0; 3]);
+        let residual = self.separate(s, &start);
+        if s.violated.is_empty() {
+            counts.witness_hits += 1;
+            return Verdict::Feasible {
+                t: start,
+                residual,
+                proven: true,
+            };
+        }
+        s.rows.clear();
+        s.row_source.clear();
+        for &(k, ref lens) in &s.lenses {
+            let motion = problem.correspondences[k as usize].motion;
+            let before = s.rows.len();
+            push_lens_rows(&self.motions, motion, lens, &mut s.rows);
+            let [a, b] = lens.in_plane_points();
+            let [c0, c1] = lens.corners.unwrap_or([a, b]);
+            debug_assert_eq!(s.rows.len(), before + 4);
+            for n in [c0, c1, a, b] {
+                s.row_source.push((motion as u32, n));
+            }
+        }
+        // The exact maximisers at the warm start are valid rows too, and usually the ones that
+        // matter.
+        self.add_cuts(s);
+        let mut priority: Vec<usize> = Vec::new();
+        let mut t = start;
+        for round in 0..self.max_rounds {
+            counts.lps += 1;
+            let ans = lp::solve(
+                &s.rows,
+                self.t_max,
+                self.margin,
+                &priority,
+                seed.wrapping_add(round as u64),
+                &mut s.lp,
+            );
+            if !ans.feasible {
+                let certificate = ans
+                    .certificate
+                    .iter()
+                    .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].1))
+                    .collect();
+                return Verdict::Infeasible {
+                    residual: ans.residual,
+                    certificate,
+                };
+            }
+            t = ans.t;
+            let residual = self.separate(s, &t);
+            if s.violated.is_empty() {
+                return Verdict::Feasible {
+                    t,
+                    residual,
+                    proven: true,
+                };
+            }
+            counts.cut_rounds += 1;
+            // Re-test the new cuts first: they are the rows the last witness violated.
+            priority.clear();
+            priority.extend(s.rows.len()..s.rows.len() + s.violated.len().min(MAX_CUTS_PER_ROUND));
+            self.add_cuts(s);
+        }
+        let residual = self.separate(s, &t);
+        Verdict::Feasible {
+            t,
+            residual,
+            proven: false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::error::max_error;
+    use crate::testutil::{synth, Synth};
+
+    #[test]
+    fn true_transform_is_feasible_and_a_wrong_rotation_is_not() {
+        let (problem, rx, tx) = synth(&Synth {
+            noise_px: 0.5,
+            ..Default::default()
+        });
+        let e = max_error(&problem, &rx, &tx);
+        let scale = problem.translation_scale();
+        let tester = Tester::new(&problem, 10.0 * scale, 1e-9 * scale, 50);
+        let mut s = Scratch::default();
+        let mut c = TestCounts::default();
+        let v = tester.test(&rx, e * 1.0001, None, 1, &mut s, &mut c);
+        let Verdict::Feasible { t, proven, .. } = v else {
+            panic!("true X infeasible: {v:?}")
+        };
+        assert!(proven);
+        assert!(max_error(&problem, &rx, &Vector3::from(t)) <= e * 1.0001 + 1e-9);
+        // Below the optimum of this rotation nothing is feasible... far below, certainly.
+        let v = tester.test(&rx, e * 0.2, None, 1, &mut s, &mut c);
+        assert!(!v.is_feasible());
+        // A rotation 5° away cannot explain the data at the true error.
+        let wrong = crate::so3::exp(&Vector3::new(0.0, 0.0, 5f64.to_radians())) * rx;
+        let v = tester.test(&wrong, e * 1.5, None, 1, &mut s, &mut c);
+        let Verdict::Infeasible { certificate, .. } = v else {
+            panic!("wrong rotation feasible")
+        };
+        // The certificate alone is infeasible: re-solve its rows.
+        let motions = MotionRows::new(&problem);
+        let rows: Vec<LpRow> = certificate
+            .iter()
+            .map(|(m, n)| motions.row(*m, n))
+            .collect();
+        let ans = lp::solve(
+            &rows,
+            tester.t_max,
+            tester.margin,
+            &[],
+            0,
+            &mut Workspace::new(),
+        );
+        assert!(!ans.feasible);
+    }
+}

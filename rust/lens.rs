@@ -1,0 +1,233 @@
+//! The lens `Λ(p, q, θ) = K(−p, π/2 − θ) ∩ K(q, π/2 − θ)` on the unit sphere and the support
+//! function of its cone (ALGORITHM.md §2 and §3).
+//!
+//! `K(a, ρ)` is the circular cone (or spherical cap) of unit axis `a` and half-angle `ρ`. The lens
+//! is the polar cone of `K(p, θ) + K(−q, θ)`: a baseline `tau` lies in that Minkowski sum iff
+//! `n · tau ≤ 0` for every `n ∈ Λ`. With `γ = ∠(p, q)` the lens is non-empty iff `γ > 2θ`.
+//!
+//! [`support`] returns `max_{n ∈ Λ} n · tau` and a maximiser in closed form. Proof sketch: a
+//! linear function `n ↦ n · tau = |tau| cos ∠(n, u)`, `u = tau/|tau|`, is maximised over a
+//! spherically convex region (both caps have radius `< π/2`) at `u` when `u` lies in it, else on
+//! its boundary. The boundary is two arcs of the caps' circles meeting at the two corners (the
+//! points at angle `π/2 − θ` from both centres). On a circle the angle to `u` is unimodal in the
+//! arc parameter and smallest at the circle point nearest to `u` (on the great circle through the
+//! cap's centre and `u`); on an arc it is therefore smallest at that point when it lies on the
+//! arc (equivalently: in the other cap), else at an end point, a corner.
+
+use nalgebra::Vector3;
+
+/// Tolerance of the membership tests of points in caps (cosine units).
+const CAP_TOL: f64 = 1e-14;
+
+/// Geometry of a lens, computed once for a pair of rays and an angle.
+#[derive(Clone, Copy, Debug)]
+pub struct Lens {
+    /// Axis of the first cap, `−p`.
+    pub c1: Vector3<f64>,
+    /// Axis of the second cap, `q`.
+    pub c2: Vector3<f64>,
+    /// `sin θ`: a unit `n` lies in a cap iff `n · axis ≥ sin θ`.
+    pub sin_theta: f64,
+    /// `cos θ`.
+    pub cos_theta: f64,
+    /// The two corners (`None` when `p = −q`, where both caps coincide and have no corners).
+    pub corners: Option<[Vector3<f64>; 2]>,
+}
+
+/// Angle between two unit vectors, radians, accurate also for small and near-π angles.
+pub fn angle_between(p: &Vector3<f64>, q: &Vector3<f64>) -> f64 {
+    p.cross(q).norm().atan2(p.dot(q))
+}
+
+impl Lens {
+    /// The lens of unit rays `p`, `q` at angle `theta` (radians), or `None` when it is empty
+    /// (`γ ≤ 2θ`, ALGORITHM.md §3: the correspondence gives no constraint).
+    pub fn new(p: &Vector3<f64>, q: &Vector3<f64>, theta: f64) -> Option<Lens> {
+        let cross = p.cross(q);
+        let cross_norm = cross.norm();
+        let gamma = cross_norm.atan2(p.dot(q));
+        if gamma <= 2.0 * theta {
+            return None;
+        }
+        let (sin_theta, cos_theta) = theta.sin_cos();
+        let corners = if cross_norm > 1e-12 {
+            // e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2); e3 = p × q/|p × q|.
+            let half_sin = (gamma / 2.0).sin();
+            let e2 = (p - q) / (2.0 * half_sin);
+            let e2 = e2 / e2.norm();
+            let e3 = cross / cross_norm;
+            let y = -sin_theta / half_sin;
+            let z = (1.0 - y * y).max(0.0).sqrt();
+            Some([y * e2 + z * e3, y * e2 - z * e3])
+        } else {
+            None
+        };
+        Some(Lens {
+            c1: -p,
+            c2: *q,
+            sin_theta,
+            cos_theta,
+            corners,
+        })
+    }
+
+    /// Whether the unit vector `n` lies in the lens (up to a rounding tolerance).
+    pub fn contains(&self, n: &Vector3<f64>) -> bool {
+        n.dot(&self.c1) >= self.sin_theta - CAP_TOL && n.dot(&self.c2) >= self.sin_theta - CAP_TOL
+    }
+
+    /// The point of the circle bounding the cap of axis `c` that is nearest to the unit `u`.
+    fn nearest_on_circle(&self, c: &Vector3<f64>, u: &Vector3<f64>) -> Option<Vector3<f64>> {
+        let w = u - u.dot(c) * c;
+        let wn = w.norm();
+        if wn < 1e-15 {
+            return None; // u is (anti)parallel to the axis: the corners decide.
+        }
+        Some(self.sin_theta * c + self.cos_theta * (w / wn))
+    }
+
+    /// `max_{n ∈ Λ} n · tau` and a maximiser `n ∈ Λ` (closed form, see the module comment).
+    pub fn support(&self, tau: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        let len = tau.norm();
+        if len == 0.0 {
+            let n = match self.corners {
+                Some(c) => c[0],
+                None => self.c1,
+            };
+            return (0.0, n);
+        }
+        let u = tau / len;
+        if self.contains(&u) {
+            return (len, u);
+        }
+        let mut best = (f64::NEG_INFINITY, self.c1);
+        let mut consider = |n: Vector3<f64>| {
+            let v = n.dot(tau);
+            if v > best.0 {
+                best = (v, n);
+            }
+        };
+        if let Some(n) = self.nearest_on_circle(&self.c1, &u) {
+            if n.dot(&self.c2) >= self.sin_theta - CAP_TOL {
+                consider(n);
+            }
+        }
+        if let Some(n) = self.nearest_on_circle(&self.c2, &u) {
+            if n.dot(&self.c1) >= self.sin_theta - CAP_TOL {
+                consider(n);
+            }
+        }
+        match self.corners {
+            Some(c) => {
+                consider(c[0]);
+                consider(c[1]);
+            }
+            None => {
+                // Coinciding caps (p = −q): the lens is one cap; its boundary point nearest
+                // to u was considered above unless u is on the axis line.
+                let any = self.c1.cross(&Vector3::new(1.0, 0.0, 0.0));
+                let any = if any.norm() < 0.5 {
+                    self.c1.cross(&Vector3::new(0.0, 1.0, 0.0))
+                } else {
+                    any
+                };
+                consider(self.sin_theta * self.c1 + self.cos_theta * any.normalize());
+            }
+        }
+        best
+    }
+
+    /// The two in-plane lens points of ALGORITHM.md §3: at angle `π/2 − θ` from `−p` towards
+    /// `q`, and at `π/2 − θ` from `q` towards `−p` (the lens's extreme points along the great
+    /// circle through both axes; they encode cheirality).
+    pub fn in_plane_points(&self) -> [Vector3<f64>; 2] {
+        let toward = |from: &Vector3<f64>, to: &Vector3<f64>| {
+            let w = to - to.dot(from) * from;
+            self.sin_theta * from + self.cos_theta * w.normalize()
+        };
+        [toward(&self.c1, &self.c2), toward(&self.c2, &self.c1)]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::Rng;
+
+    /// Largest `n · tau` over random lens points near `around` (and anywhere).
+    fn sampled_support(
+        lens: &Lens,
+        tau: &Vector3<f64>,
+        around: &Vector3<f64>,
+        rng: &mut Rng,
+    ) -> f64 {
+        let mut best = f64::NEG_INFINITY;
+        for k in 0..20000 {
+            let spread = [1.0, 0.1, 0.01, 1e-3][k % 4];
+            let n = (around + rng.unit_vector() * spread).normalize();
+            if lens.contains(&n) {
+                best = best.max(n.dot(tau));
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn support_is_attained_and_not_beaten_by_sampling() {
+        let mut rng = Rng::new(7);
+        let mut checked = 0;
+        while checked < 300 {
+            let p = rng.unit_vector();
+            let q = rng.unit_vector();
+            let theta = rng.uniform(0.0, 0.6);
+            let Some(lens) = Lens::new(&p, &q, theta) else {
+                continue;
+            };
+            let tau = rng.unit_vector() * rng.uniform(0.1, 3.0);
+            let (v, n) = lens.support(&tau);
+            // Attained: the maximiser is a lens point with that value.
+            assert!(lens.contains(&n), "maximiser outside the lens");
+            assert!((n.norm() - 1.0).abs() < 1e-12);
+            assert!((n.dot(&tau) - v).abs() < 1e-12);
+            // Not beaten: no lens point near the maximiser (or elsewhere) does better.
+            let b = sampled_support(&lens, &tau, &n, &mut rng);
+            assert!(b <= v + 1e-9, "sampled {b} beats closed form {v}");
+            checked += 1;
+        }
+    }
+
+    #[test]
+    fn corners_and_in_plane_points_lie_on_the_boundary() {
+        let mut rng = Rng::new(8);
+        for _ in 0..1000 {
+            let p = rng.unit_vector();
+            let q = rng.unit_vector();
+            let theta = rng.uniform(0.0, 0.7);
+            let Some(lens) = Lens::new(&p, &q, theta) else {
+                continue;
+            };
+            let s = theta.sin();
+            for c in lens.corners.unwrap() {
+                assert!((c.dot(&-p) - s).abs() < 1e-12 && (c.dot(&q) - s).abs() < 1e-12);
+            }
+            let [a, b] = lens.in_plane_points();
+            assert!((a.dot(&-p) - s).abs() < 1e-12 && lens.contains(&a));
+            assert!((b.dot(&q) - s).abs() < 1e-12 && lens.contains(&b));
+            assert!(a.dot(&p.cross(&q)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn empty_exactly_when_rays_are_within_two_theta() {
+        let p = Vector3::new(1.0, 0.0, 0.0);
+        let q = Vector3::new(0.3f64.cos(), 0.3f64.sin(), 0.0);
+        assert!(Lens::new(&p, &q, 0.149).is_some());
+        assert!(Lens::new(&p, &q, 0.151).is_none());
+        assert!(Lens::new(&p, &p, 0.0).is_none());
+        // Opposite rays: both caps coincide; still a valid lens without corners.
+        let lens = Lens::new(&p, &-p, 0.1).unwrap();
+        assert!(lens.corners.is_none());
+        let (v, n) = lens.support(&Vector3::new(0.0, 1.0, 0.0));
+        assert!(lens.contains(&n) && (v - 0.1f64.cos()).abs() < 1e-12);
+    }
+}

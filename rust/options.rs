@@ -1,0 +1,191 @@
+//! Solver options: plain data, validated by [`Options::check`], defaults documented per field.
+
+use crate::solution::Progress;
+use std::fmt;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// A progress callback: called from the thread that runs the search, between batches of cubes.
+pub type ProgressFn = Arc<dyn Fn(&Progress) + Send + Sync>;
+
+/// Options of [`crate::solve`].
+#[derive(Clone)]
+pub struct Options {
+    /// Relative tolerance on `E`: the search is done when `U − L ≤ max(abs_tol, rel_tol · U)`.
+    /// Unitless, default `1e-3`.
+    pub rel_tol: f64,
+    /// Absolute tolerance on `E`, radians. Default `1e-9`.
+    pub abs_tol: f64,
+    /// `t_max`: bound on `|t|_∞` of the hand-eye translation, in the robot's units (§3). The
+    /// lower bound is certified for `|t|_∞ ≤ t_max` only. Default `None`: 10 × the largest robot
+    /// translation `|t_B|` of any motion.
+    pub max_translation: Option<f64>,
+    /// Wall-clock limit of the search, seconds. Default `None` (no limit).
+    pub time_limit_s: Option<f64>,
+    /// Limit on the number of cubes visited. Default `None` (no limit).
+    pub node_limit: Option<u64>,
+    /// Worker threads; `0` uses every core. Default `0`. The result does not depend on it.
+    pub threads: usize,
+    /// Seed of the LP's random constraint order. Default `0`.
+    pub seed: u64,
+    /// Cubes are not split below this half-side, radians; such cubes that stay feasible lower the
+    /// bound (§4) and are counted in the stats. Default `1e-9`.
+    pub min_half_side: f64,
+    /// Infeasibility margin of the LP (§6): a cube is discarded only when no `t` satisfies every
+    /// constraint to within `lp_margin × scale` (scale = largest `|t_B|`). Unitless, default `1e-9`.
+    pub lp_margin: f64,
+    /// Polish the incumbent rotation by a local pattern search (§4 speed levers). Default `true`.
+    pub polish: bool,
+    /// Without a prior rotation, estimate one from per-motion essential matrices (§5).
+    /// Default `true`.
+    pub sfm_seed: bool,
+    /// Most cutting-plane rounds per feasibility test before a cube is kept as feasible.
+    /// Default `50`.
+    pub max_cut_rounds: usize,
+    /// Progress callback, about every `progress_interval_s` seconds. Default `None`.
+    pub progress: Option<ProgressFn>,
+    /// Seconds between progress calls. Default `0.2`.
+    pub progress_interval_s: f64,
+    /// Set to `true` from anywhere to stop the search; it returns the best answer so far with
+    /// status `Cancelled`. Default `None`.
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            rel_tol: 1e-3,
+            abs_tol: 1e-9,
+            max_translation: None,
+            time_limit_s: None,
+            node_limit: None,
+            threads: 0,
+            seed: 0,
+            min_half_side: 1e-9,
+            lp_margin: 1e-9,
+            polish: true,
+            sfm_seed: true,
+            max_cut_rounds: 50,
+            progress: None,
+            progress_interval_s: 0.2,
+            cancel: None,
+        }
+    }
+}
+
+impl fmt::Debug for Options {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Options")
+            .field("rel_tol", &self.rel_tol)
+            .field("abs_tol", &self.abs_tol)
+            .field("max_translation", &self.max_translation)
+            .field("time_limit_s", &self.time_limit_s)
+            .field("node_limit", &self.node_limit)
+            .field("threads", &self.threads)
+            .field("seed", &self.seed)
+            .field("min_half_side", &self.min_half_side)
+            .field("lp_margin", &self.lp_margin)
+            .field("polish", &self.polish)
+            .field("sfm_seed", &self.sfm_seed)
+            .field("max_cut_rounds", &self.max_cut_rounds)
+            .field("progress", &self.progress.is_some())
+            .field("progress_interval_s", &self.progress_interval_s)
+            .field("cancel", &self.cancel.is_some())
+            .finish()
+    }
+}
+
+/// An invalid option: the message names the field and the value.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptionsError(pub String);
+
+impl fmt::Display for OptionsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for OptionsError {}
+
+impl Options {
+    /// Validates every field (COLMAP's `Check()`).
+    pub fn check(&self) -> Result<(), OptionsError> {
+        let bad = |name: &str, v: f64, want: &str| {
+            Err(OptionsError(format!("option {name} = {v}: must be {want}")))
+        };
+        if !(self.rel_tol.is_finite() && self.rel_tol >= 0.0 && self.rel_tol < 1.0) {
+            return bad("rel_tol", self.rel_tol, "in [0, 1)");
+        }
+        if !(self.abs_tol.is_finite() && self.abs_tol >= 0.0) {
+            return bad("abs_tol", self.abs_tol, "finite and >= 0");
+        }
+        if self.rel_tol == 0.0 && self.abs_tol == 0.0 {
+            return Err(OptionsError(
+                "options rel_tol and abs_tol are both 0: the search could not end".into(),
+            ));
+        }
+        if let Some(t) = self.max_translation {
+            if !(t.is_finite() && t > 0.0) {
+                return bad("max_translation", t, "finite and > 0");
+            }
+        }
+        if let Some(t) = self.time_limit_s {
+            if !(t.is_finite() && t > 0.0) {
+                return bad("time_limit_s", t, "finite and > 0");
+            }
+        }
+        if self.node_limit == Some(0) {
+            return Err(OptionsError("option node_limit = 0: must be >= 1".into()));
+        }
+        if !(self.min_half_side.is_finite() && self.min_half_side > 0.0) {
+            return bad("min_half_side", self.min_half_side, "finite and > 0");
+        }
+        if !(self.lp_margin.is_finite() && self.lp_margin > 0.0 && self.lp_margin < 1e-3) {
+            return bad("lp_margin", self.lp_margin, "in (0, 1e-3)");
+        }
+        if self.max_cut_rounds == 0 {
+            return Err(OptionsError(
+                "option max_cut_rounds = 0: must be >= 1".into(),
+            ));
+        }
+        if !(self.progress_interval_s.is_finite() && self.progress_interval_s > 0.0) {
+            return bad(
+                "progress_interval_s",
+                self.progress_interval_s,
+                "finite and > 0",
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_bad_values_are_named() {
+        assert!(Options::default().check().is_ok());
+        let o = Options {
+            rel_tol: -1.0,
+            ..Default::default()
+        };
+        assert!(o.check().unwrap_err().0.contains("rel_tol"));
+        let o = Options {
+            max_translation: Some(0.0),
+            ..Default::default()
+        };
+        assert!(o.check().unwrap_err().0.contains("max_translation"));
+        let o = Options {
+            rel_tol: 0.0,
+            abs_tol: 0.0,
+            ..Default::default()
+        };
+        assert!(o.check().is_err());
+        let o = Options {
+            time_limit_s: Some(f64::NAN),
+            ..Default::default()
+        };
+        assert!(o.check().unwrap_err().0.contains("time_limit_s"));
+    }
+}

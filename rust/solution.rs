@@ -1,0 +1,109 @@
+//! The result of a solve: the transform, its exact error, the certified bound and statistics.
+
+use nalgebra::{Matrix3, Vector3};
+use std::fmt;
+
+/// How the search ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    /// `U − L ≤ tolerance`: the answer is certified optimal.
+    Optimal,
+    /// The time limit was reached; `lower_bound` is what was certified by then.
+    TimeLimit,
+    /// The node limit was reached.
+    NodeLimit,
+    /// The search was cancelled through the cancel flag.
+    Cancelled,
+    /// Cubes reached the minimum size while still feasible; they lowered the bound (§4).
+    ResolutionLimit,
+}
+
+impl Status {
+    /// The name used in result.json (FORMAT.md).
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Status::Optimal => "optimal",
+            Status::TimeLimit => "time_limit",
+            Status::NodeLimit => "node_limit",
+            Status::Cancelled => "cancelled",
+            Status::ResolutionLimit => "resolution_limit",
+        }
+    }
+}
+
+impl fmt::Display for Status {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Counters of the search.
+#[derive(Clone, Debug, Default)]
+pub struct Stats {
+    /// Cubes whose feasibility was tested.
+    pub cubes_visited: u64,
+    /// Cubes discarded because their LP was infeasible.
+    pub cubes_pruned: u64,
+    /// Linear programs solved (every cutting-plane round counts).
+    pub lps: u64,
+    /// Cutting-plane rounds that added rows.
+    pub cut_rounds: u64,
+    /// Feasibility tests answered by an earlier witness without an LP.
+    pub witness_hits: u64,
+    /// Deepest subdivision level reached (initial cubes are level 0).
+    pub max_depth: u32,
+    /// Cubes that reached the minimum size while feasible.
+    pub min_size_cubes: u64,
+    /// Times the upper bound improved.
+    pub ub_updates: u64,
+    /// Wall-clock time, seconds.
+    pub wall_time_s: f64,
+    /// Worker threads used.
+    pub threads: usize,
+}
+
+/// A snapshot passed to the progress callback. Angles in radians.
+#[derive(Clone, Debug, Default)]
+pub struct Progress {
+    /// Best exact error found so far (`U`).
+    pub upper_bound: f64,
+    /// Certified lower bound so far (0 until the frontier is settled).
+    pub lower_bound: f64,
+    /// Cubes tested so far.
+    pub cubes_visited: u64,
+    /// Cubes discarded so far.
+    pub cubes_pruned: u64,
+    /// Cubes waiting to be tested.
+    pub frontier: u64,
+    /// Subdivision level being processed.
+    pub depth: u32,
+    /// Seconds since the start.
+    pub elapsed_s: f64,
+}
+
+/// The answer of [`crate::solve`].
+#[derive(Clone, Debug)]
+pub struct Solution {
+    /// `R` of `gripper_from_camera` (or `base_from_camera` for eye-to-hand problems).
+    pub rotation: Matrix3<f64>,
+    /// `t` of `gripper_from_camera`, in the robot's units.
+    pub translation: Vector3<f64>,
+    /// `E(R, t)`: the exact largest error of §2, radians (evaluated independently of the search).
+    pub error: f64,
+    /// Certified: no transform with `|t|_∞ ≤ max_translation` has `E` below this, radians.
+    pub lower_bound: f64,
+    /// `error − lower_bound`, radians.
+    pub gap: f64,
+    /// The tolerance the search stopped at, `max(abs_tol, rel_tol · error)`, radians.
+    pub tolerance: f64,
+    /// How the search ended.
+    pub status: Status,
+    /// Exact error of every correspondence, radians, in input order.
+    pub errors: Vec<f64>,
+    /// Indices of the correspondences at the maximum (the L∞ support set).
+    pub support: Vec<usize>,
+    /// The `t_max` the bound is certified for, robot units.
+    pub max_translation: f64,
+    /// Search statistics.
+    pub stats: Stats,
+}

@@ -1,0 +1,199 @@
+//! Upper bounds: the best translation for a fixed rotation, and a local polish of the rotation
+//! (ALGORITHM.md §4, "Obtain candidates" and "Known speed levers").
+//!
+//! For a fixed `R`, `min_t E(R, t)` is a quasi-convex problem in `t`: the set `{t : E ≤ ε}` is an
+//! intersection of convex cones, tested exactly by [`Tester::test`] with `δ = 0`. Bisection on
+//! `ε` therefore gives the optimal translation; the value reported is always the exact `E` of
+//! §2 at the returned `t` ([`crate::error::max_error`]), evaluated independently of the test.
+
+use crate::error::{correspondence_error, errors, max_error};
+use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
+use crate::lp;
+use crate::problem::Problem;
+use crate::so3;
+use nalgebra::{Matrix3, Vector3};
+
+/// A candidate hand-eye transform with its exact error.
+#[derive(Clone, Copy, Debug)]
+pub struct Candidate {
+    /// Rotation `R` (gripper_from_camera).
+    pub rotation: Matrix3<f64>,
+    /// Translation `t`, robot units.
+    pub translation: Vector3<f64>,
+    /// Exact `E(R, t)`, radians.
+    pub error: f64,
+}
+
+/// Best translation for `rotation` to relative precision `rel` (radians for `abs`): bisection on
+/// `ε` in `(0, hi]`. Returns `None` when even `hi` is infeasible. `warm` seeds the witness.
+#[allow(clippy::too_many_arguments)]
+pub fn best_translation(
+    tester: &Tester,
+    rotation: &Matrix3<f64>,
+    hi: f64,
+    rel: f64,
+    abs: f64,
+    warm: Option<[f64; 3]>,
+    seed: u64,
+    s: &mut Scratch,
+    counts: &mut TestCounts,
+) -> Option<Candidate> {
+    let mut best_t = match tester.test(rotation, hi, warm, seed, s, counts) {
+        Verdict::Feasible { t, .. } => t,
+        Verdict::Infeasible { .. } => return None,
+    };
+    let mut hi = hi;
+    let mut lo = 0.0f64;
+    let mut k = 0;
+    while hi - lo > abs.max(rel * hi) && k < 64 {
+        // Geometric steps while the bracket spans orders of magnitude.
+        let mid = if lo < 1e-3 * hi {
+            0.1 * hi
+        } else {
+            (lo * hi).sqrt()
+        };
+        match tester.test(rotation, mid, Some(best_t), seed.wrapping_add(k), s, counts) {
+            Verdict::Feasible { t, .. } => {
+                hi = mid;
+                best_t = t;
+            }
+            Verdict::Infeasible { .. } => lo = mid,
+        }
+        k += 1;
+    }
+    let t = Vector3::from(best_t);
+    Some(Candidate {
+        rotation: *rotation,
+        translation: t,
+        error: max_error(tester.problem(), rotation, &t),
+    })
+}
+
+/// Probes `rotation` for an error below `target`; on success refines the translation.
+#[allow(clippy::too_many_arguments)]
+pub fn probe(
+    tester: &Tester,
+    rotation: &Matrix3<f64>,
+    target: f64,
+    rel: f64,
+    warm: Option<[f64; 3]>,
+    seed: u64,
+    s: &mut Scratch,
+    counts: &mut TestCounts,
+) -> Option<Candidate> {
+    let c = best_translation(tester, rotation, target, rel, 1e-12, warm, seed, s, counts)?;
+    (c.error < target * (1.0 + 1e-9) + 1e-12).then_some(c)
+}
+
+/// Local refinement of `(R, t)` by sequential linear programming with a trust region, the
+/// classical method for minimax problems (e.g. Madsen, "Minimax solution of non-linear
+/// equations without calculating derivatives", Math. Prog. Study 3, 1975).
+///
+/// At the current point every correspondence whose error is near the maximum is linearised in
+/// the six unknowns — a left rotation increment `ω` (`R ← exp(ω) R`) and a translation increment
+/// `Δt` — by central differences of its exact error; the LP
+/// `min s  s.t.  e_k + ∇e_k · (ω, Δt) ≤ s,  |ω|_∞ ≤ ρ,  |Δt|_∞ ≤ ρ_t` (seven unknowns, our own
+/// [`lp::minimize`]) proposes a step, which is kept when the exact `E` decreases; the trust
+/// region grows after good steps and shrinks after bad ones. Near a sharp minimum (the generic
+/// case for L∞) the steps converge fast. Only the exact `E` decides, so the result is never worse
+/// than `start`.
+pub fn polish(
+    problem: &Problem,
+    start: Candidate,
+    step: f64,
+    t_max: f64,
+    max_iterations: usize,
+) -> Candidate {
+    let scale = problem.translation_scale().max(1e-12);
+    let mut best = start;
+    let mut rho = step.max(1e-9);
+    let mut rho_t = (step * scale).max(1e-12);
+    let motions: Vec<(Matrix3<f64>, Vector3<f64>)> = problem
+        .motions
+        .iter()
+        .map(|m| (m.rotation, m.translation))
+        .collect();
+    let err_k = |k: usize, r: &Matrix3<f64>, t: &Vector3<f64>| {
+        let c = &problem.correspondences[k];
+        let (rb, tb) = motions[c.motion];
+        let tau = (rb - Matrix3::identity()) * t + tb;
+        correspondence_error(&(r * c.ray_i), &(rb * (r * c.ray_j)), &tau)
+    };
+    let mut errs = errors(problem, &best.rotation, &best.translation);
+    for it in 0..max_iterations {
+        let e = best.error;
+        if e <= 0.0 || rho < 1e-11 {
+            break;
+        }
+        // Correspondences that the step could make the maximum.
+        let mut order: Vec<usize> = (0..errs.len()).collect();
+        order.sort_by(|&a, &b| errs[b].total_cmp(&errs[a]));
+        let band = e - 4.0 * rho.max(1e-9);
+        let active: Vec<usize> = order
+            .iter()
+            .copied()
+            .enumerate()
+            .take_while(|&(i, k)| i < 24 || (errs[k] >= band && i < 400))
+            .map(|(_, k)| k)
+            .collect();
+        let h = 1e-7f64;
+        let ht = 1e-7 * scale;
+        let mut rows: Vec<([f64; 7], f64)> = Vec::with_capacity(active.len());
+        for &k in &active {
+            let mut g = [0.0; 7];
+            for i in 0..3 {
+                let mut w = Vector3::zeros();
+                w[i] = h;
+                let plus = err_k(k, &(so3::exp(&w) * best.rotation), &best.translation);
+                let minus = err_k(k, &(so3::exp(&-w) * best.rotation), &best.translation);
+                g[i] = (plus - minus) / (2.0 * h);
+                let mut d = Vector3::zeros();
+                d[i] = ht;
+                let plus = err_k(k, &best.rotation, &(best.translation + d));
+                let minus = err_k(k, &best.rotation, &(best.translation - d));
+                // Unknown u = Δt / scale keeps the LP's unknowns of one size.
+                g[3 + i] = (plus - minus) / (2.0 * ht) * scale;
+            }
+            g[6] = -1.0;
+            rows.push((g, -errs[k]));
+        }
+        let mut lo = [0.0; 7];
+        let mut hi = [0.0; 7];
+        for i in 0..3 {
+            lo[i] = -rho;
+            hi[i] = rho;
+            // Stay inside |t|_∞ ≤ t_max.
+            lo[3 + i] = (-rho_t).max(-t_max - best.translation[i]) / scale;
+            hi[3 + i] = rho_t.min(t_max - best.translation[i]) / scale;
+        }
+        lo[6] = -1.0;
+        hi[6] = 10.0;
+        let mut c = [0.0; 7];
+        c[6] = 1.0;
+        let Some(x) = lp::minimize(&rows, &c, &lo, &hi, it as u64) else {
+            break;
+        };
+        let predicted = x[6];
+        let rot = so3::exp(&Vector3::new(x[0], x[1], x[2])) * best.rotation;
+        let t = best.translation + Vector3::new(x[3], x[4], x[5]) * scale;
+        let new_errs = errors(problem, &rot, &t);
+        let e_new = new_errs.iter().copied().fold(0.0, f64::max);
+        if e_new < e {
+            let ratio = (e - e_new) / (e - predicted).max(1e-300);
+            best = Candidate {
+                rotation: rot,
+                translation: t,
+                error: e_new,
+            };
+            errs = new_errs;
+            if ratio > 0.5 {
+                rho *= 2.0;
+                rho_t *= 2.0;
+            }
+        } else {
+            rho *= 0.25;
+            rho_t *= 0.25;
+        }
+    }
+    best
+}
