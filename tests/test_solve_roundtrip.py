@@ -15,7 +15,8 @@ from result_schema import check_result
 
 pytestmark = pytest.mark.usefixtures("core")
 
-FAST = dict(threads=2)
+# A time limit keeps a slow core from hanging the suite; the tests then fail on the status.
+FAST = dict(threads=2, time_limit_s=60.0)
 
 
 def write(path, arrays):
