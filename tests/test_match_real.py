@@ -131,7 +131,7 @@ def test_natural_features_match_then_solve(koide, sift_corr, core):
     from bbhec.match.verify import rotation_angle_deg
 
     out, _ = sift_corr
-    sol = bbhec.solve(bbhec.load_corr(str(out)), bbhec.Options(time_limit_s=90, rel_tol=2e-2))
+    sol = bbhec.solve(bbhec.load_corr(str(out)), bbhec.Options(time_limit_s=40, rel_tol=2e-2))
     X = koide["X_ref"]
     rot = float(rotation_angle_deg(sol.X[:3, :3].T @ X[:3, :3]))
     mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))

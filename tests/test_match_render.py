@@ -104,7 +104,7 @@ def test_natural_features_match_then_solve_recovers_X(texture_corr, texture_set,
     import bbhec
 
     out = texture_corr[0]
-    sol = bbhec.solve(bbhec.load_corr(out), bbhec.Options(time_limit_s=60, rel_tol=1e-2))
+    sol = bbhec.solve(bbhec.load_corr(out), bbhec.Options(time_limit_s=10, rel_tol=1e-2))
     X = texture_set["X"]
     rot = float(rotation_angle_deg(sol.X[:3, :3].T @ X[:3, :3]))
     trans_mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))

@@ -320,7 +320,8 @@ def match_images(
                 inl = np.flatnonzero(pm.inliers)
                 rep.inlier_ratio = len(inl) / len(idx)
                 R_rel = pm.R.T  # recoverPose: camera-i -> camera-j; FORMAT.md wants camera-j -> camera-i
-                keep = inl[: opt.max_matches]  # idx is sorted by ratio: best first
+                # Most self-consistent first (Sampson distance to the recovered model).
+                keep = inl[np.argsort(pm.residual[inl], kind="stable")[: opt.max_matches]]
                 x1, x2, score = n1[keep], n2[keep], ratio[keep]
                 cid = np.full(len(keep), -1, np.int64)
                 n_good = len(inl)

@@ -282,7 +282,7 @@ def render(scene: Scene, camera: Camera, T_scene_cam: np.ndarray, supersample: i
 def make_dataset(folder: str, kind: str = "texture", n_views: int = 8, seed: int = 0,
                  board: Optional[str] = None, X: Optional[np.ndarray] = None,
                  rolls: Optional[list] = None, camera: Optional[Camera] = None,
-                 ext: str = ".png", setup: str = "eye-in-hand") -> dict:
+                 ext: str = ".png", setup: str = "eye-in-hand", **orbit) -> dict:
     """Render a dataset folder (see the module docstring) and return its ground truth.
 
     ``kind``: ``"texture"`` (floor, wall, box) or ``"board"`` (the same scene with the board
@@ -292,7 +292,8 @@ def make_dataset(folder: str, kind: str = "texture", n_views: int = 8, seed: int
     ``T_base_gripper[v] = X @ inv(T_scene_cam[v])``.  Returns a dict: ``images`` (folder),
     ``poses`` (csv path), ``camera`` (yaml path), ``X`` (4x4), ``T_base_gripper`` (V,4,4),
     ``T_scene_cam`` (V,4,4: camera poses in the scene frame), ``camera_model``
-    (:class:`Camera`), ``scene`` and ``names`` (image file names).
+    (:class:`Camera`), ``scene`` and ``names`` (image file names).  Extra keyword arguments
+    go to :func:`orbit_poses` (``radius``, ``az_range``, ``el_range``, ``roll_range``).
     """
     cv2 = require_cv2()
     cam = camera or default_camera()
@@ -306,7 +307,7 @@ def make_dataset(folder: str, kind: str = "texture", n_views: int = 8, seed: int
         target = tuple(0.5 * (bp.min(axis=0) + bp.max(axis=0)))
     elif kind != "texture":
         raise ValueError(f"unknown scene kind {kind!r}")
-    T_bc = orbit_poses(n_views, seed=seed + 1, rolls=rolls, target=target)
+    T_bc = orbit_poses(n_views, seed=seed + 1, rolls=rolls, target=target, **orbit)
     if setup == "eye-in-hand":
         T_bg = T_bc @ np.linalg.inv(X)
     elif setup == "eye-to-hand":
