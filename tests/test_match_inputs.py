@@ -391,3 +391,9 @@ def test_featureless_images_fail_with_the_pair_reasons(cli, inputs):
     assert "only 0 of 2 pairs are usable" in err and "0 matches < --min-matches 20" in err
     assert "skipped: 0 matches" in err  # the summary table precedes the error line
     assert not os.path.exists(inputs["out"])
+
+
+def test_board_never_found(cli, inputs):
+    # flat images: no chessboard anywhere -> one line that points at the spec, exit 3
+    _fails(cli, inputs, "--board chessboard:9x6: the board is usable in 0 of 3 images; check COLSxROWS",
+           "--board", "chessboard:9x6", "-q")

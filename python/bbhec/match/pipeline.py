@@ -286,6 +286,14 @@ def match_images(
             if boards[v] is not None and boards[v].note:
                 view_notes[v] = f"{names[v]}: {boards[v].note}"
     usable = [True] * V if board_spec is None else [b is not None for b in boards]
+    if board_spec is not None and sum(usable) < 2 and opt.pairs in ("consecutive", "all"):
+        found = [names[v] for v in range(V) if usable[v]]
+        raise InputError(
+            f"--board {board_spec.text}: the board is usable in {len(found)} of {V} images"
+            + (f" ({', '.join(found)})" if found else "")
+            + "; check COLSxROWS (inner corners for a chessboard, squares for ChArUco) and the images",
+            key="board",
+        )
     cand = select_pairs(opt.pairs, names, usable)
 
     reports: list = []
