@@ -175,11 +175,16 @@ def test_charuco_corner_ids(cli, tmp_path):
     assert rotation_errors_deg(a, d["X"]).max() < 0.3
 
 
-def test_eye_to_hand_board(cli, tmp_path):
+@pytest.fixture(scope="module")
+def e2h_set(tmp_path_factory):
     from bbhec.match.render import make_dataset
 
-    d = make_dataset(str(tmp_path / "e2h"), kind="board", board="chessboard:9x7:0.03", rolls=ROLLS, seed=5,
-                     setup="eye-to-hand")
+    return make_dataset(str(tmp_path_factory.mktemp("e2h")), kind="board", board="chessboard:9x7:0.03", rolls=ROLLS,
+                        seed=5, setup="eye-to-hand")
+
+
+def test_eye_to_hand_board(cli, e2h_set, tmp_path):
+    d = e2h_set
     out = str(tmp_path / "e2h.npz")
     a, _, _ = _match(cli, d, out, "--board", "chessboard:9x7", "--setup", "eye-to-hand")
     assert str(a["setup"]) == "eye-to-hand"
@@ -187,6 +192,19 @@ def test_eye_to_hand_board(cli, tmp_path):
     assert epipolar_px(a, d["X"], FOCAL).max() < 0.6
     assert rotation_errors_deg(a, d["X"]).max() < 0.3
     np.testing.assert_allclose(a["R_cam_rel"], _true_rel(d, a["pairs"]), atol=6e-3)
+
+
+def test_eye_to_hand_board_match_then_solve(cli, e2h_set, tmp_path, core):
+    import bbhec
+
+    out = str(tmp_path / "e2h.npz")
+    _match(cli, e2h_set, out, "--board", "chessboard:9x7", "--setup", "eye-to-hand", "-q")
+    sol = bbhec.solve(bbhec.load_corr(out), bbhec.Options(time_limit_s=5, rel_tol=1e-2))
+    X = e2h_set["X"]  # T_base_cam
+    rot = float(rotation_angle_deg(sol.X[:3, :3].T @ X[:3, :3]))
+    mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))
+    print(f"rendered eye-to-hand chessboard: status {sol.status}, E {sol.error_deg:.4f} deg, {rot:.4f} deg, {mm:.3f} mm")
+    assert rot < 0.5 and mm < 5.0, (rot, mm)
 
 
 def test_pose_formats_and_units_round_trip(cli, chess_set, tmp_path):
