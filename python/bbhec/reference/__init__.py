@@ -9,7 +9,7 @@ It imports nothing from the rest of ``bbhec`` (a ``bbhec.Problem`` is only read 
 * :func:`lens_rows`: the four lens constraints of §3 in the layout of ``_core.lens_rows``.
 * :func:`optimal_translation`: min_t E(R, t) for a fixed rotation.
 """
-from .geometry import (exact_error, exact_error_bisect, lens_normals, lens_support,
+from .geometry import (Lens, exact_error, exact_error_bisect, lens_normals, lens_support,
                        rotation_distance, rotation_from_rotvec, rotvec_from_rotation)
 from .lp import BoxLP, LPResult, dual_bound
 from .problems import RawProblem, load_corr_arrays, make_small_problem, problem_arrays
@@ -18,7 +18,7 @@ from .search import (ReferenceSolution, default_t_max, exact_errors, lens_rows,
 
 __all__ = [
     "solve_reference", "solve_problem", "ReferenceSolution", "exact_errors", "lens_rows",
-    "optimal_translation", "default_t_max", "exact_error", "exact_error_bisect", "lens_support",
+    "optimal_translation", "default_t_max", "Lens", "exact_error", "exact_error_bisect", "lens_support",
     "lens_normals", "rotation_from_rotvec", "rotvec_from_rotation", "rotation_distance",
     "BoxLP", "LPResult", "dual_bound", "RawProblem", "make_small_problem", "load_corr_arrays",
     "problem_arrays",

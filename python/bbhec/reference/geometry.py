@@ -150,6 +150,10 @@ def exact_error(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
     c = _unit(np.atleast_2d(np.asarray(c, dtype=float)))
     tau = np.atleast_2d(np.asarray(tau, dtype=float))
     b, c, tau = np.broadcast_arrays(b, c, tau)
+    # e depends on tau's direction only: rescale each row (so that tiny baselines do not
+    # underflow to a zero norm) and keep tau = 0 exactly zero.
+    m = np.max(np.abs(tau), axis=1)
+    tau = tau / np.where(m > 0, m, 1.0)[:, None]
     tn = _norm(tau)
     cr = _cross(b, c)
     sg = _norm(cr)

@@ -224,12 +224,14 @@ def _polish_slp(data: _Data, R, t, step, min_step, max_iter=60):
     e = data.errors(R, t)
     val = float(e.max())
     rad = np.array([step] * 3 + [step * scale] * 3)
-    fd = np.array([1e-7] * 3 + [1e-7 * scale] * 3)
     it = 0
     for it in range(1, max_iter + 1):
         if rad[0] < min_step or val <= 0.0:
             break
         # Only the correspondences that can become maximal within the trust region matter.
+        # Forward differences, with a step well below the current error: near E = 0 the
+        # errors behave like |residual| and a larger step would straddle the kink.
+        fd = np.array([1.0] * 3 + [scale] * 3) * min(1e-7, 1e-3 * val)
         J = np.empty((e.size, 6))
         for k in range(6):
             d = np.zeros(6)
@@ -413,6 +415,10 @@ def solve_reference(
     block = max(1, 200_000 // max(N, 1))
     offsets = np.array([[dx, dy, dz] for dx in (-1, 1) for dy in (-1, 1) for dz in (-1, 1)], float)
     while centres.shape[0]:
+        if best["U"] - tol_of(best["U"]) <= 0.0:
+            # E >= 0 everywhere, so L = 0 is certified as it stands: nothing to search for.
+            centres = centres[:0]
+            break
         stats["max_depth"] = depth
         # Drop cubes whose nearest point to the origin is farther than pi.
         nearest = np.clip(0.0, centres - sig, centres + sig)
