@@ -1,0 +1,102 @@
+"""``bbhec bench``: the report, the CLI, and the speed of the Rust solver against the reference.
+
+One run on one of the reference's small problems (golden case 16): the reference takes
+several seconds; the Rust solver must be at least 100x faster and agree with it.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+from contextlib import redirect_stdout
+
+import pytest
+
+from bbhec.reference import golden
+
+IN_CI = os.environ.get("CI", "").lower() == "true"
+CASE = 16
+
+
+@pytest.fixture(scope="module")
+def core():
+    try:
+        import bbhec._core as c
+    except ImportError as exc:
+        if IN_CI:
+            pytest.fail(f"bbhec._core missing under CI=true ({exc})")
+        pytest.skip(f"the Rust extension bbhec._core is not built ({exc})")
+    return c
+
+
+@pytest.fixture(scope="module")
+def report(core):
+    """One `bbhec bench --cases 16 --json` run (both solvers once)."""
+    from bbhec.cli import main
+
+    out = io.StringIO()
+    with redirect_stdout(out):
+        code = main(["bench", "--cases", str(CASE), "--json"])
+    text = out.getvalue()
+    rep = json.loads(text)  # stdout is pure JSON (HiGHS's banner must not leak into it)
+    rep["_exit_code"] = code
+    r = rep["problems"][0]
+    print(f"\nbench {r['name']}: rust {r['rust']['time_s']:.3f}s ({r['rust']['cubes']} cubes, "
+          f"{r['rust']['lps']} LPs, {r['rust']['threads']} threads), reference "
+          f"{r['reference']['time_s']:.2f}s ({r['reference']['cubes']} cubes, "
+          f"{r['reference']['lps']} LPs): ratio {r['ratio']:.1f}; E rust "
+          f"{math.degrees(r['rust']['error_rad']):.7f} deg, reference "
+          f"{math.degrees(r['reference']['error_rad']):.7f} deg; agree {r['agree']}")
+    return rep
+
+
+def test_bench_report_is_complete_and_consistent(report):
+    assert report["format"] == "bbhec-bench" and report["format_version"] == 1
+    assert report["options"]["rel_tol"] == golden.REL_TOL
+    assert report["options"]["abs_tol"] == pytest.approx(golden.ABS_TOL, rel=1e-12)
+    (r,) = report["problems"]
+    pb = golden.case_problem(CASE)
+    assert r["name"] == pb.name and r["N"] == pb.n_corr and r["M"] == pb.n_motions
+    for side in ("rust", "reference"):
+        s = r[side]
+        assert s["status"] == "optimal"
+        assert s["cubes"] > 0 and s["lps"] > 0 and s["time_s"] > 0 and len(s["times_s"]) == 1
+        assert 0 <= s["lower_bound_rad"] <= s["error_rad"]
+    assert r["ratio"] == pytest.approx(r["reference"]["time_s"] / r["rust"]["time_s"])
+    assert r["agree"] and all(r["checks"].values())
+    assert report["summary"]["all_agree"] and report["summary"]["all_optimal"]
+    assert report["_exit_code"] == 0
+
+
+def test_rust_is_at_least_100x_faster_than_the_reference(report):
+    r = report["problems"][0]
+    assert r["ratio"] >= 100.0, (
+        f"Rust {r['rust']['time_s']:.3f}s vs reference {r['reference']['time_s']:.2f}s: "
+        f"only {r['ratio']:.1f}x faster")
+
+
+def test_bench_compare_flags_disagreements():
+    from bbhec.bench import compare
+
+    a = dict(error_rad=1.0e-3, lower_bound_rad=0.9e-3, t_max=1.0)
+    assert all(compare(a, dict(a)).values())
+    # an error below the other's certified bound is a contradiction
+    bad = dict(error_rad=0.8e-3, lower_bound_rad=0.75e-3, t_max=1.0)
+    c = compare(a, bad)
+    assert not c["reference_lower_bound_below_rust_error"] or not c["rust_lower_bound_below_reference_error"]
+    assert not c["error_within_tolerance"]
+    assert not compare(a, dict(a, t_max=2.0))["same_t_max"]
+
+
+def test_bench_table_and_usage_errors(core, report):
+    from bbhec.bench import format_table
+    from bbhec.cli import main
+
+    table = format_table({k: v for k, v in report.items() if k != "_exit_code"})
+    lines = table.splitlines()
+    assert "ratio" in lines[0] and "rust cubes" in lines[0]
+    assert golden.case_problem(CASE).name[:40] in lines[2] and lines[2].rstrip().endswith("yes")
+    assert "reference/rust time ratio" in lines[-1]
+    assert main(["bench", "--cases", "99"]) == 2
+    assert main(["bench", "--repeat", "0"]) == 2
