@@ -175,3 +175,27 @@ def test_evaluate_scores_another_answer():
     assert len(ev.per_motion) == 4 and ev.support.size >= 1
     with pytest.raises(bbhec.InputError, match="'X'"):
         evaluate(p, np.eye(3))
+
+
+def test_ctrl_c_writes_the_best_answer_and_exits_4(tmp_path):
+    """SIGINT cancels the search: result.json with status "cancelled", exit code 4."""
+    import signal
+    import subprocess
+    import sys
+
+    corr = write(tmp_path / "c.npz", make_arrays(seed=30, motions=6, points=20, noise_px=1.0))
+    out = tmp_path / "r.json"
+    # Tolerances far below what any search reaches in seconds: it is still running at SIGINT.
+    cmd = [sys.executable, "-m", "bbhec", "solve", "--corr", str(corr), "--out", str(out),
+           "--tol", "1e-12", "--abs-tol", "1e-13", "--threads", "2", "-q"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(3.0)
+    assert p.poll() is None, p.communicate()
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 4, err
+    assert "status cancelled" in err
+    d = json.loads(out.read_text())
+    check_result(d)
+    assert d["status"] == "cancelled"
