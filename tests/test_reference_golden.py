@@ -1,4 +1,4 @@
-"""The recorded reference answers (bbhec/reference/golden.json) are what the reference computes.
+"""The recorded reference answers (bbhec/reference/golden_data.py) are what the reference computes.
 
 tests/test_vs_reference.py holds the Rust solver to the record of all 20 cases; re-solving them
 all with the Python reference takes about 10 minutes, so by default two cases are re-solved

@@ -1,6 +1,6 @@
 """The Rust core (``bbhec._core``) held to the Python reference (``bbhec.reference``).
 
-(a) global optimality on the reference's 20 recorded small problems (golden.json; a few are
+(a) global optimality on the reference's 20 recorded small problems (golden_data.py; a few are
     re-solved live by tests/test_reference_golden.py), (b) lens rows and the LP, (c) the exact
     error, (d) the real data sets in ../shared/data.  ``pytest -s`` prints the numbers.
 
@@ -55,7 +55,7 @@ def test_rust_agrees_with_reference_on_small_problems(core, golden_record, i):
     rec = golden_record["cases"][i]
     pb = golden.case_problem(i)
     assert np.allclose(golden.fingerprint(pb), rec["fingerprint"], rtol=1e-9, atol=1e-9), \
-        "the generator changed: recompute golden.json (python -m bbhec.reference.golden --write)"
+        "the generator changed: recompute bbhec/reference/golden_data.py (python -m bbhec.reference.golden --write)"
     args = problem_arrays(pb)
     prior = golden.case_prior(i, pb)
     res = core.solve(*args, dict(rel_tol=golden.REL_TOL, abs_tol=golden.ABS_TOL, threads=0),
