@@ -474,3 +474,19 @@ def test_exact_error_tiny_and_huge_baselines():
     e = exact_error(b, c, t)
     for s in (1e-300, 1e-200, 1e-20, 1e20, 1e200, 1e300):
         assert np.max(np.abs(exact_error(b, c, s * t) - e)) < 1e-14
+
+
+def test_inexact_robot_rotations_do_not_change_the_geometry():
+    """Rotations read from data are orthonormal only to ~1e-9: errors and lens geometry use the
+    ray directions, so scaling R_B by 1 +- 1e-9 changes nothing (t = 0 keeps tau = t_B)."""
+    from bbhec.reference.search import _Data
+
+    pb = make_small_problem(seed=4, motions=3, points=20, noise_px=0.5)
+    xi, xj, mi, R_B, t_B = problem_arrays(pb)
+    R = pb.X_true[:3, :3]
+    e = exact_errors(xi, xj, mi, R_B, t_B, R, np.zeros(3))
+    for s in (1 + 1e-9, 1 - 1e-9, 1 + 1e-6):
+        assert np.max(np.abs(exact_errors(xi, xj, mi, s * R_B, t_B, R, np.zeros(3)) - e)) < 1e-13
+        d = _Data(xi, xj, mi, s * R_B, t_B, 1.0, 1e-9)
+        p, q = d.rays(R)
+        assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-15)

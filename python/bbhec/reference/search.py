@@ -93,9 +93,12 @@ class _Data:
 
     # -- geometry
     def rays(self, R):
+        """Unit rays ``p = R x_i``, ``q = R_B R x_j`` (normalised: a robot rotation R_B read from
+        data is orthonormal only to ~1e-9, and the lens geometry of small-parallax
+        correspondences is sensitive to |q| - 1 at that level)."""
         p = self.xi @ R.T
         q = np.einsum("nij,nj->ni", self.RBk, self.xj @ R.T)
-        return p, q
+        return p, q / np.linalg.norm(q, axis=1, keepdims=True)
 
     def tau(self, t):
         return np.einsum("nij,j->ni", self.Mk, t) + self.tBk
@@ -455,6 +458,7 @@ def solve_reference(
             # Batched test of the parents' witnesses against every child's exact cones.
             P = np.einsum("cij,nj->cni", Rcs, xi)
             Q = np.einsum("nij,cnj->cni", data.RBk, np.einsum("cij,nj->cni", Rcs, xj))
+            Q /= np.linalg.norm(Q, axis=2, keepdims=True)
             T = np.einsum("nij,cj->cni", data.Mk, hints[idx]) + data.tBk[None]
             blens = Lens(P.reshape(-1, 3), Q.reshape(-1, 3), alpha)
             h, nn = blens.support(T.reshape(-1, 3))
