@@ -14,7 +14,8 @@
 //!   with `U`, every cube discarded earlier (at a larger `U`) was discarded at a threshold at
 //!   least `L`. Cubes that reach the minimum size while feasible lower `L` to the largest `ε` at
 //!   which their own test is infeasible. A search stopped by a limit bounds the cubes left the
-//!   same way (within a small time budget), else reports `L = 0` for them.
+//!   same way when they are few (within a budget of a tenth of the time limit, at most 5 s);
+//!   a cube left unbounded counts as 0.
 
 use crate::error::errors;
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
@@ -34,6 +35,8 @@ use std::time::Instant;
 const BATCH: usize = 256;
 /// Feasible cubes of a batch whose centres are evaluated as candidates.
 const CANDIDATES_PER_BATCH: usize = 2;
+/// Most cubes left by a limit that are bounded one by one.
+const BOUND_CUBES_MAX: usize = 4096;
 /// Iterations of the local refinement of a new incumbent.
 const POLISH_ITERATIONS: usize = 60;
 /// Bisection steps per cube when bounding the cubes left by a limit or at the minimum size.
@@ -332,14 +335,19 @@ impl<'a> Search<'a> {
             .collect()
     }
 
-    /// Lower bounds of the cubes in `nodes` (in parallel), each below `hi`.
-    fn bound_cubes(&mut self, nodes: &[Node], hi: f64) -> f64 {
+    /// Lower bounds of the cubes in `nodes` (in parallel), each below `hi`; cubes not reached
+    /// within `budget_s` seconds count as 0.
+    fn bound_cubes(&mut self, nodes: &[Node], hi: f64, budget_s: f64) -> f64 {
         let seed = self.options.seed;
         let tester = &self.tester;
+        let start = Instant::now();
         let results: Vec<(f64, TestCounts)> = nodes
             .par_iter()
             .map(|n| {
                 let mut c = TestCounts::default();
+                if start.elapsed().as_secs_f64() > budget_s {
+                    return (0.0, c);
+                }
                 (cube_lower_bound(tester, n, hi, n.lp_seed(seed), &mut c), c)
             })
             .collect();
@@ -450,15 +458,20 @@ impl<'a> Search<'a> {
         let mut lower = (u - tol).max(0.0);
         self.stats.min_size_cubes = min_size.len() as u64;
         if !min_size.is_empty() {
-            lower = lower.min(self.bound_cubes(&min_size.clone(), (u - tol).max(0.0)));
+            lower =
+                lower.min(self.bound_cubes(&min_size.clone(), (u - tol).max(0.0), f64::INFINITY));
         }
         let status = match stopped {
             Some(s) => {
                 let mut left: Vec<Node> = frontier;
                 left.extend(next);
-                // Bound the cubes left unless they are too many to do quickly (or cancelled).
-                if s != Status::Cancelled && left.len() <= 4096 {
-                    lower = lower.min(self.bound_cubes(&left, (u - tol).max(0.0)));
+                // Bound the cubes left within a small budget, unless cancelled or too many.
+                let budget = self
+                    .options
+                    .time_limit_s
+                    .map_or(5.0, |t| (0.1 * t).min(5.0));
+                if s != Status::Cancelled && left.len() <= BOUND_CUBES_MAX {
+                    lower = lower.min(self.bound_cubes(&left, (u - tol).max(0.0), budget));
                 } else if !left.is_empty() {
                     lower = 0.0;
                 }

@@ -13,8 +13,8 @@
 //! so an infeasible answer is always valid; a test that runs out of rounds answers feasible,
 //! which only costs time (§6).
 
-use crate::bound::{centre_rays, push_lens_rows, MotionRows};
-use crate::lens::Lens;
+use crate::bound::{centre_rays, MotionRows};
+use crate::lens::{Lens, LensAngle};
 use crate::lp::{self, LpRow, Workspace};
 use crate::problem::Problem;
 use nalgebra::{Matrix3, Vector3};
@@ -77,11 +77,11 @@ pub struct Scratch {
     rows: Vec<LpRow>,
     row_source: Vec<(u32, Vector3<f64>)>,
     taus: Vec<Vector3<f64>>,
-    violated: Vec<(f64, u32, Vector3<f64>)>,
+    violated: Vec<(f64, u32, Vector3<f64>, u32)>,
 }
 
-/// Most cutting planes added per round (the most violated first).
-const MAX_CUTS_PER_ROUND: usize = 1024;
+/// Lenses whose rows are added per round (the most violated first).
+const CUTS_PER_ROUND: usize = 24;
 
 /// Feasibility tests of one problem.
 pub struct Tester<'a> {
@@ -118,33 +118,47 @@ impl<'a> Tester<'a> {
         self.motions.baselines(t, &mut s.taus);
         s.violated.clear();
         let mut worst = f64::NEG_INFINITY;
-        for &(k, ref lens) in &s.lenses {
+        for (l, &(k, ref lens)) in s.lenses.iter().enumerate() {
             let motion = self.problem.correspondences[k as usize].motion;
             let (v, n) = lens.support(&s.taus[motion]);
             worst = worst.max(v);
             if v > self.margin {
-                s.violated.push((v, k, n));
+                s.violated.push((v, k, n, l as u32));
             }
         }
         worst
     }
 
+    /// Adds, for the [`CUTS_PER_ROUND`] lenses most violated by the last witness, their four
+    /// rows of §3 and their exact maximiser (all points of the lens, hence valid rows).
     fn add_cuts(&self, s: &mut Scratch) {
-        if s.violated.len() > MAX_CUTS_PER_ROUND {
+        if s.violated.len() > CUTS_PER_ROUND {
             s.violated
-                .select_nth_unstable_by(MAX_CUTS_PER_ROUND, |a, b| b.0.total_cmp(&a.0));
-            s.violated.truncate(MAX_CUTS_PER_ROUND);
+                .select_nth_unstable_by(CUTS_PER_ROUND, |a, b| b.0.total_cmp(&a.0));
+            s.violated.truncate(CUTS_PER_ROUND);
         }
-        for &(_, k, n) in &s.violated {
+        for i in 0..s.violated.len() {
+            let (_, k, n, l) = s.violated[i];
             let motion = self.problem.correspondences[k as usize].motion;
-            s.rows.push(self.motions.row(motion, &n));
-            s.row_source.push((motion as u32, n));
+            let lens = &s.lenses[l as usize].1;
+            let [a, b] = lens.in_plane_points();
+            let [c0, c1] = lens.corners.unwrap_or([a, b]);
+            for m in [n, c0, c1, a, b] {
+                s.rows.push(self.motions.row(motion, &m));
+                s.row_source.push((motion as u32, m));
+            }
         }
     }
 
     /// Tests the cube with centre rotation `rotation` at angle `alpha = ε + δ` (radians).
     /// `warm` is a translation to try first (e.g. the parent cube's witness); `seed` drives the
     /// LP's random order.
+    ///
+    /// Rows are generated lazily: each round takes the lenses most violated by the current
+    /// witness and adds their four rows of §3 and their exact maximiser; correspondences whose
+    /// cones the witness already satisfies need no row. The answer equals that of the LP over
+    /// all rows refined to the exact cones: *feasible* is proven by the exact separation over
+    /// every lens, *infeasible* by an LP over a subset of valid rows.
     pub fn test(
         &self,
         rotation: &Matrix3<f64>,
@@ -157,40 +171,35 @@ impl<'a> Tester<'a> {
         let problem = self.problem;
         centre_rays(problem, rotation, &mut s.p, &mut s.q);
         s.lenses.clear();
+        let angle = LensAngle::new(alpha);
         for k in 0..problem.correspondences.len() {
-            if let Some(lens) = Lens::new(&s.p[k], &s.q[k], alpha) {
+            if let Some(lens) = Lens::with_angle(&s.p[k], &s.q[k], &angle) {
                 s.lenses.push((k as u32, lens));
             }
         }
-        let start = warm.unwrap_or([0.0; 3]);
-        let residual = self.separate(s, &start);
-        if s.violated.is_empty() {
-            counts.witness_hits += 1;
-            return Verdict::Feasible {
-                t: start,
-                residual,
-                proven: true,
-            };
-        }
         s.rows.clear();
         s.row_source.clear();
-        for &(k, ref lens) in &s.lenses {
-            let motion = problem.correspondences[k as usize].motion;
-            let before = s.rows.len();
-            push_lens_rows(&self.motions, motion, lens, &mut s.rows);
-            let [a, b] = lens.in_plane_points();
-            let [c0, c1] = lens.corners.unwrap_or([a, b]);
-            debug_assert_eq!(s.rows.len(), before + 4);
-            for n in [c0, c1, a, b] {
-                s.row_source.push((motion as u32, n));
-            }
-        }
-        // The exact maximisers at the warm start are valid rows too, and usually the ones that
-        // matter.
-        self.add_cuts(s);
+        let mut t = warm.unwrap_or([0.0; 3]);
         let mut priority: Vec<usize> = Vec::new();
-        let mut t = start;
         for round in 0..self.max_rounds {
+            let residual = self.separate(s, &t);
+            if s.violated.is_empty() {
+                if round == 0 {
+                    counts.witness_hits += 1;
+                }
+                return Verdict::Feasible {
+                    t,
+                    residual,
+                    proven: true,
+                };
+            }
+            if round > 0 {
+                counts.cut_rounds += 1;
+            }
+            let first_new = s.rows.len();
+            self.add_cuts(s);
+            priority.clear();
+            priority.extend(first_new..s.rows.len());
             counts.lps += 1;
             let ans = lp::solve(
                 &s.rows,
@@ -212,25 +221,12 @@ impl<'a> Tester<'a> {
                 };
             }
             t = ans.t;
-            let residual = self.separate(s, &t);
-            if s.violated.is_empty() {
-                return Verdict::Feasible {
-                    t,
-                    residual,
-                    proven: true,
-                };
-            }
-            counts.cut_rounds += 1;
-            // Re-test the new cuts first: they are the rows the last witness violated.
-            priority.clear();
-            priority.extend(s.rows.len()..s.rows.len() + s.violated.len().min(MAX_CUTS_PER_ROUND));
-            self.add_cuts(s);
         }
         let residual = self.separate(s, &t);
         Verdict::Feasible {
             t,
             residual,
-            proven: false,
+            proven: s.violated.is_empty(),
         }
     }
 }

@@ -34,6 +34,32 @@ pub struct Lens {
     pub corners: Option<[Vector3<f64>; 2]>,
 }
 
+/// The trigonometry of a lens angle `θ`, shared by all lenses of one cube.
+#[derive(Clone, Copy, Debug)]
+pub struct LensAngle {
+    /// `θ`, radians.
+    pub theta: f64,
+    /// `sin θ`.
+    pub sin_theta: f64,
+    /// `cos θ`.
+    pub cos_theta: f64,
+    /// `cos 2θ`.
+    pub cos_two_theta: f64,
+}
+
+impl LensAngle {
+    /// The trigonometry of `theta` (radians).
+    pub fn new(theta: f64) -> LensAngle {
+        let (s, c) = theta.sin_cos();
+        LensAngle {
+            theta,
+            sin_theta: s,
+            cos_theta: c,
+            cos_two_theta: (2.0 * theta).cos(),
+        }
+    }
+}
+
 /// Angle between two unit vectors, radians, accurate also for small and near-π angles.
 pub fn angle_between(p: &Vector3<f64>, q: &Vector3<f64>) -> f64 {
     p.cross(q).norm().atan2(p.dot(q))
@@ -43,18 +69,27 @@ impl Lens {
     /// The lens of unit rays `p`, `q` at angle `theta` (radians), or `None` when it is empty
     /// (`γ ≤ 2θ`, ALGORITHM.md §3: the correspondence gives no constraint).
     pub fn new(p: &Vector3<f64>, q: &Vector3<f64>, theta: f64) -> Option<Lens> {
-        let cross = p.cross(q);
-        let cross_norm = cross.norm();
-        let gamma = cross_norm.atan2(p.dot(q));
-        if gamma <= 2.0 * theta {
+        Lens::with_angle(p, q, &LensAngle::new(theta))
+    }
+
+    /// [`Lens::new`] with the trigonometry of `θ` computed once for many lenses.
+    #[inline]
+    pub fn with_angle(p: &Vector3<f64>, q: &Vector3<f64>, angle: &LensAngle) -> Option<Lens> {
+        if angle.theta >= std::f64::consts::FRAC_PI_2 {
             return None;
         }
-        let (sin_theta, cos_theta) = theta.sin_cos();
+        // γ > 2θ  ⇔  cos γ < cos 2θ  (both angles in [0, π]).
+        if p.dot(q) >= angle.cos_two_theta {
+            return None;
+        }
+        let (sin_theta, cos_theta) = (angle.sin_theta, angle.cos_theta);
+        let cross = p.cross(q);
+        let cross_norm = cross.norm();
         let corners = if cross_norm > 1e-12 {
             // e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2); e3 = p × q/|p × q|.
-            let half_sin = (gamma / 2.0).sin();
-            let e2 = (p - q) / (2.0 * half_sin);
-            let e2 = e2 / e2.norm();
+            let diff = p - q;
+            let half_sin = diff.norm() / 2.0;
+            let e2 = diff / (2.0 * half_sin);
             let e3 = cross / cross_norm;
             let y = -sin_theta / half_sin;
             let z = (1.0 - y * y).max(0.0).sqrt();

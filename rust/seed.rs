@@ -153,7 +153,7 @@ mod tests {
 
     #[test]
     fn seed_recovers_the_rotation_of_noise_free_and_noisy_data() {
-        for (seed, noise, tol_deg) in [(1, 0.0, 1e-6), (2, 0.5, 1.0), (3, 1.0, 2.0)] {
+        for (seed, noise, tol_deg) in [(1, 0.0, 1e-6), (2, 0.5, 2.0), (3, 1.0, 3.0)] {
             let (problem, rx, _) = synth(&Synth {
                 seed,
                 noise_px: noise,

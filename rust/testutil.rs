@@ -74,42 +74,66 @@ impl Default for Synth {
     }
 }
 
-/// A synthetic problem with its true `gripper_from_camera` `(R, t)`.
+/// A synthetic problem with its true `gripper_from_camera` `(R, t)`: independent random robot
+/// poses (rotations of 17–57°, translations of 0.2–0.6 units from the base), points at depth
+/// 0.5–3 in front of camera i that camera j also sees; a pose is drawn again when its view
+/// overlaps too little with the previous one.
 pub fn synth(p: &Synth) -> (Problem, Matrix3<f64>, Vector3<f64>) {
     let mut rng = Rng::new(p.seed);
     let rx = rng.rotation(0.2, 3.0);
     let tx = rng.unit_vector() * rng.uniform(0.05, 0.3);
-    // Robot poses: base_from_gripper, the camera looks at a scene near the base origin + (0,0,1).
-    let mut poses = Vec::new();
-    for _ in 0..=p.motions {
-        let r = rng.rotation(0.3, 1.0);
-        let t = rng.unit_vector() * rng.uniform(0.2, 0.6);
-        poses.push((r, t));
-    }
+    let draw_pose = |rng: &mut Rng| {
+        (
+            rng.rotation(0.3, 1.0),
+            rng.unit_vector() * rng.uniform(0.2, 0.6),
+        )
+    };
+    let camera = |pose: &(Matrix3<f64>, Vector3<f64>)| (pose.0 * rx, pose.0 * tx + pose.1);
+    let visible =
+        |q: &Vector3<f64>| q.z > 0.2 && (q.x / q.z).abs() < 1.0 && (q.y / q.z).abs() < 1.0;
+    let point = |rng: &mut Rng| {
+        Vector3::new(rng.uniform(-0.5, 0.5), rng.uniform(-0.4, 0.4), 1.0) * rng.uniform(0.5, 3.0)
+    };
+    let mut poses = vec![draw_pose(&mut rng)];
     let mut motions = Vec::new();
     let mut corrs = Vec::new();
     let noise = p.noise_px / p.focal_px;
     for k in 0..p.motions {
+        let (rci, tci) = camera(&poses[k]);
+        // Draw view k+1 until at least 5% of camera i's points are in front of it.
+        let mut tries = 0;
+        let next = loop {
+            tries += 1;
+            let cand = draw_pose(&mut rng);
+            let (rcj, tcj) = camera(&cand);
+            let seen = (0..400)
+                .filter(|_| visible(&(rcj.transpose() * (rci * point(&mut rng) + tci - tcj))))
+                .count();
+            if seen >= 20 || tries > 1000 {
+                break cand;
+            }
+        };
+        poses.push(next);
         let (ri, ti) = poses[k];
         let (rj, tj) = poses[k + 1];
         // B = inv(T_i) T_j
-        let rb = ri.transpose() * rj;
-        let tb = ri.transpose() * (tj - ti);
         motions.push(Motion {
-            rotation: rb,
-            translation: tb,
+            rotation: ri.transpose() * rj,
+            translation: ri.transpose() * (tj - ti),
         });
-        // Cameras: base_from_cam = T_i X.
-        let (rci, tci) = (ri * rx, ri * tx + ti);
-        let (rcj, tcj) = (rj * rx, rj * tx + tj);
+        let (rcj, tcj) = camera(&poses[k + 1]);
         let mut made = 0;
+        let mut attempts = 0usize;
         while made < p.points {
-            // A point in front of camera i at depth 0.5..3.
-            let d = Vector3::new(rng.uniform(-0.5, 0.5), rng.uniform(-0.4, 0.4), 1.0);
-            let pc = d * rng.uniform(0.5, 3.0);
-            let pw = rci * pc + tci;
-            let pj = rcj.transpose() * (pw - tcj);
-            if pj.z < 0.2 || (pj.x / pj.z).abs() > 1.0 || (pj.y / pj.z).abs() > 1.0 {
+            attempts += 1;
+            assert!(
+                attempts < 10_000_000,
+                "synth: views {k} and {} do not overlap",
+                k + 1
+            );
+            let pc = point(&mut rng);
+            let pj = rcj.transpose() * (rci * pc + tci - tcj);
+            if !visible(&pj) {
                 continue;
             }
             let mut xi = Vector3::new(pc.x / pc.z, pc.y / pc.z, 1.0);
