@@ -73,7 +73,8 @@ pub fn centre_rays(
     q.clear();
     for c in &problem.correspondences {
         p.push(rotation * c.ray_i);
-        q.push(problem.motions[c.motion].rotation * (rotation * c.ray_j));
+        // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data).
+        q.push((problem.motions[c.motion].rotation * (rotation * c.ray_j)).normalize());
     }
 }
 

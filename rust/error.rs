@@ -60,7 +60,7 @@ pub fn errors(problem: &Problem, rotation: &Matrix3<f64>, translation: &Vector3<
         .map(|c| {
             let m = &problem.motions[c.motion];
             let b = rotation * c.ray_i;
-            let cc = m.rotation * (rotation * c.ray_j);
+            let cc = (m.rotation * (rotation * c.ray_j)).normalize();
             correspondence_error(&b, &cc, &taus[c.motion])
         })
         .collect()

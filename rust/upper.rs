@@ -117,7 +117,7 @@ pub fn polish(
         let c = &problem.correspondences[k];
         let (rb, tb) = motions[c.motion];
         let tau = (rb - Matrix3::identity()) * t + tb;
-        correspondence_error(&(r * c.ray_i), &(rb * (r * c.ray_j)), &tau)
+        correspondence_error(&(r * c.ray_i), &(rb * (r * c.ray_j)).normalize(), &tau)
     };
     let mut errs = errors(problem, &best.rotation, &best.translation);
     for it in 0..max_iterations {
