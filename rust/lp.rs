@@ -385,34 +385,30 @@ pub fn solve(
             residual: x[3] * scale,
             certificate: Vec::new(),
         },
-        Outcome::Stopped(x, basis) => LpAnswer {
-            feasible: false,
-            t: [x[0] * scale, x[1] * scale, x[2] * scale],
-            residual: x[3] * scale,
-            certificate: certificate(
-                &top,
-                basis,
-                &lo,
-                &hi,
-                &box_ids,
-                &mut ws.levels,
-                margin_scaled,
-            ),
-        },
-        Outcome::Infeasible(basis) => LpAnswer {
-            feasible: false,
-            t: [f64::NAN; 3],
-            residual: f64::INFINITY,
-            certificate: certificate(
-                &top,
-                basis,
-                &lo,
-                &hi,
-                &box_ids,
-                &mut ws.levels,
-                margin_scaled,
-            ),
-        },
+        other => {
+            // Stopped above the margin (with the point reached) or infeasible outright.
+            let (x, basis) = match other {
+                Outcome::Stopped(x, b) => (Some(x), b),
+                Outcome::Infeasible(b) => (None, b),
+                Outcome::Optimal(..) => unreachable!(),
+            };
+            LpAnswer {
+                feasible: false,
+                t: x.map_or([f64::NAN; 3], |x| {
+                    [x[0] * scale, x[1] * scale, x[2] * scale]
+                }),
+                residual: x.map_or(f64::INFINITY, |x| x[3] * scale),
+                certificate: certificate(
+                    &top,
+                    basis,
+                    &lo,
+                    &hi,
+                    &box_ids,
+                    &mut ws.levels,
+                    margin_scaled,
+                ),
+            }
+        }
     };
     ws.top = top;
     answer

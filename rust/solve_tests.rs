@@ -40,6 +40,24 @@ fn check_certificate(sol: &Solution) {
     );
 }
 
+/// A solve with a time limit: the answer is at most `e_true` and the bound is honest.
+fn solve_within(problem: &Problem, e_true: f64, seconds: f64) -> Solution {
+    let options = Options {
+        rel_tol: 1e-2,
+        time_limit_s: Some(seconds),
+        ..Default::default()
+    };
+    let sol = solve(problem, &options).unwrap();
+    assert!(
+        matches!(sol.status, Status::Optimal | Status::TimeLimit),
+        "{}",
+        sol.status
+    );
+    assert!(sol.error <= e_true + 1e-12);
+    assert!(sol.lower_bound <= sol.error);
+    sol
+}
+
 #[test]
 fn noise_free_problems_are_solved_exactly() {
     for seed in 0..4 {
@@ -109,22 +127,7 @@ fn outliers_are_handled_and_the_minimax_is_certified() {
     let e_true = max_error(&problem, &rx, &tx);
     // Outliers flatten the minimax landscape; certifying takes minutes, so this checks the
     // answer and the honesty of the bound within a time limit.
-    let sol = solve(
-        &problem,
-        &Options {
-            rel_tol: 1e-2,
-            time_limit_s: Some(8.0),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    assert!(
-        matches!(sol.status, Status::Optimal | Status::TimeLimit),
-        "{}",
-        sol.status
-    );
-    assert!(sol.error <= e_true + 1e-12);
-    assert!(sol.lower_bound <= sol.error);
+    let sol = solve_within(&problem, e_true, 8.0);
     assert!(
         e_true > 1f64.to_radians(),
         "outliers should dominate the error"
@@ -258,22 +261,7 @@ fn zero_baseline_and_pure_translation_motions() {
         }
     }
     let e_true = errs.iter().copied().fold(0.0, f64::max);
-    let sol = solve(
-        &problem,
-        &Options {
-            rel_tol: 1e-2,
-            time_limit_s: Some(8.0),
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    assert!(
-        matches!(sol.status, Status::Optimal | Status::TimeLimit),
-        "{}",
-        sol.status
-    );
-    assert!(sol.error <= e_true + 1e-12);
-    assert!(sol.lower_bound <= sol.error);
+    let sol = solve_within(&problem, e_true, 8.0);
     assert!(rotation_error(&sol.rotation, &rx) < 1f64.to_radians());
 }
 
