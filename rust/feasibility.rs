@@ -81,7 +81,7 @@ pub struct Scratch {
 }
 
 /// Lenses whose rows are added per round (the most violated first).
-const CUTS_PER_ROUND: usize = 24;
+const CUTS_PER_ROUND: usize = 8;
 
 /// Feasibility tests of one problem.
 pub struct Tester<'a> {

@@ -24,7 +24,7 @@ README_E_REF_DEG = {
     "koide_calib_a": 0.8810,
 }
 #: Wall-clock limit per solve; the search is seeded, so a limit still yields a good upper bound.
-TIME_LIMIT_S = float(os.environ.get("BBHEC_REAL_TIME_LIMIT", "300"))
+TIME_LIMIT_S = float(os.environ.get("BBHEC_REAL_TIME_LIMIT", "60"))
 
 
 def test_all_files_are_known(shared_data):
