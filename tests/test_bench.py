@@ -114,3 +114,26 @@ def test_bench_table_and_usage_errors(core, report):
     assert "reference/rust time ratio" in lines[-1]
     assert main(["bench", "--cases", "99"]) == 2
     assert main(["bench", "--repeat", "0"]) == 2
+
+
+def test_bench_reads_corr_files_into_the_same_problem(core, tmp_path):
+    """`bbhec bench --corr`: the file is read by bbhec.load_corr, both solvers get the same
+    arrays as the in-memory problem and the same prior (_core.seed_rotation)."""
+    import numpy as np
+
+    from bbhec.bench import file_problems
+    from bbhec.io import save_corr
+    from bbhec.reference import problem_arrays
+
+    pb = golden.case_problem(CASE)
+    M = pb.n_motions
+    path = tmp_path / "case.npz"
+    save_corr(path, T_base_gripper=pb.extras["T_base_gripper"],
+              pairs=np.array([(m, m + 1) for m in range(M)], dtype=np.int64),
+              x1=pb.rays1, x2=pb.rays2, pair_index=pb.pair_index, X_true=pb.X_true)
+    (bp,) = file_problems([str(path)])
+    assert (bp.N, bp.M, bp.source) == (pb.n_corr, M, "file")
+    for a, b in zip(problem_arrays(bp.problem), problem_arrays(pb)):
+        assert np.allclose(a, b, atol=1e-12)
+    R0 = core.seed_rotation(*problem_arrays(pb))
+    assert bp.prior is not None and np.allclose(bp.prior, R0)
