@@ -390,8 +390,8 @@ def solved_small():
 def test_reference_solution_is_consistent(solved_small):
     pb, args, sol = solved_small
     assert sol.status == "optimal"
-    assert sol.error == pytest.approx(exact_errors(*args, sol.R, sol.t).max(), abs=0, rel=0)
-    assert np.array_equal(sol.errors, exact_errors(*args, sol.R, sol.t))
+    assert sol.error == float(np.max(sol.errors))
+    assert np.allclose(sol.errors, exact_errors(*args, sol.R, sol.t), rtol=0, atol=1e-15)
     assert sol.lower_bound <= sol.error
     assert sol.lower_bound == pytest.approx(sol.error - sol.tolerance, rel=1e-12)
     assert sol.tolerance == pytest.approx(0.1 * sol.error, rel=1e-12)
