@@ -78,13 +78,13 @@ impl Lens {
         if angle.theta >= std::f64::consts::FRAC_PI_2 {
             return None;
         }
-        // γ > 2θ  ⇔  cos γ < cos 2θ  (both angles in [0, π]).
-        if p.dot(q) >= angle.cos_two_theta {
-            return None;
-        }
         let (sin_theta, cos_theta) = (angle.sin_theta, angle.cos_theta);
         let cross = p.cross(q);
         let cross_norm = cross.norm();
+        // γ by atan2: comparing cos γ with cos 2θ loses precision near γ = π.
+        if cross_norm.atan2(p.dot(q)) <= 2.0 * angle.theta {
+            return None;
+        }
         let corners = if cross_norm > 1e-12 {
             // e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2); e3 = p × q/|p × q|.
             let diff = p - q;
