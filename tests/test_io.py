@@ -411,8 +411,8 @@ def test_non_invertible_distortion_is_an_error(tmp_path):
     a["K"] = K
     a["dist"] = np.array([-5.0, 0.0, 0.0, 0.0, 0.0])  # folds over inside the image
     # x (1 - 5 r²) peaks at r = 0.258 with value 0.172: distorted radii beyond have no preimage.
-    a["x1"] = normalised_to_pixels(0.25 * a["x1"], K)
-    a["x2"] = normalised_to_pixels(0.25 * a["x2"], K)
+    a["x1"] = normalised_to_pixels(0.15 * a["x1"], K)
+    a["x2"] = normalised_to_pixels(0.15 * a["x2"], K)
     assert np.hypot(*((a["x1"] - [640, 480]) / 800).T).max() < 0.15
     a["x1"][0] = [640 + 800 * 0.15, 480 + 800 * 0.15]  # radius 0.21 > 0.172
     with pytest.raises(InputError, match=r"'dist'.*x1\[0\]"):

@@ -15,8 +15,10 @@ from result_schema import check_result
 
 pytestmark = pytest.mark.usefixtures("core")
 
-# A time limit keeps a slow core from hanging the suite; the tests then fail on the status.
-FAST = dict(threads=2, time_limit_s=60.0)
+# rel_tol 0.1 keeps the suite fast on 2 cores (every certificate check below holds for any
+# tolerance); the time limit keeps a slow core from hanging the suite: the tests then fail on
+# the status instead.
+FAST = dict(threads=2, rel_tol=0.1, time_limit_s=60.0)
 
 
 def write(path, arrays):

@@ -101,7 +101,7 @@ def test_pixel_output_undistorts_to_the_normalised_points(tmp_path):
     a = make_arrays(seed=9, motions=3, points=30, noise_px=0.5, pixels=True)
     assert a["K"][0, 0] == 800.0 and a["dist"].size == 5
     uv = a["x1"]
-    assert 0 < uv[:, 0].min() and uv[:, 0].max() < 1280 and 0 < uv[:, 1].min() and uv[:, 1].max() < 960
+    assert 0 < uv[:, 0].min() and uv[:, 0].max() < 1440 and 0 < uv[:, 1].min() and uv[:, 1].max() < 1200
     with open(tmp_path / "p.npz", "wb") as f:
         np.savez(f, **a)
     p = load_corr(tmp_path / "p.npz")

@@ -4,13 +4,15 @@ The generator draws, deterministically from ``seed`` (a numpy ``Generator``):
 
 * ``X_true``: a uniformly random rotation and a translation of length 0.05-0.25 units
   (``T_gripper_cam`` for eye-in-hand, ``T_base_cam`` for eye-to-hand);
-* a chain of camera poses, each looking at the scene centre from 1.5-2 units away, where
+* a chain of camera poses, each looking at the scene centre from ``distance`` (1.6-1.9) units, where
   consecutive cameras differ by a rotation of 20-60° about a random axis (axes of
   consecutive motions at least 20° apart, so the rotation is well observable);
 * robot poses ``T_base_gripper = T_base_cam @ inv(X_true)`` (eye-to-hand: the poses are
   formed in the gripper frame and inverted, ALGORITHM.md §1);
-* for every motion, ``points`` fresh scene points in a ball of radius 0.4 around the centre,
-  so every point is in front of both cameras at a depth of 1.1-2.4 (within 0.5-3) units;
+* for every motion, ``points`` fresh scene points in a ball of radius ``scene_radius`` (1.0)
+  around the centre, so every point is in front of both cameras at a depth of 0.6-2.9 (within
+  0.5-3) units and within ±35° of the optical axis (a wide-angle view, which also keeps the
+  rotation well constrained);
 * Gaussian pixel noise of ``noise_px`` standard deviation (per coordinate, at focal length
   ``focal_px``) added to the normalised image coordinates of both views;
 * a fraction ``outliers`` of correspondences whose second point is replaced by a random one;
@@ -35,7 +37,7 @@ __all__ = ["make_arrays", "make_problem", "write_corr", "DEFAULT_DIST", "default
 DEFAULT_DIST = np.array([-0.25, 0.08, 1e-3, -5e-4, -0.01])
 
 
-def default_K(focal_px: float = 800.0, width: int = 1280, height: int = 960) -> np.ndarray:
+def default_K(focal_px: float = 800.0, width: int = 1440, height: int = 1200) -> np.ndarray:
     """Intrinsics with focal length ``focal_px`` and the principal point at the image centre."""
     return np.array([[focal_px, 0.0, width / 2.0], [0.0, focal_px, height / 2.0], [0.0, 0.0, 1.0]])
 
@@ -88,6 +90,8 @@ def make_arrays(
     rays: bool = False,
     min_rotation_deg: float = 20.0,
     max_rotation_deg: float = 60.0,
+    scene_radius: float = 1.0,
+    distance: tuple[float, float] = (1.6, 1.9),
     units: str = "m",
 ) -> dict[str, Any]:
     """The arrays of a synthetic corr.npz (FORMAT.md), deterministic from ``seed``.
@@ -114,6 +118,11 @@ def make_arrays(
         raise ValueError("pixels and rays are exclusive")
     if not (0.0 < min_rotation_deg <= max_rotation_deg < 180.0):
         raise ValueError("need 0 < min_rotation_deg <= max_rotation_deg < 180")
+    d_lo, d_hi = (float(v) for v in distance)
+    if not (0.0 < scene_radius and d_lo <= d_hi and d_lo - scene_radius >= 0.5
+            and d_hi + scene_radius <= 3.0):
+        raise ValueError("need depths in [0.5, 3]: distance[0] - scene_radius >= 0.5 and "
+                         "distance[1] + scene_radius <= 3")
 
     rng = np.random.default_rng(seed)
     pair_arr, V = _pairs(pairs, motions)
@@ -134,7 +143,7 @@ def make_arrays(
         R_wc.append(R_wc[-1] @ Rs)
     T_wc = []
     for R in R_wc:
-        d = rng.uniform(1.5, 2.0)
+        d = rng.uniform(d_lo, d_hi)
         pos = centre - d * R[:, 2]  # optical axis (camera z) points at the centre
         T_wc.append(make_T(R, pos))
     T_wc = np.array(T_wc)
@@ -148,12 +157,12 @@ def make_arrays(
     N = pair_index.size
     u = rng.normal(size=(N, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
-    Pw = centre + u * (0.4 * rng.uniform(0.0, 1.0, size=(N, 1)) ** (1.0 / 3.0))
+    Pw = centre + u * (scene_radius * rng.uniform(0.0, 1.0, size=(N, 1)) ** (1.0 / 3.0))
 
     def project(views: np.ndarray) -> np.ndarray:
         T_cw = inv_T(T_wc[views])
         pc = np.einsum("nij,nj->ni", T_cw[:, :3, :3], Pw) + T_cw[:, :3, 3]
-        assert np.all(pc[:, 2] > 0.5) and np.all(pc[:, 2] < 3.0), "point depth out of range"
+        assert np.all(pc[:, 2] >= 0.5) and np.all(pc[:, 2] <= 3.0), "point depth out of range"
         return pc[:, :2] / pc[:, 2:3]
 
     clean1 = project(pair_arr[pair_index, 0])
