@@ -88,8 +88,9 @@ def lp_feasible(
     """Our own LP (rust/lp.rs): is there t with A t <= b + margin and |t|_inf <= t_max?
 
     Solves min_{t,s} s subject to A t - b <= s, |t|_inf <= t_max (rows are used as given).
-    Returns {feasible: bool, t: (3,), residual: s* (float, the smallest achievable max_k
-    (A_k t - b_k) in the box), certificate: (k,) int64 row indices (empty when feasible; at most a
+    Returns {feasible: bool, t: (3,), residual: s* (float: when feasible, the smallest achievable
+    max_k (A_k t - b_k) in the box; when infeasible, the running optimum at which the search
+    stopped, a lower bound of it that already exceeds the margin), certificate: (k,) int64 row indices (empty when feasible; at most a
     few rows: the LP restricted to those rows and the box is already infeasible at the margin)};
     feasible iff s* <= margin.
     """
