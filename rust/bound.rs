@@ -82,9 +82,7 @@ pub fn centre_rays(
 /// `+e3`, corner `−e3`, in-plane point from `−p`, in-plane point from `q`. Where `p = −q`
 /// (no corners) the two in-plane points stand in for the corners.
 pub fn push_lens_rows(motions: &MotionRows, motion: usize, lens: &Lens, rows: &mut Vec<LpRow>) {
-    let [a, b] = lens.in_plane_points();
-    let [c0, c1] = lens.corners.unwrap_or([a, b]);
-    for n in [c0, c1, a, b] {
+    for n in lens.constraint_normals() {
         rows.push(motions.row(motion, &n));
     }
 }

@@ -141,9 +141,7 @@ impl<'a> Tester<'a> {
             let (_, k, n, l) = s.violated[i];
             let motion = self.problem.correspondences[k as usize].motion;
             let lens = &s.lenses[l as usize].1;
-            let [a, b] = lens.in_plane_points();
-            let [c0, c1] = lens.corners.unwrap_or([a, b]);
-            for m in [n, c0, c1, a, b] {
+            for m in std::iter::once(n).chain(lens.constraint_normals()) {
                 s.rows.push(self.motions.row(motion, &m));
                 s.row_source.push((motion as u32, m));
             }

@@ -172,6 +172,15 @@ impl Lens {
         best
     }
 
+    /// The four lens points whose rows ALGORITHM.md §3 asks for, in the order of
+    /// `_core.lens_rows`: corner `+e3`, corner `−e3`, in-plane point from `−p`, in-plane point
+    /// from `q`. Where `p = −q` (no corners) the in-plane points stand in for the corners.
+    pub fn constraint_normals(&self) -> [Vector3<f64>; 4] {
+        let [a, b] = self.in_plane_points();
+        let [c0, c1] = self.corners.unwrap_or([a, b]);
+        [c0, c1, a, b]
+    }
+
     /// The two in-plane lens points of ALGORITHM.md §3: at angle `π/2 − θ` from `−p` towards
     /// `q`, and at `π/2 − θ` from `q` towards `−p` (the lens's extreme points along the great
     /// circle through both axes; they encode cheirality).
