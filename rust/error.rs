@@ -29,7 +29,67 @@ pub fn in_cone(b: &Vector3<f64>, c: &Vector3<f64>, eps: f64, tau: &Vector3<f64>)
 }
 
 /// The exact error `e(b, c, tau)` of ALGORITHM.md §2, radians (to [`ERROR_TOL`]).
+///
+/// The value returned is always *proven* by two membership tests: `tau` is in the cone at the
+/// returned `ε` and is not at `ε − ERROR_TOL` (membership is monotone in `ε`), exactly as the
+/// bisection of [`correspondence_error_bisection`] proves its answer. The closed-form candidates
+/// of [`error_candidates`] only choose where to test, so a wrong candidate costs time, never
+/// accuracy: when none of them passes, the bisection decides.
 pub fn correspondence_error(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> f64 {
+    if tau.norm() == 0.0 || in_cone(b, c, 0.0, tau) {
+        return 0.0;
+    }
+    proven_candidate(b, c, tau).unwrap_or_else(|| correspondence_error_bisection(b, c, tau))
+}
+
+/// The smallest candidate of [`error_candidates`] that two membership tests prove to be `e`
+/// (to [`ERROR_TOL`]), for `tau` not in the cone at `ε = 0`; `None` when none is proven.
+fn proven_candidate(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> Option<f64> {
+    let half = angle_between(b, c) / 2.0;
+    let mut cands = error_candidates(b, c, &tau.normalize(), half);
+    cands.sort_unstable_by(f64::total_cmp);
+    for &e in &cands {
+        let hi = (e + 0.5 * ERROR_TOL).min(half);
+        // The first candidate in the cone is the smallest; it is e if just below it is not.
+        // (At γ/2 itself the cone is taken as all of space, as by the bisection.)
+        if hi >= half || in_cone(b, c, hi, tau) {
+            let lo = hi - ERROR_TOL;
+            return (lo <= 0.0 || !in_cone(b, c, lo, tau)).then_some(hi);
+        }
+    }
+    None
+}
+
+/// Where `e` can be (radians, each at most `half = γ/2`), for unit `u = tau/|tau|` not in the
+/// cone at `ε = 0`. At `ε = e` the largest `n · u` over the lens `Λ(b, c, ε)` is 0, attained on
+/// the lens boundary (module [`crate::lens`]): on the circle of the cap `K(−b, π/2 − ε)`, where
+/// the circle point nearest `u` is orthogonal to `u` iff `∠(u, b) = ε`; on the circle of
+/// `K(c, π/2 − ε)`, iff `∠(u, −c) = ε`; at a corner `n` (`n · b = −sin ε`, `n · c = sin ε`, so
+/// `n ⊥ b + c`), which with `n ⊥ u` fixes `n ∝ u × (b + c)` and `sin ε = |n · c|`; or the lens
+/// vanishes, at `ε = γ/2`.
+fn error_candidates(b: &Vector3<f64>, c: &Vector3<f64>, u: &Vector3<f64>, half: f64) -> [f64; 4] {
+    let n = u.cross(&(b + c));
+    let nn = n.norm();
+    let corner = if nn > 1e-15 {
+        (n.dot(c) / nn).abs().min(1.0).asin().min(half)
+    } else {
+        half
+    };
+    [
+        half,
+        angle_between(u, b).min(half),
+        angle_between(u, &-c).min(half),
+        corner,
+    ]
+}
+
+/// `e(b, c, tau)` by plain bisection on `[0, γ/2]` (the definition; the fallback and test
+/// oracle of [`correspondence_error`]).
+pub fn correspondence_error_bisection(
+    b: &Vector3<f64>,
+    c: &Vector3<f64>,
+    tau: &Vector3<f64>,
+) -> f64 {
     if tau.norm() == 0.0 || in_cone(b, c, 0.0, tau) {
         return 0.0;
     }
@@ -134,6 +194,42 @@ mod tests {
                 "trial {trial}: brute force {best} above e = {e}; b={b:?} c={c:?} tau={tau:?}"
             );
         }
+    }
+
+    /// The closed-form candidates, proven by two membership tests, give the bisection's value
+    /// to [`ERROR_TOL`], and almost never need the bisection.
+    #[test]
+    fn proven_candidates_agree_with_bisection() {
+        let mut rng = Rng::new(5);
+        let (mut total, mut proven) = (0usize, 0usize);
+        for trial in 0..60000 {
+            // Rays of a point, turned by small to large amounts, some behind a camera.
+            let tau = rng.unit_vector() * rng.uniform(1e-3, 2.0);
+            let x = rng.unit_vector() * 10f64.powf(rng.uniform(-1.0, 2.0));
+            let turn = [1e-6, 1e-4, 1e-2, 0.3][trial % 4];
+            let b = (x.normalize() + rng.unit_vector() * rng.uniform(0.0, turn)).normalize();
+            let mut c =
+                ((x - tau).normalize() + rng.unit_vector() * rng.uniform(0.0, turn)).normalize();
+            if trial % 7 == 0 {
+                c = -c;
+            }
+            let exact = correspondence_error_bisection(&b, &c, &tau);
+            let fast = correspondence_error(&b, &c, &tau);
+            assert!(
+                (fast - exact).abs() <= ERROR_TOL,
+                "trial {trial}: {fast} vs bisection {exact}"
+            );
+            if exact > 0.0 {
+                total += 1;
+                proven += proven_candidate(&b, &c, &tau).is_some() as usize;
+            }
+        }
+        eprintln!("{proven} of {total} proven without bisection");
+        assert!(total > 50000);
+        assert!(
+            proven as f64 >= 0.99 * total as f64,
+            "only {proven} of {total} proven without bisection"
+        );
     }
 
     #[test]
