@@ -9,9 +9,11 @@
 //! Files, one job each: [`so3`] rotations and cubes, [`lens`] the lens of §2–§3, [`error`] the
 //! exact error of §2, [`bound`] the constraint rows of a cube (§3), [`lp`] our LP (§6),
 //! [`feasibility`] the cube test with cutting planes, [`upper`] candidates and polishing (§4),
+//! [`active_set`] the small LP of the polish,
 //! [`seed`] the rotation seed from relative rotations (§5), [`bnb`] the search (§4),
 //! [`problem`], [`options`], [`solution`] the plain structs.
 
+pub mod active_set;
 pub mod bnb;
 pub mod bound;
 pub mod error;

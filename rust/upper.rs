@@ -6,9 +6,9 @@
 //! `ε` therefore gives the optimal translation; the value reported is always the exact `E` of
 //! §2 at the returned `t` ([`crate::error::max_error`]), evaluated independently of the test.
 
+use crate::active_set;
 use crate::error::{correspondence_error, errors, max_error};
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
-use crate::lp;
 use crate::problem::Problem;
 use crate::so3;
 use nalgebra::{Matrix3, Vector3};
@@ -93,7 +93,7 @@ pub fn probe(
 /// the six unknowns — a left rotation increment `ω` (`R ← exp(ω) R`) and a translation increment
 /// `Δt` — by central differences of its exact error; the LP
 /// `min s  s.t.  e_k + ∇e_k · (ω, Δt) ≤ s,  |ω|_∞ ≤ ρ,  |Δt|_∞ ≤ ρ_t` (seven unknowns, our own
-/// [`lp::minimize`]) proposes a step, which is kept when the exact `E` decreases; the trust
+/// [`active_set::minimize`]) proposes a step, which is kept when the exact `E` decreases; the trust
 /// region grows after good steps and shrinks after bad ones. Near a sharp minimum (the generic
 /// case for L∞) the steps converge fast. Only the exact `E` decides, so the result is never worse
 /// than `start`.
@@ -120,7 +120,7 @@ pub fn polish(
         correspondence_error(&(r * c.ray_i), &(rb * (r * c.ray_j)).normalize(), &tau)
     };
     let mut errs = errors(problem, &best.rotation, &best.translation);
-    for it in 0..max_iterations {
+    for _ in 0..max_iterations {
         let e = best.error;
         if e <= 0.0 || rho < 1e-11 {
             break;
@@ -170,10 +170,18 @@ pub fn polish(
         hi[6] = 10.0;
         let mut c = [0.0; 7];
         c[6] = 1.0;
-        let Some(x) = lp::minimize(&rows, &c, &lo, &hi, it as u64) else {
+        // Feasible start: no step, s = the largest error of the rows.
+        let mut start = [0.0; 7];
+        start[6] = rows.iter().map(|r| -r.1).fold(0.0, f64::max);
+        let Some(x) = active_set::minimize(&rows, &c, &lo, &hi, &start) else {
             break;
         };
         let predicted = x[6];
+        if e - predicted <= 1e-12 * e {
+            // No descent in the linear model: a smaller trust region cannot find one either
+            // (its LP is the same LP in a smaller box).
+            break;
+        }
         let rot = so3::exp(&Vector3::new(x[0], x[1], x[2])) * best.rotation;
         let t = best.translation + Vector3::new(x[3], x[4], x[5]) * scale;
         let new_errs = errors(problem, &rot, &t);
