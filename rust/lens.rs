@@ -45,6 +45,8 @@ pub struct LensAngle {
     pub cos_theta: f64,
     /// `cos 2θ`.
     pub cos_two_theta: f64,
+    /// `sin 2θ`.
+    pub sin_two_theta: f64,
 }
 
 impl LensAngle {
@@ -56,6 +58,7 @@ impl LensAngle {
             sin_theta: s,
             cos_theta: c,
             cos_two_theta: (2.0 * theta).cos(),
+            sin_two_theta: (2.0 * theta).sin(),
         }
     }
 }
@@ -81,8 +84,13 @@ impl Lens {
         let (sin_theta, cos_theta) = (angle.sin_theta, angle.cos_theta);
         let cross = p.cross(q);
         let cross_norm = cross.norm();
-        // γ by atan2: comparing cos γ with cos 2θ loses precision near γ = π.
-        if cross_norm.atan2(p.dot(q)) <= 2.0 * angle.theta {
+        // γ > 2θ iff sin(γ − 2θ) = sin γ cos 2θ − cos γ sin 2θ > 0, since γ − 2θ ∈ (−π, π]
+        // (γ ∈ [0, π], 2θ ∈ [0, π)); the one exception, γ − 2θ = π, is θ = 0 with p = −q.
+        // As precise as comparing atan2(|p × q|, p · q) with 2θ (comparing cos γ with cos 2θ
+        // alone loses precision near γ = π), without the atan2.
+        let dot = p.dot(q);
+        let sin_diff = cross_norm * angle.cos_two_theta - dot * angle.sin_two_theta;
+        if !(sin_diff > 0.0 || (angle.theta == 0.0 && dot < 0.0)) {
             return None;
         }
         let corners = if cross_norm > 1e-12 {
@@ -273,5 +281,31 @@ mod tests {
         assert!(lens.corners.is_none());
         let (v, n) = lens.support(&Vector3::new(0.0, 1.0, 0.0));
         assert!(lens.contains(&n) && (v - 0.1f64.cos()).abs() < 1e-12);
+        assert!(Lens::new(&p, &-p, 0.0).is_some());
+        // The sine test agrees with comparing γ = atan2(|p × q|, p · q) with 2θ, also near
+        // γ = π and near the threshold.
+        let mut rng = Rng::new(3);
+        for trial in 0..20000 {
+            let p = rng.unit_vector();
+            let q = if trial % 2 == 0 {
+                rng.unit_vector()
+            } else {
+                (-p + rng.unit_vector() * 1e-6 * rng.uniform(0.0, 1.0)).normalize()
+            };
+            let gamma = angle_between(&p, &q);
+            let theta = match trial % 3 {
+                0 => rng.uniform(0.0, 1.57),
+                1 => gamma / 2.0 + rng.uniform(-1e-9, 1e-9),
+                _ => rng.uniform(0.0, 1e-6),
+            };
+            if (gamma - 2.0 * theta).abs() < 1e-13 {
+                continue;
+            }
+            assert_eq!(
+                Lens::new(&p, &q, theta).is_some(),
+                gamma > 2.0 * theta,
+                "trial {trial}: γ = {gamma}, θ = {theta}"
+            );
+        }
     }
 }
