@@ -18,7 +18,7 @@
 //!   a cube left unbounded counts as 0.
 
 use crate::error::errors;
-use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
+use crate::feasibility::{Hints, Scratch, TestCounts, Tester, Verdict};
 use crate::options::Options;
 use crate::problem::Problem;
 use crate::seed::seed_rotation;
@@ -48,6 +48,8 @@ struct Node {
     depth: u32,
     /// A translation that was feasible for the parent (tried first).
     warm: Option<[f64; 3]>,
+    /// The correspondences whose lenses the parent's test cut last (separated first).
+    hints: Hints,
 }
 
 impl Node {
@@ -70,7 +72,11 @@ impl Node {
 
 enum Tested {
     Pruned,
-    Feasible { t: [f64; 3], residual: f64 },
+    Feasible {
+        t: [f64; 3],
+        residual: f64,
+        hints: Hints,
+    },
 }
 
 thread_local! {
@@ -316,20 +322,25 @@ impl<'a> Search<'a> {
             .map(|node| {
                 let mut counts = TestCounts::default();
                 let alpha = eps + node.cube.uncertainty_angle();
-                let verdict = with_scratch(|s| {
-                    self.tester.test(
+                let tested = with_scratch(|s| {
+                    let verdict = self.tester.test_with_hints(
                         &node.cube.centre_rotation(),
                         alpha,
                         node.warm,
+                        &node.hints,
                         node.lp_seed(seed),
                         s,
                         &mut counts,
-                    )
+                    );
+                    match verdict {
+                        Verdict::Infeasible { .. } => Tested::Pruned,
+                        Verdict::Feasible { t, residual, .. } => Tested::Feasible {
+                            t,
+                            residual,
+                            hints: s.hints(),
+                        },
+                    }
                 });
-                let tested = match verdict {
-                    Verdict::Infeasible { .. } => Tested::Pruned,
-                    Verdict::Feasible { t, residual, .. } => Tested::Feasible { t, residual },
-                };
                 (tested, counts)
             })
             .collect()
@@ -367,6 +378,7 @@ impl<'a> Search<'a> {
                 cube,
                 depth: 0,
                 warm: None,
+                hints: Hints::default(),
             })
             .collect();
         frontier.reverse(); // popped from the back in grid order
@@ -420,11 +432,12 @@ impl<'a> Search<'a> {
                 self.stats.max_depth = self.stats.max_depth.max(node.depth);
                 match tested {
                     Tested::Pruned => self.stats.cubes_pruned += 1,
-                    Tested::Feasible { t, residual } => {
+                    Tested::Feasible { t, residual, hints } => {
                         feasible.push((residual, i, t));
                         if node.cube.half_side <= self.options.min_half_side {
                             min_size.push(Node {
                                 warm: Some(t),
+                                hints,
                                 ..node
                             });
                         } else {
@@ -434,6 +447,7 @@ impl<'a> Search<'a> {
                                         cube,
                                         depth: node.depth + 1,
                                         warm: Some(t),
+                                        hints,
                                     });
                                 }
                             }

@@ -27,7 +27,8 @@ pub enum Verdict {
     Feasible {
         /// The witness translation.
         t: [f64; 3],
-        /// Largest exact residual `max_k max_{n ∈ Λ_k} n · tau_k(t)` (robot units).
+        /// Largest residual `max_k max_{n ∈ Λ_k} n · tau_k(t)` (robot units): exact, or an
+        /// upper bound for lenses that the Lipschitz bound of [`Tester::test`] skipped.
         residual: f64,
         /// Whether every exact cone holds (else the round limit was hit).
         proven: bool,
@@ -78,6 +79,52 @@ pub struct Scratch {
     row_source: Vec<(u32, Vector3<f64>)>,
     taus: Vec<Vector3<f64>>,
     violated: Vec<(f64, u32, Vector3<f64>, u32)>,
+    drift: Vec<f64>,
+    /// Per lens: its residual at `values_at`, exact or an upper bound (`+∞`: not known).
+    values: Vec<f64>,
+    values_at: [f64; 3],
+    /// Position in `lenses` of each correspondence's lens (`u32::MAX`: empty lens).
+    lens_index: Vec<u32>,
+    /// Correspondences whose lenses were cut in the last test, in order.
+    cut: Vec<u32>,
+}
+
+impl Scratch {
+    /// The correspondences whose lenses the last [`Tester::test_with_hints`] cut most recently
+    /// (at most [`HINTS`]): hints for the tests of the cube's children.
+    pub fn hints(&self) -> Hints {
+        let mut h = Hints::default();
+        for &k in self.cut.iter().rev() {
+            if h.n == HINTS {
+                break;
+            }
+            if !h.as_slice().contains(&k) {
+                h.k[h.n] = k;
+                h.n += 1;
+            }
+        }
+        h
+    }
+}
+
+/// Most correspondences handed from a cube's test to its children's.
+pub const HINTS: usize = 16;
+
+/// Correspondences whose lenses are likely to decide a test: those cut last in the parent
+/// cube's test. The child's test first separates over these alone, and goes straight to an LP
+/// when one is violated (its full separation then follows any feasible LP, so hints never change
+/// a verdict, only its cost).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Hints {
+    k: [u32; HINTS],
+    n: usize,
+}
+
+impl Hints {
+    /// The correspondence indices.
+    pub fn as_slice(&self) -> &[u32] {
+        &self.k[..self.n]
+    }
 }
 
 /// Lenses whose rows are added per round (the most violated first).
@@ -112,21 +159,60 @@ impl<'a> Tester<'a> {
         self.problem
     }
 
-    /// Largest exact residual at `t` over the current lenses; fills `violated` with the lenses
-    /// whose residual exceeds the margin.
+    /// Largest residual at `t` over the current lenses; fills `violated` with the lenses whose
+    /// residual exceeds the margin.
+    ///
+    /// A lens whose residual `v` is known at `t₀` is skipped when `v + |(R_B − I)(t − t₀)|`
+    /// is within the margin: its residual `max_{n ∈ Λ} n · tau` is 1-Lipschitz in `tau`
+    /// (`|n| = 1`), so that sum bounds it at `t` (and is kept as its value). Every other lens is
+    /// evaluated exactly ([`Lens::support`]).
     fn separate(&self, s: &mut Scratch, t: &[f64; 3]) -> f64 {
         self.motions.baselines(t, &mut s.taus);
+        let dt = Vector3::from(*t) - Vector3::from(s.values_at);
+        s.drift.clear();
+        s.drift
+            .extend(self.motions.m.iter().map(|m| (m * dt).norm()));
+        s.values_at = *t;
         s.violated.clear();
         let mut worst = f64::NEG_INFINITY;
         for (l, &(k, ref lens)) in s.lenses.iter().enumerate() {
             let motion = self.problem.correspondences[k as usize].motion;
+            let bound = s.values[l] + s.drift[motion];
+            if bound <= self.margin {
+                s.values[l] = bound;
+                worst = worst.max(bound);
+                continue;
+            }
             let (v, n) = lens.support(&s.taus[motion]);
+            s.values[l] = v;
             worst = worst.max(v);
             if v > self.margin {
                 s.violated.push((v, k, n, l as u32));
             }
         }
         worst
+    }
+
+    /// [`Tester::separate`] over the lenses of `hints` alone (their values become known at `t`,
+    /// every other lens's is forgotten).
+    fn separate_hinted(&self, s: &mut Scratch, t: &[f64; 3], hints: &Hints) {
+        self.motions.baselines(t, &mut s.taus);
+        s.values.iter_mut().for_each(|v| *v = f64::INFINITY);
+        s.values_at = *t;
+        s.violated.clear();
+        for &k in hints.as_slice() {
+            let l = s.lens_index[k as usize];
+            if l == u32::MAX {
+                continue;
+            }
+            let lens = &s.lenses[l as usize].1;
+            let motion = self.problem.correspondences[k as usize].motion;
+            let (v, n) = lens.support(&s.taus[motion]);
+            s.values[l as usize] = v;
+            if v > self.margin {
+                s.violated.push((v, k, n, l));
+            }
+        }
     }
 
     /// Adds, for the [`CUTS_PER_ROUND`] lenses most violated by the last witness, their four
@@ -145,12 +231,13 @@ impl<'a> Tester<'a> {
                 s.rows.push(self.motions.row(motion, &m));
                 s.row_source.push((motion as u32, m));
             }
+            s.cut.push(k);
         }
     }
 
     /// Tests the cube with centre rotation `rotation` at angle `alpha = ε + δ` (radians).
     /// `warm` is a translation to try first (e.g. the parent cube's witness); `seed` drives the
-    /// LP's random order.
+    /// LP's random order where Seidel's method is used.
     ///
     /// Rows are generated lazily: each round takes the lenses most violated by the current
     /// witness and adds their four rows of §3 and their exact maximiser; correspondences whose
@@ -166,44 +253,70 @@ impl<'a> Tester<'a> {
         s: &mut Scratch,
         counts: &mut TestCounts,
     ) -> Verdict {
+        self.test_with_hints(rotation, alpha, warm, &Hints::default(), seed, s, counts)
+    }
+
+    /// [`Tester::test`] that first separates over the lenses of `hints` alone (see [`Hints`]);
+    /// afterwards [`Scratch::hints`] holds the hints for the children.
+    #[allow(clippy::too_many_arguments)]
+    pub fn test_with_hints(
+        &self,
+        rotation: &Matrix3<f64>,
+        alpha: f64,
+        warm: Option<[f64; 3]>,
+        hints: &Hints,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Verdict {
         let problem = self.problem;
         centre_rays(problem, rotation, &mut s.p, &mut s.q);
         s.lenses.clear();
+        s.lens_index.clear();
         let angle = LensAngle::new(alpha);
         for k in 0..problem.correspondences.len() {
-            if let Some(lens) = Lens::with_angle(&s.p[k], &s.q[k], &angle) {
-                s.lenses.push((k as u32, lens));
+            match Lens::with_angle(&s.p[k], &s.q[k], &angle) {
+                Some(lens) => {
+                    s.lens_index.push(s.lenses.len() as u32);
+                    s.lenses.push((k as u32, lens));
+                }
+                None => s.lens_index.push(u32::MAX),
             }
         }
+        s.values.clear();
+        s.values.resize(s.lenses.len(), f64::INFINITY);
         s.rows.clear();
         s.row_source.clear();
+        s.cut.clear();
         let mut t = warm.unwrap_or([0.0; 3]);
-        let mut priority: Vec<usize> = Vec::new();
         for round in 0..self.max_rounds {
-            let residual = self.separate(s, &t);
-            if s.violated.is_empty() {
-                if round == 0 {
-                    counts.witness_hits += 1;
+            let hinted = round == 0 && hints.n > 0 && {
+                self.separate_hinted(s, &t, hints);
+                !s.violated.is_empty()
+            };
+            if !hinted {
+                let residual = self.separate(s, &t);
+                if s.violated.is_empty() {
+                    if round == 0 {
+                        counts.witness_hits += 1;
+                    }
+                    return Verdict::Feasible {
+                        t,
+                        residual,
+                        proven: true,
+                    };
                 }
-                return Verdict::Feasible {
-                    t,
-                    residual,
-                    proven: true,
-                };
             }
             if round > 0 {
                 counts.cut_rounds += 1;
             }
-            let first_new = s.rows.len();
             self.add_cuts(s);
-            priority.clear();
-            priority.extend(first_new..s.rows.len());
             counts.lps += 1;
-            let ans = lp::solve(
+            let ans = lp::solve_warm(
                 &s.rows,
                 self.t_max,
                 self.margin,
-                &priority,
+                t,
                 seed.wrapping_add(round as u64),
                 &mut s.lp,
             );

@@ -26,8 +26,13 @@
 //! Every answer carries its certificate (§6): the witness `t` and its residual when feasible;
 //! when infeasible, a handful of row indices whose LP alone is already infeasible at the margin
 //! (the optimal basis at the moment of stopping, checked, else the processed rows).
+//! [`solve_warm`] answers the same question from a start point by the active-set method of
+//! [`crate::active_set`] (cheaper when the start is near the optimum), keeping Seidel's method
+//! as the check of its certificates and its fallback.
 //! All buffers live in a [`Workspace`] that is reused across calls: no allocation per solve once
 //! the buffers have grown.
+
+use crate::active_set;
 
 /// One constraint row `a · t ≤ b` (for the bound: `a = (R_B − I)ᵀ n`, `b = −n · t_B`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -80,6 +85,7 @@ fn basis_push<const N: usize>(b: &mut Basis<N>, id: u32) {
 #[derive(Default)]
 pub struct Workspace {
     top: Vec<Row<DIM>>,
+    dense: Vec<([f64; DIM], f64)>,
     levels: [Vec<Row<DIM>>; DIM - 1],
     order: Vec<u32>,
     mark: Vec<bool>,
@@ -318,11 +324,7 @@ pub fn solve(
     assert!(t_max > 0.0 && t_max.is_finite(), "t_max must be positive");
     assert!(rows.len() < BOX as usize, "too many rows");
     let scale = t_max;
-    // The slack's box: no row's residual can leave [−bound, bound] inside the box of t.
-    let mut bound = 1.0f64;
-    for r in rows {
-        bound = bound.max(r.b.abs() / scale + r.a[0].abs() + r.a[1].abs() + r.a[2].abs() + 1.0);
-    }
+    let bound = slack_bound(rows, scale);
     // Order: priority rows, rows without t coefficients (pure gripper translations, §3), the
     // rest in a random order.
     ws.order.clear();
@@ -414,6 +416,97 @@ pub fn solve(
     answer
 }
 
+/// The slack's box: no row's residual can leave `[−bound, bound]` inside the box of `t`
+/// (rows scaled so that `t ∈ [−1, 1]³`).
+fn slack_bound(rows: &[LpRow], scale: f64) -> f64 {
+    let mut bound = 1.0f64;
+    for r in rows {
+        bound = bound.max(r.b.abs() / scale + r.a[0].abs() + r.a[1].abs() + r.a[2].abs() + 1.0);
+    }
+    bound
+}
+
+/// [`solve`] warm-started from the translation `start` (robot units; clamped to the box), by the
+/// primal active-set method of [`crate::active_set`]: in the minimax form every `t` is feasible
+/// with `s = max_k (a_k · t − b_k)`, so `start` (the parent cube's or the previous round's
+/// witness) is a feasible start, usually a few steps from the optimum.
+///
+/// Same answer as [`solve`], with the same guarantees: *feasible* carries a witness whose
+/// residual is at most the margin; *infeasible* is declared only at a proven optimum above the
+/// margin, and its certificate (the active rows) is re-checked by Seidel's method on those rows
+/// alone. Whenever the active-set method stops short of a proof (step limit, degeneracy) or the
+/// re-check fails, the answer is Seidel's ([`solve`] with `seed`).
+pub fn solve_warm(
+    rows: &[LpRow],
+    t_max: f64,
+    margin: f64,
+    start: [f64; 3],
+    seed: u64,
+    ws: &mut Workspace,
+) -> LpAnswer {
+    assert!(t_max > 0.0 && t_max.is_finite(), "t_max must be positive");
+    assert!(rows.len() < BOX as usize, "too many rows");
+    let scale = t_max;
+    let bound = slack_bound(rows, scale);
+    let t0: [f64; 3] = std::array::from_fn(|i| (start[i] / scale).clamp(-1.0, 1.0));
+    ws.dense.clear();
+    ws.top.clear();
+    let mut s0 = -bound;
+    for (k, r) in rows.iter().enumerate() {
+        let h = [r.a[0], r.a[1], r.a[2], -1.0];
+        let g = r.b / scale;
+        s0 = s0.max(r.a[0] * t0[0] + r.a[1] * t0[1] + r.a[2] * t0[2] - g);
+        ws.dense.push((h, g));
+        ws.top.push(Row { h, g, id: k as u32 });
+    }
+    let lo = [-1.0, -1.0, -1.0, -bound];
+    let hi = [1.0, 1.0, 1.0, bound];
+    let c = [0.0, 0.0, 0.0, 1.0];
+    let margin_scaled = margin / scale;
+    let x0 = [t0[0], t0[1], t0[2], s0.min(bound)];
+    if let Some(ans) = active_set::solve(&ws.dense, &c, &lo, &hi, &x0) {
+        let x = ans.x;
+        let t = [x[0] * scale, x[1] * scale, x[2] * scale];
+        if x[3] <= margin_scaled {
+            // A witness, optimal or not: its rows hold to the margin.
+            return LpAnswer {
+                feasible: true,
+                t,
+                residual: x[3] * scale,
+                certificate: Vec::new(),
+            };
+        }
+        if ans.optimal {
+            let box_ids: [(u32, u32); DIM] =
+                std::array::from_fn(|v| (BOX + 2 * v as u32, BOX + 2 * v as u32 + 1));
+            let mut basis: Basis<DIM> = ([0; DIM], 0);
+            for &k in &ans.active_rows {
+                basis_push(&mut basis, k as u32);
+            }
+            let top = std::mem::take(&mut ws.top);
+            let cert = proven_certificate(
+                &top,
+                basis,
+                &lo,
+                &hi,
+                &box_ids,
+                &mut ws.levels,
+                margin_scaled,
+            );
+            ws.top = top;
+            if let Some(certificate) = cert {
+                return LpAnswer {
+                    feasible: false,
+                    t,
+                    residual: x[3] * scale,
+                    certificate,
+                };
+            }
+        }
+    }
+    solve(rows, t_max, margin, &[], seed, ws)
+}
+
 /// The rows of `basis` if their LP alone (with the box) is infeasible at the margin, else every
 /// row (always a valid certificate, since the whole LP is).
 fn certificate(
@@ -425,6 +518,24 @@ fn certificate(
     levels: &mut [Vec<Row<DIM>>],
     margin_scaled: f64,
 ) -> Vec<usize> {
+    proven_certificate(top, basis, lo, hi, box_ids, levels, margin_scaled).unwrap_or_else(|| {
+        let mut ids: Vec<usize> = top.iter().map(|r| r.id as usize).collect();
+        ids.sort_unstable();
+        ids
+    })
+}
+
+/// The rows of `basis` (sorted) when Seidel's method finds their LP alone (with the box)
+/// infeasible at the margin; `None` when it does not.
+fn proven_certificate(
+    top: &[Row<DIM>],
+    basis: Basis<DIM>,
+    lo: &[f64; DIM],
+    hi: &[f64; DIM],
+    box_ids: &[(u32, u32); DIM],
+    levels: &mut [Vec<Row<DIM>>],
+    margin_scaled: f64,
+) -> Option<Vec<usize>> {
     let mut small = [Row {
         h: [0.0; DIM],
         g: 0.0,
@@ -446,13 +557,11 @@ fn certificate(
         Outcome::Optimal(x, _) => x[3] > margin_scaled,
         Outcome::Stopped(..) | Outcome::Infeasible(_) => true,
     };
-    let mut ids: Vec<usize> = if proves {
-        small[..n].iter().map(|r| r.id as usize).collect()
-    } else {
-        top.iter().map(|r| r.id as usize).collect()
-    };
-    ids.sort_unstable();
-    ids
+    proves.then(|| {
+        let mut ids: Vec<usize> = small[..n].iter().map(|r| r.id as usize).collect();
+        ids.sort_unstable();
+        ids
+    })
 }
 
 /// A general small LP: minimise `c · x` subject to `rows` (`h · x ≤ g`, the first `d`
