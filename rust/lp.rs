@@ -695,6 +695,7 @@ mod tests {
 
     #[test]
     fn agrees_with_vertex_enumeration() {
+        // Both solvers: Seidel's (`solve`) and the warm-started active-set method (`solve_warm`).
         let mut rng = Rng::new(21);
         let mut ws = Workspace::new();
         let (mut feasible, mut infeasible) = (0, 0);
@@ -704,51 +705,61 @@ mod tests {
             let t_max = rng.uniform(0.5, 3.0);
             let margin = 1e-9;
             let exact = brute_force(&rows, t_max);
-            let ans = solve(&rows, t_max, margin, &[], trial, &mut ws);
-            if exact > margin + 1e-7 {
-                assert!(
-                    !ans.feasible,
-                    "trial {trial}: s* = {exact} but LP says feasible ({})",
-                    ans.residual
-                );
-            }
-            if exact < margin - 1e-7 {
-                assert!(
-                    ans.feasible,
-                    "trial {trial}: s* = {exact} but LP says infeasible"
-                );
-            }
-            if ans.feasible {
-                feasible += 1;
-                assert!(
-                    (ans.residual - exact).abs() < 1e-8,
-                    "trial {trial}: {} vs {exact}",
-                    ans.residual
-                );
-                let t = ans.t;
-                assert!(t.iter().all(|v| v.abs() <= t_max * (1.0 + 1e-12)));
-                for r in &rows {
-                    let res = r.a[0] * t[0] + r.a[1] * t[1] + r.a[2] * t[2] - r.b;
-                    assert!(res <= ans.residual + 1e-9, "witness violates a row");
-                    assert!(res <= margin + 1e-9);
+            // Seidel's method, and the warm-started active-set method from a random start.
+            let start = [
+                rng.uniform(-2.0, 2.0) * t_max,
+                rng.uniform(-1.0, 1.0) * t_max,
+                rng.uniform(-0.5, 0.5) * t_max,
+            ];
+            for ans in [
+                solve(&rows, t_max, margin, &[], trial, &mut ws),
+                solve_warm(&rows, t_max, margin, start, trial, &mut ws),
+            ] {
+                if exact > margin + 1e-7 {
+                    assert!(
+                        !ans.feasible,
+                        "trial {trial}: s* = {exact} but LP says feasible ({})",
+                        ans.residual
+                    );
                 }
-            } else {
-                infeasible += 1;
-                assert!(ans.residual > margin && ans.residual <= exact + 1e-8);
-                assert!(
-                    !ans.certificate.is_empty() && ans.certificate.len() <= 4,
-                    "{:?}",
-                    ans.certificate
-                );
-                let sub: Vec<LpRow> = ans.certificate.iter().map(|&k| rows[k]).collect();
-                assert!(
-                    brute_force(&sub, t_max) > margin,
-                    "trial {trial}: certificate rows are feasible"
-                );
+                if exact < margin - 1e-7 {
+                    assert!(
+                        ans.feasible,
+                        "trial {trial}: s* = {exact} but LP says infeasible"
+                    );
+                }
+                if ans.feasible {
+                    feasible += 1;
+                    assert!(
+                        (ans.residual - exact).abs() < 1e-8,
+                        "trial {trial}: {} vs {exact}",
+                        ans.residual
+                    );
+                    let t = ans.t;
+                    assert!(t.iter().all(|v| v.abs() <= t_max * (1.0 + 1e-12)));
+                    for r in &rows {
+                        let res = r.a[0] * t[0] + r.a[1] * t[1] + r.a[2] * t[2] - r.b;
+                        assert!(res <= ans.residual + 1e-9, "witness violates a row");
+                        assert!(res <= margin + 1e-9);
+                    }
+                } else {
+                    infeasible += 1;
+                    assert!(ans.residual > margin && ans.residual <= exact + 1e-8);
+                    assert!(
+                        !ans.certificate.is_empty() && ans.certificate.len() <= 4,
+                        "{:?}",
+                        ans.certificate
+                    );
+                    let sub: Vec<LpRow> = ans.certificate.iter().map(|&k| rows[k]).collect();
+                    assert!(
+                        brute_force(&sub, t_max) > margin,
+                        "trial {trial}: certificate rows are feasible"
+                    );
+                }
             }
         }
         assert!(
-            feasible > 500 && infeasible > 500,
+            feasible > 1000 && infeasible > 1000,
             "{feasible} feasible, {infeasible} infeasible"
         );
     }
@@ -772,14 +783,20 @@ mod tests {
                 .collect();
             let ans = solve(&rows, 1.0, 1e-9, &[], trial, &mut ws);
             assert!(ans.feasible && ans.residual < -0.009);
+            let warm = solve_warm(&rows, 1.0, 1e-9, [0.9, -0.9, 0.9], trial, &mut ws);
+            assert!(warm.feasible && (warm.residual - ans.residual).abs() < 1e-9);
             // t_x ≤ −2 is outside the box |t| ≤ 1.
             rows.push(LpRow {
                 a: [1.0, 0.0, 0.0],
                 b: -2.0,
             });
-            let ans = solve(&rows, 1.0, 1e-9, &[], trial, &mut ws);
-            assert!(!ans.feasible);
-            assert!(ans.certificate.contains(&2000), "{:?}", ans.certificate);
+            for ans in [
+                solve(&rows, 1.0, 1e-9, &[], trial, &mut ws),
+                solve_warm(&rows, 1.0, 1e-9, p.into(), trial, &mut ws),
+            ] {
+                assert!(!ans.feasible);
+                assert!(ans.certificate.contains(&2000), "{:?}", ans.certificate);
+            }
         }
     }
 
