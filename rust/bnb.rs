@@ -394,7 +394,7 @@ impl<'a> Search<'a> {
                 next.reverse();
                 if std::env::var_os("BBHEC_DEBUG").is_some() {
                     eprintln!(
-                        "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.1}",
+                        "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.4}",
                         next.len(),
                         self.best.error.to_degrees(),
                         self.stats.cubes_visited,

@@ -13,7 +13,7 @@
 //! so an infeasible answer is always valid; a test that runs out of rounds answers feasible,
 //! which only costs time (§6).
 
-use crate::bound::{centre_rays, MotionRows};
+use crate::bound::MotionRows;
 use crate::lens::{Lens, LensAngle};
 use crate::lp::{self, LpRow, Workspace};
 use crate::problem::Problem;
@@ -72,8 +72,7 @@ impl std::ops::AddAssign for TestCounts {
 #[derive(Default)]
 pub struct Scratch {
     lp: Workspace,
-    p: Vec<Vector3<f64>>,
-    q: Vec<Vector3<f64>>,
+    rb_r: Vec<Matrix3<f64>>,
     lenses: Vec<(u32, Lens)>,
     rows: Vec<LpRow>,
     row_source: Vec<(u32, Vector3<f64>)>,
@@ -108,16 +107,25 @@ impl Scratch {
 }
 
 /// Most correspondences handed from a cube's test to its children's.
-pub const HINTS: usize = 16;
+pub const HINTS: usize = 32;
 
 /// Correspondences whose lenses are likely to decide a test: those cut last in the parent
 /// cube's test. The child's test first separates over these alone, and goes straight to an LP
 /// when one is violated (its full separation then follows any feasible LP, so hints never change
 /// a verdict, only its cost).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Hints {
     k: [u32; HINTS],
     n: usize,
+}
+
+impl Default for Hints {
+    fn default() -> Self {
+        Hints {
+            k: [0; HINTS],
+            n: 0,
+        }
+    }
 }
 
 impl Hints {
@@ -159,6 +167,41 @@ impl<'a> Tester<'a> {
         self.problem
     }
 
+    /// The non-empty lenses at the centre rotation `rotation` and `angle`: of every
+    /// correspondence, or of those in `only`; their residuals become unknown.
+    fn build_lenses(
+        &self,
+        s: &mut Scratch,
+        rotation: &Matrix3<f64>,
+        angle: &LensAngle,
+        only: Option<&Hints>,
+    ) {
+        let problem = self.problem;
+        // q = R_B R x_j with R_B R formed once per motion.
+        s.rb_r.clear();
+        s.rb_r
+            .extend(problem.motions.iter().map(|m| m.rotation * rotation));
+        s.lenses.clear();
+        s.lens_index.clear();
+        s.lens_index.resize(problem.correspondences.len(), u32::MAX);
+        let add = |k: usize, s: &mut Scratch| {
+            let c = &problem.correspondences[k];
+            let p = rotation * c.ray_i;
+            // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data).
+            let q = (s.rb_r[c.motion] * c.ray_j).normalize();
+            if let Some(lens) = Lens::with_angle(&p, &q, angle) {
+                s.lens_index[k] = s.lenses.len() as u32;
+                s.lenses.push((k as u32, lens));
+            }
+        };
+        match only {
+            Some(h) => h.as_slice().iter().for_each(|&k| add(k as usize, s)),
+            None => (0..problem.correspondences.len()).for_each(|k| add(k, s)),
+        }
+        s.values.clear();
+        s.values.resize(s.lenses.len(), f64::INFINITY);
+    }
+
     /// Largest residual at `t` over the current lenses; fills `violated` with the lenses whose
     /// residual exceeds the margin.
     ///
@@ -191,28 +234,6 @@ impl<'a> Tester<'a> {
             }
         }
         worst
-    }
-
-    /// [`Tester::separate`] over the lenses of `hints` alone (their values become known at `t`,
-    /// every other lens's is forgotten).
-    fn separate_hinted(&self, s: &mut Scratch, t: &[f64; 3], hints: &Hints) {
-        self.motions.baselines(t, &mut s.taus);
-        s.values.iter_mut().for_each(|v| *v = f64::INFINITY);
-        s.values_at = *t;
-        s.violated.clear();
-        for &k in hints.as_slice() {
-            let l = s.lens_index[k as usize];
-            if l == u32::MAX {
-                continue;
-            }
-            let lens = &s.lenses[l as usize].1;
-            let motion = self.problem.correspondences[k as usize].motion;
-            let (v, n) = lens.support(&s.taus[motion]);
-            s.values[l as usize] = v;
-            if v > self.margin {
-                s.violated.push((v, k, n, l));
-            }
-        }
     }
 
     /// Adds, for the [`CUTS_PER_ROUND`] lenses most violated by the last witness, their four
@@ -269,43 +290,31 @@ impl<'a> Tester<'a> {
         s: &mut Scratch,
         counts: &mut TestCounts,
     ) -> Verdict {
-        let problem = self.problem;
-        centre_rays(problem, rotation, &mut s.p, &mut s.q);
-        s.lenses.clear();
-        s.lens_index.clear();
         let angle = LensAngle::new(alpha);
-        for k in 0..problem.correspondences.len() {
-            match Lens::with_angle(&s.p[k], &s.q[k], &angle) {
-                Some(lens) => {
-                    s.lens_index.push(s.lenses.len() as u32);
-                    s.lenses.push((k as u32, lens));
-                }
-                None => s.lens_index.push(u32::MAX),
-            }
-        }
-        s.values.clear();
-        s.values.resize(s.lenses.len(), f64::INFINITY);
+        // With hints, only their lenses are built until an LP over them is feasible: a cube
+        // that they prune never needs the others.
+        let mut all = hints.n == 0;
+        self.build_lenses(s, rotation, &angle, (!all).then_some(hints));
         s.rows.clear();
         s.row_source.clear();
         s.cut.clear();
         let mut t = warm.unwrap_or([0.0; 3]);
         for round in 0..self.max_rounds {
-            let hinted = round == 0 && hints.n > 0 && {
-                self.separate_hinted(s, &t, hints);
-                !s.violated.is_empty()
-            };
-            if !hinted {
-                let residual = self.separate(s, &t);
-                if s.violated.is_empty() {
-                    if round == 0 {
-                        counts.witness_hits += 1;
-                    }
-                    return Verdict::Feasible {
-                        t,
-                        residual,
-                        proven: true,
-                    };
+            let mut residual = self.separate(s, &t);
+            if s.violated.is_empty() && !all {
+                all = true;
+                self.build_lenses(s, rotation, &angle, None);
+                residual = self.separate(s, &t);
+            }
+            if s.violated.is_empty() {
+                if round == 0 {
+                    counts.witness_hits += 1;
                 }
+                return Verdict::Feasible {
+                    t,
+                    residual,
+                    proven: true,
+                };
             }
             if round > 0 {
                 counts.cut_rounds += 1;
@@ -332,6 +341,10 @@ impl<'a> Tester<'a> {
                 };
             }
             t = ans.t;
+            if !all {
+                all = true;
+                self.build_lenses(s, rotation, &angle, None);
+            }
         }
         let residual = self.separate(s, &t);
         Verdict::Feasible {
