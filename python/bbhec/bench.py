@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Optional, Sequence
 
@@ -19,7 +20,7 @@ from .reference import problem_arrays, rotation_from_rotvec, solve_reference
 from .reference import golden
 
 __all__ = ["BenchProblem", "golden_problems", "seed_problems", "file_problems", "run_bench",
-           "compare", "format_table", "DEFAULT_CASES"]
+           "compare", "format_table", "one_blas_thread", "DEFAULT_CASES"]
 
 #: The golden cases `bbhec bench` runs when given no problems (the quickest few).
 DEFAULT_CASES = (16, 17, 9)
@@ -157,6 +158,45 @@ def run_bench(problems: Sequence[BenchProblem], *, rel_tol: float = golden.REL_T
     """Run both solvers ``repeat`` times on each problem; returns the JSON-ready report."""
     if repeat < 1:
         raise ValueError("repeat must be >= 1")
+    with one_blas_thread() as blas_threads:
+        rows = _run_all(problems, rel_tol, abs_tol, t_max, repeat, threads, time_limit_s, progress)
+    ratios = [r["ratio"] for r in rows]
+    return dict(
+        format="bbhec-bench", format_version=1,
+        options=dict(rel_tol=rel_tol, abs_tol=abs_tol, max_translation=t_max, repeat=repeat,
+                     threads=threads, time_limit_s=time_limit_s, blas_threads=blas_threads),
+        problems=rows,
+        summary=dict(
+            problems=len(rows),
+            all_agree=all(r["agree"] for r in rows),
+            all_optimal=all(r["optimal"] for r in rows),
+            min_ratio=min(ratios) if ratios else None,
+            median_ratio=_median(ratios) if ratios else None,
+        ),
+    )
+
+
+@contextmanager
+def one_blas_thread():
+    """numpy's BLAS limited to one thread while the bench runs; yields the limit (1), or None
+    when threadpoolctl is missing.
+
+    OpenBLAS worker threads busy-wait for a while after each threaded call. Right after the
+    reference's numpy work they would compete with the Rust solver's threads for the cores
+    (measured on a 2-core machine: the Rust solve 1.6x slower right after a 300x300 matmul than
+    0.5 s later). The reference is single-threaded by design and its time does not change with
+    one BLAS thread (6.26 s vs 6.28 s on case 16), so both are timed without the spin.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        yield None
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield 1
+
+
+def _run_all(problems, rel_tol, abs_tol, t_max, repeat, threads, time_limit_s, progress):
     rows = []
     for bp in problems:
         rust_times, ref_times = [], []
@@ -181,20 +221,7 @@ def run_bench(problems: Sequence[BenchProblem], *, rel_tol: float = golden.REL_T
             agree=all(checks.values()),
             optimal=rust["status"] == "optimal" and ref["status"] == "optimal",
         ))
-    ratios = [r["ratio"] for r in rows]
-    return dict(
-        format="bbhec-bench", format_version=1,
-        options=dict(rel_tol=rel_tol, abs_tol=abs_tol, max_translation=t_max, repeat=repeat,
-                     threads=threads, time_limit_s=time_limit_s),
-        problems=rows,
-        summary=dict(
-            problems=len(rows),
-            all_agree=all(r["agree"] for r in rows),
-            all_optimal=all(r["optimal"] for r in rows),
-            min_ratio=min(ratios) if ratios else None,
-            median_ratio=_median(ratios) if ratios else None,
-        ),
-    )
+    return rows
 
 
 def format_table(report: dict) -> str:

@@ -69,8 +69,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from ..bench import DEFAULT_CASES, file_problems, format_table, golden_problems, run_bench, seed_problems
-    from ..cli import EXIT_NOT_SOLVED, EXIT_OK
+    from ..bench import one_blas_thread
 
     try:
         import bbhec._core  # noqa: F401
@@ -80,6 +79,16 @@ def run(args) -> int:
         raise UsageError("--repeat: must be >= 1")
     if not (args.tol >= 0 and args.abs_tol > 0):
         raise UsageError("--tol must be >= 0 and --abs-tol > 0")
+    # One BLAS thread from the start: building the problems already calls numpy, and OpenBLAS
+    # threads spinning after it would slow the first Rust solve (see bench.one_blas_thread).
+    with one_blas_thread():
+        return _run(args)
+
+
+def _run(args) -> int:
+    from ..bench import DEFAULT_CASES, file_problems, format_table, golden_problems, run_bench, seed_problems
+    from ..cli import EXIT_NOT_SOLVED, EXIT_OK
+
     problems = []
     try:
         if args.cases:
