@@ -98,6 +98,17 @@ pub struct Answer<const N: usize> {
     /// The rows (indices into `rows`, box sides left out) active at `x`: when optimal, the LP of
     /// these rows and the box alone has the same optimum.
     pub active_rows: Vec<usize>,
+    /// When optimal: the multiplier `λ ≥ 0` of each of `active_rows` in `c + Σ λ_i a_i = 0`
+    /// (with the box sides' multipliers), a dual certificate of the optimum.
+    pub multipliers: Vec<f64>,
+}
+
+/// Reusable buffers of [`solve_with`] (slacks and step products of the rows).
+#[derive(Default)]
+pub struct Buffers {
+    slack: Vec<f64>,
+    ap: Vec<f64>,
+    norm2: Vec<f64>,
 }
 
 /// [`solve`]'s minimiser alone.
@@ -114,7 +125,7 @@ pub fn minimize<const N: usize>(
 /// Minimises `c · x` subject to `rows` (`h · x ≤ g`) and `lo ≤ x ≤ hi`, from the feasible
 /// point `start` (returns `None` when `start` violates a constraint by more than `1e-9` of its
 /// scale). The answer is optimal unless the step limit or a degeneracy stopped the method; it is
-/// always feasible (to rounding) and never worse than `start`. No allocation but the answer's.
+/// always feasible (to rounding) and never worse than `start`.
 pub fn solve<const N: usize>(
     rows: &[([f64; N], f64)],
     c: &[f64; N],
@@ -122,34 +133,68 @@ pub fn solve<const N: usize>(
     hi: &[f64; N],
     start: &[f64; N],
 ) -> Option<Answer<N>> {
+    solve_with(rows, c, lo, hi, start, &mut Buffers::default())
+}
+
+/// [`solve`] with reusable buffers (no allocation but the answer's once they have grown).
+pub fn solve_with<const N: usize>(
+    rows: &[([f64; N], f64)],
+    c: &[f64; N],
+    lo: &[f64; N],
+    hi: &[f64; N],
+    start: &[f64; N],
+    buf: &mut Buffers,
+) -> Option<Answer<N>> {
     let m = rows.len();
-    let total = m + 2 * N;
     let c = SVector::<f64, N>::from(*c);
     let mut x = SVector::<f64, N>::from(*start);
-    for id in 0..total {
-        let (a, b) = constraint(rows, lo, hi, id);
-        if a.dot(&x) - b > 1e-9 * (1.0 + b.abs() + a.norm() * x.norm()) {
+    let xn1: f64 = x.iter().map(|v| v.abs()).sum();
+    // Slacks g − h · x of the rows (kept up to date along the steps) and |h|².
+    buf.slack.clear();
+    buf.norm2.clear();
+    for (h, g) in rows {
+        let h = SVector::from(*h);
+        let sl = g - h.dot(&x);
+        let hn1: f64 = h.iter().map(|v| v.abs()).sum();
+        if sl < -1e-9 * (1.0 + g.abs() + hn1 * xn1) {
+            return None;
+        }
+        buf.slack.push(sl);
+        buf.norm2.push(h.norm_squared());
+    }
+    for v in 0..N {
+        let tol = 1e-9 * (1.0 + x[v].abs());
+        if x[v] < lo[v] - tol || x[v] > hi[v] + tol {
             return None;
         }
     }
+    buf.ap.clear();
+    buf.ap.resize(m, 0.0);
     let mut ws = WorkingSet::<N>::new();
     let scale_c = c.norm().max(1e-300);
-    let answer = |x: &SVector<f64, N>, ws: &WorkingSet<N>, optimal: bool| {
+    let answer = |x: &SVector<f64, N>, ws: &WorkingSet<N>, lambda: Option<SVector<f64, N>>| {
+        let mut active_rows = Vec::with_capacity(N);
+        let mut multipliers = Vec::new();
+        for k in 0..ws.len {
+            if ws.ids[k] < m {
+                active_rows.push(ws.ids[k]);
+                if let Some(l) = &lambda {
+                    multipliers.push(l[k].max(0.0));
+                }
+            }
+        }
         Some(Answer {
             x: (*x).into(),
-            optimal,
-            active_rows: ws.ids[..ws.len]
-                .iter()
-                .copied()
-                .filter(|&i| i < m)
-                .collect(),
+            optimal: lambda.is_some(),
+            active_rows,
+            multipliers,
         })
     };
     for _ in 0..MAX_STEPS {
         if ws.len == N {
             // A vertex: the multipliers of c + A_Wᵀ λ = 0.
             let Some(lambda) = solve_transposed(&ws.normals, &(-c)) else {
-                return answer(&x, &ws, false);
+                return answer(&x, &ws, None);
             };
             let (j, lj) = lambda
                 .iter()
@@ -158,7 +203,7 @@ pub fn solve<const N: usize>(
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .expect("N > 0");
             if lj >= -EPS * scale_c {
-                return answer(&x, &ws, true); // KKT
+                return answer(&x, &ws, Some(lambda)); // KKT
             }
             ws.remove(j);
         }
@@ -174,45 +219,83 @@ pub fn solve<const N: usize>(
                 .max_by(|a, b| a.norm().total_cmp(&b.norm()))
                 .expect("N > 0");
             if p.norm() <= EPS {
-                return answer(&x, &ws, false);
+                return answer(&x, &ws, None);
             }
         }
         // Ratio test: the first constraint outside W that the move reaches.
         let pn2 = p.norm_squared();
+        let eps2 = EPS * EPS * pn2;
         let mut best: Option<(f64, usize)> = None;
-        let mut consider = |id: usize, a: &SVector<f64, N>, b: f64, ws: &WorkingSet<N>| {
-            let ap = a.dot(&p);
-            if ap <= 0.0 || ap * ap <= EPS * EPS * a.norm_squared() * pn2 || ws.contains(id) {
-                return;
+        for (id, (h, _)) in rows.iter().enumerate() {
+            let ap = SVector::from(*h).dot(&p);
+            buf.ap[id] = ap;
+            if ap <= 0.0 || ap * ap <= eps2 * buf.norm2[id] {
+                continue;
             }
-            let step = ((b - a.dot(&x)) / ap).max(0.0);
-            if best.is_none_or(|(s, _)| step < s) {
+            let step = buf.slack[id].max(0.0) / ap;
+            if best.is_none_or(|(s, _)| step < s) && !ws.contains(id) {
                 best = Some((step, id));
             }
-        };
-        for (id, (h, g)) in rows.iter().enumerate() {
-            consider(id, &SVector::from(*h), *g, &ws);
         }
         for v in 0..N {
-            let mut a = SVector::<f64, N>::zeros();
-            if p[v] < 0.0 {
-                a[v] = -1.0;
-                consider(m + 2 * v, &a, -lo[v], &ws);
+            let (id, step) = if p[v] < 0.0 {
+                (m + 2 * v, ((x[v] - lo[v]).max(0.0)) / -p[v])
             } else if p[v] > 0.0 {
-                a[v] = 1.0;
-                consider(m + 2 * v + 1, &a, hi[v], &ws);
+                (m + 2 * v + 1, ((hi[v] - x[v]).max(0.0)) / p[v])
+            } else {
+                continue;
+            };
+            if p[v] * p[v] <= eps2 {
+                continue;
+            }
+            if best.is_none_or(|(s, _)| step < s) && !ws.contains(id) {
+                best = Some((step, id));
             }
         }
         let Some((step, id)) = best else {
-            return answer(&x, &ws, false); // cannot happen inside a box
+            return answer(&x, &ws, None); // cannot happen inside a box
         };
         x += p * step;
+        for (sl, ap) in buf.slack.iter_mut().zip(&buf.ap) {
+            *sl -= step * ap;
+        }
+        if id < m {
+            buf.slack[id] = 0.0;
+        }
         if !ws.push(id, constraint(rows, lo, hi, id).0) {
             // Dependent (degenerate) normals: stop at this feasible point.
-            return answer(&x, &ws, false);
+            return answer(&x, &ws, None);
         }
     }
-    answer(&x, &ws, false)
+    answer(&x, &ws, None)
+}
+
+/// The Lagrangian lower bound of the LP's optimum from multipliers `λ ≥ 0` of some rows (the
+/// box kept as is): `min_{lo ≤ x ≤ hi} c · x + Σ λ_i (h_i · x − g_i)`, i.e.
+/// `−Σ λ_i g_i + Σ_v min(lo_v d_v, hi_v d_v)` with `d = c + Σ λ_i h_i`. Valid for any
+/// non-negative multipliers (weak duality), and equal to the optimum for the multipliers of an
+/// optimal [`Answer`]; it involves only the rows given, so those rows alone certify it.
+pub fn dual_bound<const N: usize>(
+    rows: &[([f64; N], f64)],
+    c: &[f64; N],
+    lo: &[f64; N],
+    hi: &[f64; N],
+    active_rows: &[usize],
+    multipliers: &[f64],
+) -> f64 {
+    let mut d = *c;
+    let mut value = 0.0;
+    for (&k, &l) in active_rows.iter().zip(multipliers) {
+        let l = l.max(0.0);
+        for v in 0..N {
+            d[v] += l * rows[k].0[v];
+        }
+        value -= l * rows[k].1;
+    }
+    for v in 0..N {
+        value += (lo[v] * d[v]).min(hi[v] * d[v]);
+    }
+    value
 }
 
 /// The working set: constraint ids, their normals, and an orthonormal basis of their span.
@@ -307,8 +390,17 @@ mod tests {
             let s0 = rows.iter().map(|r| -r.1).fold(f64::NEG_INFINITY, f64::max);
             let mut start = [0.0; 7];
             start[6] = s0;
-            let x = minimize(&rows, &c, &lo, &hi, &start).expect("feasible start");
+            let ans = solve(&rows, &c, &lo, &hi, &start).expect("feasible start");
+            let x = ans.x;
             let y = crate::lp::minimize(&rows, &c, &lo, &hi, trial as u64).expect("feasible");
+            assert!(ans.optimal, "trial {trial}: not proven optimal");
+            // The multipliers certify the optimum (weak duality, tight at the optimum).
+            let lb = dual_bound(&rows, &c, &lo, &hi, &ans.active_rows, &ans.multipliers);
+            assert!(
+                lb <= y[6] + 1e-9 && lb >= y[6] - 1e-9,
+                "trial {trial}: dual bound {lb} vs optimum {}",
+                y[6]
+            );
             assert!(
                 (x[6] - y[6]).abs() <= 1e-9,
                 "trial {trial} (m = {m}): active set {} vs Seidel {}",

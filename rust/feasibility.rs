@@ -208,7 +208,8 @@ impl<'a> Tester<'a> {
     /// A lens whose residual `v` is known at `t₀` is skipped when `v + |(R_B − I)(t − t₀)|`
     /// is within the margin: its residual `max_{n ∈ Λ} n · tau` is 1-Lipschitz in `tau`
     /// (`|n| = 1`), so that sum bounds it at `t` (and is kept as its value). Every other lens is
-    /// evaluated exactly ([`Lens::support`]).
+    /// evaluated exactly ([`Lens::support_value`]; [`Lens::support`] for the maximiser of a
+    /// violated one).
     fn separate(&self, s: &mut Scratch, t: &[f64; 3]) -> f64 {
         self.motions.baselines(t, &mut s.taus);
         let dt = Vector3::from(*t) - Vector3::from(s.values_at);
@@ -226,10 +227,13 @@ impl<'a> Tester<'a> {
                 worst = worst.max(bound);
                 continue;
             }
-            let (v, n) = lens.support(&s.taus[motion]);
+            let tau = &s.taus[motion];
+            let v = lens.support_value(tau);
             s.values[l] = v;
             worst = worst.max(v);
             if v > self.margin {
+                // The maximiser (the cut) only where violated.
+                let (v, n) = lens.support(tau);
                 s.violated.push((v, k, n, l as u32));
             }
         }

@@ -180,6 +180,52 @@ impl Lens {
         best
     }
 
+    /// `max_{n ∈ Λ} n · tau` alone: the value of [`Lens::support`] (to rounding), from four dot
+    /// products and two square roots, without normalising `tau` or forming the maximiser.
+    ///
+    /// With `a_i = tau · c_i`, `g = c1 · c2` and `T = |tau|²`, the candidates of the module
+    /// comment become scalars: `tau` itself (value `|tau|`) when `a_1, a_2 ≥ |tau| sin θ`; the
+    /// point of circle `i` nearest to `tau`, `n_i = sin θ c_i + cos θ w_i/|w_i|` with
+    /// `w_i = tau − a_i c_i`, `|w_i| = sqrt(T − a_i²)`, of value `sin θ a_i + cos θ |w_i|`,
+    /// when it lies in the other cap: `n_i · c_j ≥ sin θ`, i.e.
+    /// `cos θ (a_j − a_i g) ≥ sin θ (1 − g) |w_i|`; and the two corners.
+    #[inline]
+    pub fn support_value(&self, tau: &Vector3<f64>) -> f64 {
+        let Some([k0, k1]) = self.corners else {
+            return self.support(tau).0;
+        };
+        let tt = tau.norm_squared();
+        if tt == 0.0 {
+            return 0.0;
+        }
+        let (st, ct) = (self.sin_theta, self.cos_theta);
+        let (a1, a2) = (tau.dot(&self.c1), tau.dot(&self.c2));
+        let len = tt.sqrt();
+        // tau in the lens (as `contains`, with its tolerance scaled by |tau|).
+        let tol = CAP_TOL * len;
+        if a1 >= st * len - tol && a2 >= st * len - tol {
+            return len;
+        }
+        let mut best = tau.dot(&k0).max(tau.dot(&k1));
+        let g = self.c1.dot(&self.c2);
+        let circle = |ai: f64, aj: f64| -> Option<f64> {
+            let w2 = tt - ai * ai;
+            if w2 <= 1e-30 * tt {
+                return None; // tau on the axis line: the corners decide
+            }
+            let w = w2.sqrt();
+            // n_i · c_j ≥ sin θ − CAP_TOL, multiplied by |w_i| > 0.
+            (ct * (aj - ai * g) >= (st * (1.0 - g) - CAP_TOL) * w).then(|| st * ai + ct * w)
+        };
+        if let Some(v) = circle(a1, a2) {
+            best = best.max(v);
+        }
+        if let Some(v) = circle(a2, a1) {
+            best = best.max(v);
+        }
+        best
+    }
+
     /// The four lens points whose rows ALGORITHM.md §3 asks for, in the order of
     /// `_core.lens_rows`: corner `+e3`, corner `−e3`, in-plane point from `−p`, in-plane point
     /// from `q`. Where `p = −q` (no corners) the in-plane points stand in for the corners.
@@ -267,6 +313,46 @@ mod tests {
             assert!((b.dot(&q) - s).abs() < 1e-12 && lens.contains(&b));
             assert!(a.dot(&p.cross(&q)).abs() < 1e-12);
         }
+    }
+
+    /// The scalar support value agrees with the maximiser's value of [`Lens::support`].
+    #[test]
+    fn support_value_agrees_with_support() {
+        let mut rng = Rng::new(43);
+        let (mut checked, mut worst) = (0, 0.0f64);
+        for trial in 0..100000 {
+            let p = rng.unit_vector();
+            let q = match trial % 3 {
+                0 => rng.unit_vector(),
+                1 => (-p + rng.unit_vector() * rng.uniform(0.0, 0.1)).normalize(),
+                _ => (p + rng.unit_vector() * rng.uniform(0.0, 0.5)).normalize(),
+            };
+            let theta = rng.uniform(0.0, 0.8);
+            let Some(lens) = Lens::new(&p, &q, theta) else {
+                continue;
+            };
+            let scale = rng.uniform(1e-3, 10.0);
+            let tau = match trial % 4 {
+                0 => rng.unit_vector() * scale,
+                1 => (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
+                    + rng.unit_vector() * rng.uniform(0.0, 0.2))
+                    * scale,
+                2 => lens.c1 * scale, // on an axis line
+                _ => (lens.c2 + rng.unit_vector() * 1e-9) * scale,
+            };
+            let (v, _) = lens.support(&tau);
+            let w = lens.support_value(&tau);
+            // Rounding differs only where the two caps nearly coincide (p ≈ −q).
+            let rel = (v - w).abs() / tau.norm().max(1e-300);
+            worst = worst.max(rel);
+            assert!(
+                rel <= 1e-10,
+                "trial {trial}: support {v} vs support_value {w}"
+            );
+            checked += 1;
+        }
+        eprintln!("largest relative difference {worst:.1e}");
+        assert!(checked > 50000);
     }
 
     #[test]

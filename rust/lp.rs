@@ -86,6 +86,7 @@ fn basis_push<const N: usize>(b: &mut Basis<N>, id: u32) {
 pub struct Workspace {
     top: Vec<Row<DIM>>,
     dense: Vec<([f64; DIM], f64)>,
+    active: active_set::Buffers,
     levels: [Vec<Row<DIM>>; DIM - 1],
     order: Vec<u32>,
     mark: Vec<bool>,
@@ -433,8 +434,9 @@ fn slack_bound(rows: &[LpRow], scale: f64) -> f64 {
 ///
 /// Same answer as [`solve`], with the same guarantees: *feasible* carries a witness whose
 /// residual is at most the margin; *infeasible* is declared only at a proven optimum above the
-/// margin, and its certificate (the active rows) is re-checked by Seidel's method on those rows
-/// alone. Whenever the active-set method stops short of a proof (step limit, degeneracy) or the
+/// margin, certified by the Lagrangian bound of the active rows' multipliers
+/// ([`active_set::dual_bound`]; those rows alone are then infeasible at the margin), else by
+/// Seidel's method on those rows alone. Whenever the active-set method stops short of a proof (step limit, degeneracy) or the
 /// re-check fails, the answer is Seidel's ([`solve`] with `seed`).
 pub fn solve_warm(
     rows: &[LpRow],
@@ -464,7 +466,7 @@ pub fn solve_warm(
     let c = [0.0, 0.0, 0.0, 1.0];
     let margin_scaled = margin / scale;
     let x0 = [t0[0], t0[1], t0[2], s0.min(bound)];
-    if let Some(ans) = active_set::solve(&ws.dense, &c, &lo, &hi, &x0) {
+    if let Some(ans) = active_set::solve_with(&ws.dense, &c, &lo, &hi, &x0, &mut ws.active) {
         let x = ans.x;
         let t = [x[0] * scale, x[1] * scale, x[2] * scale];
         if x[3] <= margin_scaled {
@@ -477,6 +479,32 @@ pub fn solve_warm(
             };
         }
         if ans.optimal {
+            // The multipliers' Lagrangian bound involves the active rows alone: above the
+            // margin (with room for its own rounding), those rows are the certificate.
+            let lb = active_set::dual_bound(
+                &ws.dense,
+                &c,
+                &lo,
+                &hi,
+                &ans.active_rows,
+                &ans.multipliers,
+            );
+            if lb > margin_scaled + 1e-12 * bound {
+                let mut certificate: Vec<usize> = ans
+                    .active_rows
+                    .iter()
+                    .zip(&ans.multipliers)
+                    .filter(|(_, &l)| l > 0.0)
+                    .map(|(&k, _)| k)
+                    .collect();
+                certificate.sort_unstable();
+                return LpAnswer {
+                    feasible: false,
+                    t,
+                    residual: lb * scale,
+                    certificate,
+                };
+            }
             let box_ids: [(u32, u32); DIM] =
                 std::array::from_fn(|v| (BOX + 2 * v as u32, BOX + 2 * v as u32 + 1));
             let mut basis: Basis<DIM> = ([0; DIM], 0);

@@ -1,0 +1,63 @@
+//! Developer tool for repeatable cost measurements (e.g. under `valgrind --tool=callgrind`):
+//! solves a problem dumped as raw little-endian float64 — `N M`, then N rows `xi xj motion`,
+//! then M rows `R_B (9, row-major) t_B`, then the prior rotation (9, row-major) — on one
+//! thread: `cargo run --release --example bench_case -- FILE REL_TOL ABS_TOL_RAD [REPEAT]`.
+
+use bbhec::{solve, Correspondence, Motion, Options, Problem};
+use nalgebra::{Matrix3, Vector3};
+
+fn main() {
+    let a: Vec<String> = std::env::args().collect();
+    if a.len() < 4 {
+        eprintln!("usage: bench_case FILE REL_TOL ABS_TOL_RAD [REPEAT]");
+        std::process::exit(2);
+    }
+    let bytes = std::fs::read(&a[1]).expect("read the problem file");
+    let v: Vec<f64> = bytes
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let (n, m) = (v[0] as usize, v[1] as usize);
+    let corrs = (0..n)
+        .map(|k| {
+            let r = &v[2 + 7 * k..2 + 7 * k + 7];
+            Correspondence {
+                ray_i: Vector3::new(r[0], r[1], r[2]),
+                ray_j: Vector3::new(r[3], r[4], r[5]),
+                motion: r[6] as usize,
+            }
+        })
+        .collect();
+    let base = 2 + 7 * n;
+    let motions = (0..m)
+        .map(|k| {
+            let r = &v[base + 12 * k..base + 12 * k + 12];
+            Motion {
+                rotation: Matrix3::from_row_slice(&r[..9]),
+                translation: Vector3::new(r[9], r[10], r[11]),
+            }
+        })
+        .collect();
+    let prior = Matrix3::from_row_slice(&v[base + 12 * m..base + 12 * m + 9]);
+    let problem = Problem::new(motions, corrs, Some(prior)).expect("a valid problem");
+    let options = Options {
+        rel_tol: a[2].parse().expect("REL_TOL"),
+        abs_tol: a[3].parse().expect("ABS_TOL_RAD"),
+        threads: 1,
+        ..Default::default()
+    };
+    let repeat: usize = a.get(4).map_or(1, |s| s.parse().expect("REPEAT"));
+    for _ in 0..repeat {
+        let t0 = std::time::Instant::now();
+        let sol = solve(&problem, &options).expect("valid options");
+        println!(
+            "E = {:.7}° L = {:.7}° {} cubes {} lps {} in {:.4} s",
+            sol.error.to_degrees(),
+            sol.lower_bound.to_degrees(),
+            sol.status,
+            sol.stats.cubes_visited,
+            sol.stats.lps,
+            t0.elapsed().as_secs_f64()
+        );
+    }
+}
