@@ -265,22 +265,25 @@ fn solve<'py>(
     opts.progress = Some(Arc::new(move |p: &Progress| {
         *sink.lock().unwrap() = Some(p.clone());
     }));
-    let interval = Duration::from_secs_f64(opts.progress_interval_s.min(0.5));
+    // Wait for the answer in slices: the worker's message wakes us at once when it finishes
+    // (no polling latency added to short solves); between slices, progress and Ctrl-C.
+    let slice = Duration::from_secs_f64(opts.progress_interval_s.clamp(0.01, 0.1));
     let worker_opts = opts.clone();
+    let (done_tx, done_rx) = std::sync::mpsc::channel();
+    let done_rx = Mutex::new(done_rx); // shared with the detached closure
     let handle = std::thread::Builder::new()
         .name("bbhec-solve".into())
-        .spawn(move || crate::bnb::solve(&problem, &worker_opts))
+        .spawn(move || {
+            let r = crate::bnb::solve(&problem, &worker_opts);
+            let _ = done_tx.send(());
+            r
+        })
         .map_err(|e| value_error(format!("cannot start the solver thread: {e}")))?;
     let mut callback_error: Option<PyErr> = None;
     loop {
-        let finished = py.detach(|| {
-            let step = Duration::from_millis(10);
-            let mut waited = Duration::ZERO;
-            while waited < interval && !handle.is_finished() {
-                std::thread::sleep(step);
-                waited += step;
-            }
-            handle.is_finished()
+        let finished = py.detach(|| match done_rx.lock().unwrap().recv_timeout(slice) {
+            Ok(()) | Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => true,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => false,
         });
         let snapshot = latest.lock().unwrap().take();
         if let (Some(p), Some(cb)) = (snapshot, progress.as_ref()) {
