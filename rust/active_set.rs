@@ -108,7 +108,6 @@ pub struct Answer<const N: usize> {
 pub struct Buffers {
     slack: Vec<f64>,
     ap: Vec<f64>,
-    norm2: Vec<f64>,
 }
 
 /// [`solve`]'s minimiser alone.
@@ -149,18 +148,18 @@ pub fn solve_with<const N: usize>(
     let c = SVector::<f64, N>::from(*c);
     let mut x = SVector::<f64, N>::from(*start);
     let xn1: f64 = x.iter().map(|v| v.abs()).sum();
-    // Slacks g − h · x of the rows (kept up to date along the steps) and |h|².
+    // Slacks g − h · x of the rows (kept up to date along the steps).
     buf.slack.clear();
-    buf.norm2.clear();
     for (h, g) in rows {
         let h = SVector::from(*h);
         let sl = g - h.dot(&x);
-        let hn1: f64 = h.iter().map(|v| v.abs()).sum();
-        if sl < -1e-9 * (1.0 + g.abs() + hn1 * xn1) {
-            return None;
+        if sl < 0.0 {
+            let hn1: f64 = h.iter().map(|v| v.abs()).sum();
+            if sl < -1e-9 * (1.0 + g.abs() + hn1 * xn1) {
+                return None;
+            }
         }
         buf.slack.push(sl);
-        buf.norm2.push(h.norm_squared());
     }
     for v in 0..N {
         let tol = 1e-9 * (1.0 + x[v].abs());
@@ -225,18 +224,26 @@ pub fn solve_with<const N: usize>(
         // Ratio test: the first constraint outside W that the move reaches.
         let pn2 = p.norm_squared();
         let eps2 = EPS * EPS * pn2;
-        let mut best: Option<(f64, usize)> = None;
+        // The smallest slack / (h · p) over rows moving towards their bound, compared by
+        // cross-multiplication (both denominators positive): no division per row.
+        let (mut best_num, mut best_den, mut best_id) = (f64::INFINITY, 1.0f64, usize::MAX);
         for (id, (h, _)) in rows.iter().enumerate() {
-            let ap = SVector::from(*h).dot(&p);
+            let h = SVector::from(*h);
+            let ap = h.dot(&p);
             buf.ap[id] = ap;
-            if ap <= 0.0 || ap * ap <= eps2 * buf.norm2[id] {
+            if ap <= 0.0 {
                 continue;
             }
-            let step = buf.slack[id].max(0.0) / ap;
-            if best.is_none_or(|(s, _)| step < s) && !ws.contains(id) {
-                best = Some((step, id));
+            let num = buf.slack[id].max(0.0);
+            if num * best_den < best_num * ap
+                && ap * ap > eps2 * h.norm_squared()
+                && !ws.contains(id)
+            {
+                (best_num, best_den, best_id) = (num, ap, id);
             }
         }
+        let mut best: Option<(f64, usize)> =
+            (best_id != usize::MAX).then(|| (best_num / best_den, best_id));
         for v in 0..N {
             let (id, step) = if p[v] < 0.0 {
                 (m + 2 * v, ((x[v] - lo[v]).max(0.0)) / -p[v])

@@ -77,7 +77,8 @@ pub struct Scratch {
     rows: Vec<LpRow>,
     row_source: Vec<(u32, Vector3<f64>)>,
     taus: Vec<Vector3<f64>>,
-    violated: Vec<(f64, u32, Vector3<f64>, u32)>,
+    /// Violated lenses: (residual, correspondence, lens index).
+    violated: Vec<(f64, u32, u32)>,
     drift: Vec<f64>,
     /// Per lens: its residual at `values_at`, exact or an upper bound (`+∞`: not known).
     values: Vec<f64>,
@@ -208,8 +209,8 @@ impl<'a> Tester<'a> {
     /// A lens whose residual `v` is known at `t₀` is skipped when `v + |(R_B − I)(t − t₀)|`
     /// is within the margin: its residual `max_{n ∈ Λ} n · tau` is 1-Lipschitz in `tau`
     /// (`|n| = 1`), so that sum bounds it at `t` (and is kept as its value). Every other lens is
-    /// evaluated exactly ([`Lens::support_value`]; [`Lens::support`] for the maximiser of a
-    /// violated one).
+    /// evaluated exactly ([`Lens::support_value`]; [`Lens::support`] gives the maximiser of the
+    /// lenses cut).
     fn separate(&self, s: &mut Scratch, t: &[f64; 3]) -> f64 {
         self.motions.baselines(t, &mut s.taus);
         let dt = Vector3::from(*t) - Vector3::from(s.values_at);
@@ -232,9 +233,7 @@ impl<'a> Tester<'a> {
             s.values[l] = v;
             worst = worst.max(v);
             if v > self.margin {
-                // The maximiser (the cut) only where violated.
-                let (v, n) = lens.support(tau);
-                s.violated.push((v, k, n, l as u32));
+                s.violated.push((v, k, l as u32));
             }
         }
         worst
@@ -249,9 +248,11 @@ impl<'a> Tester<'a> {
             s.violated.truncate(CUTS_PER_ROUND);
         }
         for i in 0..s.violated.len() {
-            let (_, k, n, l) = s.violated[i];
+            let (_, k, l) = s.violated[i];
             let motion = self.problem.correspondences[k as usize].motion;
             let lens = &s.lenses[l as usize].1;
+            // The maximiser, only for the lenses cut.
+            let (_, n) = lens.support(&s.taus[motion]);
             for m in std::iter::once(n).chain(lens.constraint_normals()) {
                 s.rows.push(self.motions.row(motion, &m));
                 s.row_source.push((motion as u32, m));

@@ -334,9 +334,11 @@ mod tests {
             let scale = rng.uniform(1e-3, 10.0);
             let tau = match trial % 4 {
                 0 => rng.unit_vector() * scale,
-                1 => (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
-                    + rng.unit_vector() * rng.uniform(0.0, 0.2))
-                    * scale,
+                1 => {
+                    (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
+                        + rng.unit_vector() * rng.uniform(0.0, 0.2))
+                        * scale
+                }
                 2 => lens.c1 * scale, // on an axis line
                 _ => (lens.c2 + rng.unit_vector() * 1e-9) * scale,
             };

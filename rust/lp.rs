@@ -452,14 +452,12 @@ pub fn solve_warm(
     let bound = slack_bound(rows, scale);
     let t0: [f64; 3] = std::array::from_fn(|i| (start[i] / scale).clamp(-1.0, 1.0));
     ws.dense.clear();
-    ws.top.clear();
     let mut s0 = -bound;
-    for (k, r) in rows.iter().enumerate() {
+    for r in rows {
         let h = [r.a[0], r.a[1], r.a[2], -1.0];
         let g = r.b / scale;
         s0 = s0.max(r.a[0] * t0[0] + r.a[1] * t0[1] + r.a[2] * t0[2] - g);
         ws.dense.push((h, g));
-        ws.top.push(Row { h, g, id: k as u32 });
     }
     let lo = [-1.0, -1.0, -1.0, -bound];
     let hi = [1.0, 1.0, 1.0, bound];
@@ -481,14 +479,8 @@ pub fn solve_warm(
         if ans.optimal {
             // The multipliers' Lagrangian bound involves the active rows alone: above the
             // margin (with room for its own rounding), those rows are the certificate.
-            let lb = active_set::dual_bound(
-                &ws.dense,
-                &c,
-                &lo,
-                &hi,
-                &ans.active_rows,
-                &ans.multipliers,
-            );
+            let lb =
+                active_set::dual_bound(&ws.dense, &c, &lo, &hi, &ans.active_rows, &ans.multipliers);
             if lb > margin_scaled + 1e-12 * bound {
                 let mut certificate: Vec<usize> = ans
                     .active_rows
@@ -511,7 +503,15 @@ pub fn solve_warm(
             for &k in &ans.active_rows {
                 basis_push(&mut basis, k as u32);
             }
-            let top = std::mem::take(&mut ws.top);
+            // Seidel's rows (built only on this rare path).
+            let mut top = std::mem::take(&mut ws.top);
+            top.clear();
+            top.extend(
+                ws.dense
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &(h, g))| Row { h, g, id: k as u32 }),
+            );
             let cert = proven_certificate(
                 &top,
                 basis,
