@@ -95,12 +95,26 @@ pub struct Answer<const N: usize> {
     pub x: [f64; N],
     /// Whether `x` is proven optimal (a vertex whose multipliers are all non-negative).
     pub optimal: bool,
-    /// The rows (indices into `rows`, box sides left out) active at `x`: when optimal, the LP of
-    /// these rows and the box alone has the same optimum.
-    pub active_rows: Vec<usize>,
-    /// When optimal: the multiplier `λ ≥ 0` of each of `active_rows` in `c + Σ λ_i a_i = 0`
-    /// (with the box sides' multipliers), a dual certificate of the optimum.
-    pub multipliers: Vec<f64>,
+    /// The rows (indices into `rows`, box sides left out) active at `x`, the first
+    /// `n_active` entries: when optimal, the LP of these rows and the box alone has the same
+    /// optimum.
+    pub active: [usize; N],
+    /// How many of `active` (and of `multipliers`) are set.
+    pub n_active: usize,
+    /// When optimal: the multiplier `λ ≥ 0` of each active row in `c + Σ λ_i a_i = 0` (with
+    /// the box sides' multipliers), a dual certificate of the optimum; else zeros.
+    pub multipliers: [f64; N],
+}
+
+impl<const N: usize> Answer<N> {
+    /// The active rows.
+    pub fn active_rows(&self) -> &[usize] {
+        &self.active[..self.n_active]
+    }
+    /// Their multipliers (zeros unless optimal).
+    pub fn row_multipliers(&self) -> &[f64] {
+        &self.multipliers[..self.n_active]
+    }
 }
 
 /// Reusable buffers of [`solve_with`] (slacks and step products of the rows).
@@ -135,7 +149,7 @@ pub fn solve<const N: usize>(
     solve_with(rows, c, lo, hi, start, &mut Buffers::default())
 }
 
-/// [`solve`] with reusable buffers (no allocation but the answer's once they have grown).
+/// [`solve`] with reusable buffers (no allocation once they have grown).
 pub fn solve_with<const N: usize>(
     rows: &[([f64; N], f64)],
     c: &[f64; N],
@@ -172,22 +186,21 @@ pub fn solve_with<const N: usize>(
     let mut ws = WorkingSet::<N>::new();
     let scale_c = c.norm().max(1e-300);
     let answer = |x: &SVector<f64, N>, ws: &WorkingSet<N>, lambda: Option<SVector<f64, N>>| {
-        let mut active_rows = Vec::with_capacity(N);
-        let mut multipliers = Vec::new();
-        for k in 0..ws.len {
-            if ws.ids[k] < m {
-                active_rows.push(ws.ids[k]);
-                if let Some(l) = &lambda {
-                    multipliers.push(l[k].max(0.0));
-                }
-            }
-        }
-        Some(Answer {
+        let mut a = Answer {
             x: (*x).into(),
             optimal: lambda.is_some(),
-            active_rows,
-            multipliers,
-        })
+            active: [0; N],
+            n_active: 0,
+            multipliers: [0.0; N],
+        };
+        for k in 0..ws.len {
+            if ws.ids[k] < m {
+                a.active[a.n_active] = ws.ids[k];
+                a.multipliers[a.n_active] = lambda.as_ref().map_or(0.0, |l| l[k].max(0.0));
+                a.n_active += 1;
+            }
+        }
+        Some(a)
     };
     for _ in 0..MAX_STEPS {
         if ws.len == N {
@@ -402,7 +415,7 @@ mod tests {
             let y = crate::lp::minimize(&rows, &c, &lo, &hi, trial as u64).expect("feasible");
             assert!(ans.optimal, "trial {trial}: not proven optimal");
             // The multipliers certify the optimum (weak duality, tight at the optimum).
-            let lb = dual_bound(&rows, &c, &lo, &hi, &ans.active_rows, &ans.multipliers);
+            let lb = dual_bound(&rows, &c, &lo, &hi, ans.active_rows(), ans.row_multipliers());
             assert!(
                 lb <= y[6] + 1e-9 && lb >= y[6] - 1e-9,
                 "trial {trial}: dual bound {lb} vs optimum {}",

@@ -480,12 +480,19 @@ pub fn solve_warm(
             // The multipliers' Lagrangian bound involves the active rows alone: above the
             // margin (with room for its own rounding), those rows are the certificate.
             let lb =
-                active_set::dual_bound(&ws.dense, &c, &lo, &hi, &ans.active_rows, &ans.multipliers);
+                active_set::dual_bound(
+                    &ws.dense,
+                    &c,
+                    &lo,
+                    &hi,
+                    ans.active_rows(),
+                    ans.row_multipliers(),
+                );
             if lb > margin_scaled + 1e-12 * bound {
                 let mut certificate: Vec<usize> = ans
-                    .active_rows
+                    .active_rows()
                     .iter()
-                    .zip(&ans.multipliers)
+                    .zip(ans.row_multipliers())
                     .filter(|(_, &l)| l > 0.0)
                     .map(|(&k, _)| k)
                     .collect();
@@ -500,7 +507,7 @@ pub fn solve_warm(
             let box_ids: [(u32, u32); DIM] =
                 std::array::from_fn(|v| (BOX + 2 * v as u32, BOX + 2 * v as u32 + 1));
             let mut basis: Basis<DIM> = ([0; DIM], 0);
-            for &k in &ans.active_rows {
+            for &k in ans.active_rows() {
                 basis_push(&mut basis, k as u32);
             }
             // Seidel's rows (built only on this rare path).
