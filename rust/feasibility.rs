@@ -137,7 +137,7 @@ impl Hints {
 }
 
 /// Lenses whose rows are added per round (the most violated first).
-const CUTS_PER_ROUND: usize = 8;
+const CUTS_PER_ROUND: usize = 4;
 
 /// Feasibility tests of one problem.
 pub struct Tester<'a> {
@@ -239,13 +239,13 @@ impl<'a> Tester<'a> {
         worst
     }
 
-    /// Adds, for the [`CUTS_PER_ROUND`] lenses most violated by the last witness, their four
-    /// rows of §3 and their exact maximiser (all points of the lens, hence valid rows).
-    fn add_cuts(&self, s: &mut Scratch) {
-        if s.violated.len() > CUTS_PER_ROUND {
+    /// Adds, for the `limit` lenses most violated by the last witness, their four rows of §3
+    /// and their exact maximiser (all points of the lens, hence valid rows).
+    fn add_cuts(&self, s: &mut Scratch, limit: usize) {
+        if s.violated.len() > limit {
             s.violated
-                .select_nth_unstable_by(CUTS_PER_ROUND, |a, b| b.0.total_cmp(&a.0));
-            s.violated.truncate(CUTS_PER_ROUND);
+                .select_nth_unstable_by(limit, |a, b| b.0.total_cmp(&a.0));
+            s.violated.truncate(limit);
         }
         for i in 0..s.violated.len() {
             let (_, k, l) = s.violated[i];
@@ -324,7 +324,9 @@ impl<'a> Tester<'a> {
             if round > 0 {
                 counts.cut_rounds += 1;
             }
-            self.add_cuts(s);
+            // Every violated hint is cut (they are few, and a stronger first LP prunes more
+            // cubes before their other lenses are built); later rounds cut the worst few.
+            self.add_cuts(s, if all { CUTS_PER_ROUND } else { HINTS });
             counts.lps += 1;
             let ans = lp::solve_warm(
                 &s.rows,
