@@ -32,6 +32,8 @@ pub struct Lens {
     pub cos_theta: f64,
     /// The two corners (`None` when `p = −q`, where both caps coincide and have no corners).
     pub corners: Option<[Vector3<f64>; 2]>,
+    /// `c1 · c2 = −p · q`.
+    pub axes_dot: f64,
 }
 
 /// The trigonometry of a lens angle `θ`, shared by all lenses of one cube.
@@ -94,14 +96,16 @@ impl Lens {
             return None;
         }
         let corners = if cross_norm > 1e-12 {
-            // e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2); e3 = p × q/|p × q|.
+            // Corners y e2 ± z e3 with e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2),
+            // e3 = p × q/|p × q|, y = −sin θ / sin(γ/2), z = sqrt(1 − y²); written as
+            // cy (p − q) ± cz (p × q) with cy = y/|p − q| = −2 sin θ/|p − q|², cz = z/|p × q|.
             let diff = p - q;
-            let half_sin = diff.norm() / 2.0;
-            let e2 = diff / (2.0 * half_sin);
-            let e3 = cross / cross_norm;
-            let y = -sin_theta / half_sin;
-            let z = (1.0 - y * y).max(0.0).sqrt();
-            Some([y * e2 + z * e3, y * e2 - z * e3])
+            let d2 = diff.norm_squared();
+            let cy = -2.0 * sin_theta / d2;
+            let z = (1.0 - cy * cy * d2).max(0.0).sqrt();
+            let cz = z / cross_norm;
+            let (a, b) = (diff * cy, cross * cz);
+            Some([a + b, a - b])
         } else {
             None
         };
@@ -111,6 +115,7 @@ impl Lens {
             sin_theta,
             cos_theta,
             corners,
+            axes_dot: -dot,
         })
     }
 
@@ -200,14 +205,21 @@ impl Lens {
         }
         let (st, ct) = (self.sin_theta, self.cos_theta);
         let (a1, a2) = (tau.dot(&self.c1), tau.dot(&self.c2));
-        let len = tt.sqrt();
-        // tau in the lens (as `contains`, with its tolerance scaled by |tau|).
-        let tol = CAP_TOL * len;
-        if a1 >= st * len - tol && a2 >= st * len - tol {
-            return len;
+        // tau in the lens (as `contains`, with its tolerance scaled by |tau|): a_i ≥ s |tau|
+        // for s = sin θ − CAP_TOL, tested on squares (no square root unless inside).
+        let s = st - CAP_TOL;
+        let in_cap = |a: f64| {
+            if s >= 0.0 {
+                a >= 0.0 && a * a >= s * s * tt
+            } else {
+                a >= 0.0 || a * a <= s * s * tt
+            }
+        };
+        if in_cap(a1) && in_cap(a2) {
+            return tt.sqrt();
         }
         let mut best = tau.dot(&k0).max(tau.dot(&k1));
-        let g = self.c1.dot(&self.c2);
+        let g = self.axes_dot;
         let circle = |ai: f64, aj: f64| -> Option<f64> {
             let w2 = tt - ai * ai;
             if w2 <= 1e-30 * tt {
