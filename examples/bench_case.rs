@@ -2,6 +2,18 @@
 //! solves a problem dumped as raw little-endian float64 — `N M`, then N rows `xi xj motion`,
 //! then M rows `R_B (9, row-major) t_B`, then the prior rotation (9, row-major) — on one
 //! thread: `cargo run --release --example bench_case -- FILE REL_TOL ABS_TOL_RAD [REPEAT]`.
+//!
+//! A golden case of the reference (`bbhec bench --cases I`) is written by
+//!
+//! ```text
+//! import numpy as np; from bbhec.reference import golden, problem_arrays
+//! pb = golden.case_problem(I); x1, x2, k, RB, tB = problem_arrays(pb)
+//! v = [len(x1), len(RB)] + [a for i in range(len(x1)) for a in (*x1[i], *x2[i], k[i])]
+//! v += [a for m in range(len(RB)) for a in (*RB[m].ravel(), *tB[m])]
+//! np.asarray(v + list(golden.case_prior(I, pb).ravel()), "<f8").tofile("case.bin")
+//! ```
+//!
+//! and solved as `bench_case case.bin 0.1 1e-6` (golden.REL_TOL, golden.ABS_TOL).
 
 use bbhec::{solve, Correspondence, Motion, Options, Problem};
 use nalgebra::{Matrix3, Vector3};

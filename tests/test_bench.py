@@ -1,7 +1,7 @@
 """``bbhec bench``: the report, the CLI, and the speed of the Rust solver against the reference.
 
 One run on one of the reference's small problems (golden case 16): the reference takes
-several seconds; the Rust solver must be at least 100x faster and agree with it.
+several seconds; the Rust solver must agree with it and be far faster (see MIN_SPEEDUP).
 """
 from __future__ import annotations
 
@@ -69,11 +69,11 @@ def test_bench_report_is_complete_and_consistent(report):
     assert report["_exit_code"] == 0
 
 
-#: A floor against regressions (measured on a 2-core machine: 11-25x; the reference's LPs run
-#: in HiGHS, C++).
-MIN_SPEEDUP = 10.0
-#: The target of issue 4 is 100x; it is not reached yet and stays open on the issue (a red test
-#: would stop everything from landing, so the gap is recorded there, not here).
+#: A floor against regressions, well below the measured ratio so that a loaded CI machine does
+#: not turn it red: `bbhec bench --repeat 3` measured 121-142x on golden cases 16, 17 and 9 on a
+#: 2-core machine (single runs 100-145x; the reference's LPs run in HiGHS, C++). Issue 4's
+#: 100x is a claim of the benchmark, recorded from its output, not of this timed test.
+MIN_SPEEDUP = 30.0
 
 
 def test_rust_is_much_faster_than_the_reference(report):
