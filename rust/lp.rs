@@ -449,16 +449,18 @@ pub fn solve_warm(
     assert!(t_max > 0.0 && t_max.is_finite(), "t_max must be positive");
     assert!(rows.len() < BOX as usize, "too many rows");
     let scale = t_max;
-    let bound = slack_bound(rows, scale);
     let t0: [f64; 3] = std::array::from_fn(|i| (start[i] / scale).clamp(-1.0, 1.0));
+    // One pass: the scaled rows, the slack's box (as `slack_bound`) and the start's residual.
     ws.dense.clear();
-    let mut s0 = -bound;
+    let (mut bound, mut s0) = (1.0f64, f64::NEG_INFINITY);
     for r in rows {
         let h = [r.a[0], r.a[1], r.a[2], -1.0];
         let g = r.b / scale;
+        bound = bound.max(g.abs() + r.a[0].abs() + r.a[1].abs() + r.a[2].abs() + 1.0);
         s0 = s0.max(r.a[0] * t0[0] + r.a[1] * t0[1] + r.a[2] * t0[2] - g);
         ws.dense.push((h, g));
     }
+    let s0 = s0.max(-bound);
     let lo = [-1.0, -1.0, -1.0, -bound];
     let hi = [1.0, 1.0, 1.0, bound];
     let c = [0.0, 0.0, 0.0, 1.0];
