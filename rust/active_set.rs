@@ -415,7 +415,14 @@ mod tests {
             let y = crate::lp::minimize(&rows, &c, &lo, &hi, trial as u64).expect("feasible");
             assert!(ans.optimal, "trial {trial}: not proven optimal");
             // The multipliers certify the optimum (weak duality, tight at the optimum).
-            let lb = dual_bound(&rows, &c, &lo, &hi, ans.active_rows(), ans.row_multipliers());
+            let lb = dual_bound(
+                &rows,
+                &c,
+                &lo,
+                &hi,
+                ans.active_rows(),
+                ans.row_multipliers(),
+            );
             assert!(
                 lb <= y[6] + 1e-9 && lb >= y[6] - 1e-9,
                 "trial {trial}: dual bound {lb} vs optimum {}",

@@ -481,15 +481,14 @@ pub fn solve_warm(
         if ans.optimal {
             // The multipliers' Lagrangian bound involves the active rows alone: above the
             // margin (with room for its own rounding), those rows are the certificate.
-            let lb =
-                active_set::dual_bound(
-                    &ws.dense,
-                    &c,
-                    &lo,
-                    &hi,
-                    ans.active_rows(),
-                    ans.row_multipliers(),
-                );
+            let lb = active_set::dual_bound(
+                &ws.dense,
+                &c,
+                &lo,
+                &hi,
+                ans.active_rows(),
+                ans.row_multipliers(),
+            );
             if lb > margin_scaled + 1e-12 * bound {
                 let mut certificate: Vec<usize> = ans
                     .active_rows()
