@@ -1,6 +1,6 @@
 //! Developer tool for repeatable cost measurements (e.g. under `valgrind --tool=callgrind`):
 //! solves a problem dumped as raw little-endian float64 — `N M`, then N rows `xi xj motion`,
-//! then M rows `R_B (9, row-major) t_B`, then the prior rotation (9, row-major) — on one
+//! then M rows `R_B (9, row-major) t_B`, then optionally a prior rotation (9, row-major) — on one
 //! thread: `cargo run --release --example bench_case -- FILE REL_TOL ABS_TOL_RAD [REPEAT]`.
 //!
 //! A golden case of the reference (`bbhec bench --cases I`) is written by
@@ -50,8 +50,10 @@ fn main() {
             }
         })
         .collect();
-    let prior = Matrix3::from_row_slice(&v[base + 12 * m..base + 12 * m + 9]);
-    let problem = Problem::new(motions, corrs, Some(prior)).expect("a valid problem");
+    let prior = v
+        .get(base + 12 * m..base + 12 * m + 9)
+        .map(Matrix3::from_row_slice);
+    let problem = Problem::new(motions, corrs, prior).expect("a valid problem");
     let options = Options {
         rel_tol: a[2].parse().expect("REL_TOL"),
         abs_tol: a[3].parse().expect("ABS_TOL_RAD"),

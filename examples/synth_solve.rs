@@ -72,17 +72,4 @@ fn landscape(problem: &bbhec::Problem, sol: &bbhec::Solution) {
         slopes[150].0,
         slopes[299].0
     );
-    for _ in 0..0 {
-        let d = rng.unit_vector();
-        let mut line = String::new();
-        for h in [1e-5, 1e-4, 1e-3, 1e-2] {
-            let r = bbhec::so3::exp(&(d * h)) * sol.rotation;
-            let cand = bbhec::upper::best_translation(
-                &tester, &r, 0.1, 1e-5, 1e-12, None, 0, &mut s, &mut c,
-            )
-            .unwrap();
-            line += &format!(" h={h:.0e}: slope {:.3}", (cand.error - sol.error) / h);
-        }
-        println!("{line}");
-    }
 }

@@ -36,7 +36,7 @@ fn constraint<const N: usize>(
     } else {
         let v = (id - m) / 2;
         let mut a = SVector::zeros();
-        if (id - m) % 2 == 0 {
+        if (id - m).is_multiple_of(2) {
             a[v] = -1.0;
             (a, -lo[v])
         } else {

@@ -227,7 +227,7 @@ impl Lens {
             }
             let w = w2.sqrt();
             // n_i · c_j ≥ sin θ − CAP_TOL, multiplied by |w_i| > 0.
-            (ct * (aj - ai * g) >= (st * (1.0 - g) - CAP_TOL) * w).then(|| st * ai + ct * w)
+            (ct * (aj - ai * g) >= (st * (1.0 - g) - CAP_TOL) * w).then_some(st * ai + ct * w)
         };
         if let Some(v) = circle(a1, a2) {
             best = best.max(v);

@@ -420,11 +420,15 @@ pub fn solve(
 /// The slack's box: no row's residual can leave `[−bound, bound]` inside the box of `t`
 /// (rows scaled so that `t ∈ [−1, 1]³`).
 fn slack_bound(rows: &[LpRow], scale: f64) -> f64 {
-    let mut bound = 1.0f64;
-    for r in rows {
-        bound = bound.max(r.b.abs() / scale + r.a[0].abs() + r.a[1].abs() + r.a[2].abs() + 1.0);
-    }
-    bound
+    rows.iter()
+        .map(|r| row_slack_bound(r, scale))
+        .fold(1.0, f64::max)
+}
+
+/// One row's part of [`slack_bound`]: `|b|/scale + |a|₁ + 1`.
+#[inline]
+fn row_slack_bound(r: &LpRow, scale: f64) -> f64 {
+    r.b.abs() / scale + r.a[0].abs() + r.a[1].abs() + r.a[2].abs() + 1.0
 }
 
 /// [`solve`] warm-started from the translation `start` (robot units; clamped to the box), by the
@@ -450,13 +454,13 @@ pub fn solve_warm(
     assert!(rows.len() < BOX as usize, "too many rows");
     let scale = t_max;
     let t0: [f64; 3] = std::array::from_fn(|i| (start[i] / scale).clamp(-1.0, 1.0));
-    // One pass: the scaled rows, the slack's box (as `slack_bound`) and the start's residual.
+    // One pass: the scaled rows, the slack's box ([`slack_bound`]) and the start's residual.
     ws.dense.clear();
     let (mut bound, mut s0) = (1.0f64, f64::NEG_INFINITY);
     for r in rows {
         let h = [r.a[0], r.a[1], r.a[2], -1.0];
         let g = r.b / scale;
-        bound = bound.max(g.abs() + r.a[0].abs() + r.a[1].abs() + r.a[2].abs() + 1.0);
+        bound = bound.max(row_slack_bound(r, scale));
         s0 = s0.max(r.a[0] * t0[0] + r.a[1] * t0[1] + r.a[2] * t0[2] - g);
         ws.dense.push((h, g));
     }

@@ -132,6 +132,8 @@ fn outliers_are_handled_and_the_minimax_is_certified() {
         e_true > 1f64.to_radians(),
         "outliers should dominate the error"
     );
+    // An optimal status is only claimed with the gap within the tolerance.
+    assert!(sol.status != Status::Optimal || sol.gap <= sol.tolerance * (1.0 + 1e-9));
 }
 
 #[test]
