@@ -221,6 +221,7 @@ impl<'a> Search<'a> {
                     step,
                     self.tester.t_max,
                     POLISH_ITERATIONS,
+                    self.options.abs_tol,
                 );
                 self.offer(c);
             }
@@ -261,6 +262,7 @@ impl<'a> Search<'a> {
                         0.02,
                         self.tester.t_max,
                         POLISH_ITERATIONS,
+                        self.options.abs_tol,
                     );
                     self.offer(c);
                 }

@@ -96,13 +96,16 @@ pub fn probe(
 /// [`active_set::minimize`]) proposes a step, which is kept when the exact `E` decreases; the trust
 /// region grows after good steps and shrinks after bad ones. Near a sharp minimum (the generic
 /// case for L∞) the steps converge fast. Only the exact `E` decides, so the result is never worse
-/// than `start`.
+/// than `start`. It stops at `E ≤ good_enough` (radians; the search passes its absolute
+/// tolerance, below which a smaller `E` changes no decision and the answer is already certified
+/// within tolerance), when the model predicts no descent, or after `max_iterations`.
 pub fn polish(
     problem: &Problem,
     start: Candidate,
     step: f64,
     t_max: f64,
     max_iterations: usize,
+    good_enough: f64,
 ) -> Candidate {
     let scale = problem.translation_scale().max(1e-12);
     let mut best = start;
@@ -122,7 +125,7 @@ pub fn polish(
     let mut errs = errors(problem, &best.rotation, &best.translation);
     for _ in 0..max_iterations {
         let e = best.error;
-        if e <= 0.0 || rho < 1e-11 {
+        if e <= good_enough || rho < 1e-11 {
             break;
         }
         // Correspondences that the step could make the maximum.
