@@ -54,6 +54,7 @@ def report(core):
 def test_bench_report_is_complete_and_consistent(report):
     assert report["format"] == "bbhec-bench" and report["format_version"] == 1
     assert report["options"]["rel_tol"] == golden.REL_TOL
+    assert report["options"]["warmup"] is True  # one untimed run of each solver first
     assert report["options"]["abs_tol"] == pytest.approx(golden.ABS_TOL, rel=1e-12)
     (r,) = report["problems"]
     pb = golden.case_problem(CASE)

@@ -154,17 +154,31 @@ def compare(rust: dict, ref: dict) -> dict:
 
 def run_bench(problems: Sequence[BenchProblem], *, rel_tol: float = golden.REL_TOL,
               abs_tol: float = golden.ABS_TOL, t_max: Optional[float] = None, repeat: int = 1,
-              threads: int = 0, time_limit_s: Optional[float] = None, progress=None) -> dict:
-    """Run both solvers ``repeat`` times on each problem; returns the JSON-ready report."""
+              threads: int = 0, time_limit_s: Optional[float] = None, progress=None,
+              warmup: bool = True) -> dict:
+    """Run both solvers ``repeat`` times on each problem; returns the JSON-ready report.
+
+    With ``warmup`` each solver first runs once, untimed, on the first problem (the reference
+    under a 0.5 s time limit: its code paths, numpy and HiGHS, are warm long before its runs
+    end): the first call in a process pays for thread start-up, page faults and caches
+    (measured: the first Rust solve of golden case 16 in a process 0.054 s, the next ones
+    0.040 s), which would otherwise be charged to whichever problem comes first.
+    """
     if repeat < 1:
         raise ValueError("repeat must be >= 1")
     with one_blas_thread() as blas_threads:
+        if warmup and problems:
+            _run_rust(problems[0], rel_tol, abs_tol, t_max, threads, time_limit_s)
+            _run_reference(problems[0], rel_tol, abs_tol, t_max, 0.5)
+            if progress:
+                progress("warm-up done (one untimed run of each solver)")
         rows = _run_all(problems, rel_tol, abs_tol, t_max, repeat, threads, time_limit_s, progress)
     ratios = [r["ratio"] for r in rows]
     return dict(
         format="bbhec-bench", format_version=1,
         options=dict(rel_tol=rel_tol, abs_tol=abs_tol, max_translation=t_max, repeat=repeat,
-                     threads=threads, time_limit_s=time_limit_s, blas_threads=blas_threads),
+                     threads=threads, time_limit_s=time_limit_s, blas_threads=blas_threads,
+                     warmup=bool(warmup and problems)),
         problems=rows,
         summary=dict(
             problems=len(rows),

@@ -62,6 +62,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="t_max of both solvers (default 10 x the largest robot translation)")
     p.add_argument("--repeat", type=int, default=1, metavar="K", help="runs per solver; the median time is shown (default 1)")
     p.add_argument("--threads", type=int, default=0, metavar="N", help="Rust worker threads (default 0 = all cores)")
+    p.add_argument("--no-warmup", action="store_true",
+                   help="skip the untimed first run of each solver (by default the first problem is "
+                        "solved once before timing, so that no problem pays for process start-up)")
     p.add_argument("--time-limit", type=float, default=None, metavar="S", help="time limit of each solve")
     p.add_argument("--json", action="store_true", help="print the machine-readable report (JSON) instead of the table")
     add_verbosity(p)
@@ -109,7 +112,8 @@ def _run(args) -> int:
             print(msg, file=sys.stderr, flush=True)
     report = run_bench(problems, rel_tol=args.tol, abs_tol=math.radians(args.abs_tol),
                        t_max=args.max_translation, repeat=args.repeat, threads=args.threads,
-                       time_limit_s=args.time_limit, progress=progress)
+                       time_limit_s=args.time_limit, progress=progress,
+                       warmup=not args.no_warmup)
     if args.json:
         print(json.dumps(report, indent=1, allow_nan=False))
     elif not quiet:
