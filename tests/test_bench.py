@@ -71,8 +71,8 @@ def test_bench_report_is_complete_and_consistent(report):
 
 
 #: A floor against regressions, well below the measured ratio so that a loaded CI machine does
-#: not turn it red: `bbhec bench --repeat 3` measured 121-142x on golden cases 16, 17 and 9 on a
-#: 2-core machine (single runs 100-145x; the reference's LPs run in HiGHS, C++). Issue 4's
+#: not turn it red: `bbhec bench --repeat 3` measured 142-151x on golden cases 16, 17 and 9 on a
+#: 2-core machine (single runs 151-160x; the reference's LPs run in HiGHS, C++). Issue 4's
 #: 100x is a claim of the benchmark, recorded from its output, not of this timed test.
 MIN_SPEEDUP = 30.0
 
