@@ -1,6 +1,7 @@
-//! The LP of the local polish ([`crate::upper::polish`]): minimise `c · x` subject to
-//! `h_k · x ≤ g_k` and `lo ≤ x ≤ hi`, in a handful of unknowns (seven there) and a few hundred
-//! rows, started from a feasible point.
+//! A small LP started from a feasible point: minimise `c · x` subject to `h_k · x ≤ g_k` and
+//! `lo ≤ x ≤ hi`, in a handful of unknowns and up to a few hundred rows. It serves the local
+//! polish ([`crate::upper::polish`], seven unknowns) and the warm-started cube LP
+//! ([`crate::lp::solve_warm`], the minimax form in `t` and the slack).
 //!
 //! Method: the primal active-set method for linear programs (Fletcher, *Practical Methods of
 //! Optimization*, 2nd ed., 1987, §8.3; at a vertex it is the simplex method). The working set

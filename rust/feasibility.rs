@@ -90,8 +90,6 @@ pub struct Scratch {
     /// Per lens: its residual at `values_at`, exact or an upper bound (`+∞`: not known).
     values: Vec<f64>,
     values_at: [f64; 3],
-    /// Position in `lenses` of each correspondence's lens (`u32::MAX`: empty lens).
-    lens_index: Vec<u32>,
     /// Correspondences whose lenses were cut in the last test, in order.
     cut: Vec<u32>,
 }
@@ -190,15 +188,12 @@ impl<'a> Tester<'a> {
         s.rb_r
             .extend(problem.motions.iter().map(|m| m.rotation * rotation));
         s.lenses.clear();
-        s.lens_index.clear();
-        s.lens_index.resize(problem.correspondences.len(), u32::MAX);
         let add = |k: usize, s: &mut Scratch| {
             let c = &problem.correspondences[k];
             let p = rotation * c.ray_i;
             // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data).
             let q = (s.rb_r[c.motion] * c.ray_j).normalize();
             if let Some(lens) = Lens::with_angle(&p, &q, angle) {
-                s.lens_index[k] = s.lenses.len() as u32;
                 s.lenses.push((k as u32, lens));
             }
         };
@@ -268,7 +263,7 @@ impl<'a> Tester<'a> {
             let (_, n) = lens.support(&s.taus[motion]);
             // The maximiser and the two corners (the corners stand for the whole lens boundary
             // in the LP; the in-plane points of §3 cost more rows than they save rounds here).
-            let [c0, c1, _, _] = lens.constraint_normals();
+            let [c0, c1] = lens.corner_normals();
             for m in [n, c0, c1] {
                 s.rows.push(self.motions.row(motion, &m));
                 s.row_source.push((motion as u32, m));

@@ -247,6 +247,12 @@ impl Lens {
         [c0, c1, a, b]
     }
 
+    /// The first two of [`Lens::constraint_normals`]: the corners, or where `p = −q` (no
+    /// corners) the in-plane points standing in for them (computed only then).
+    pub fn corner_normals(&self) -> [Vector3<f64>; 2] {
+        self.corners.unwrap_or_else(|| self.in_plane_points())
+    }
+
     /// The two in-plane lens points of ALGORITHM.md §3: at angle `π/2 − θ` from `−p` towards
     /// `q`, and at `π/2 − θ` from `q` towards `−p` (the lens's extreme points along the great
     /// circle through both axes; they encode cheirality).

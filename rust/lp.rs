@@ -366,8 +366,7 @@ pub fn solve(
     }
     let lo = [-1.0, -1.0, -1.0, -bound];
     let hi = [1.0, 1.0, 1.0, bound];
-    let box_ids: [(u32, u32); DIM] =
-        std::array::from_fn(|v| (BOX + 2 * v as u32, BOX + 2 * v as u32 + 1));
+    let box_ids = top_box_ids();
     let c = [0.0, 0.0, 0.0, 1.0];
     let margin_scaled = margin / scale;
     let top = std::mem::take(&mut ws.top);
@@ -417,6 +416,11 @@ pub fn solve(
     answer
 }
 
+/// The row ids of the box sides of the top-level LP: `BOX + 2 v` (lower), `+ 1` (upper).
+fn top_box_ids() -> [(u32, u32); DIM] {
+    std::array::from_fn(|v| (BOX + 2 * v as u32, BOX + 2 * v as u32 + 1))
+}
+
 /// The slack's box: no row's residual can leave `[−bound, bound]` inside the box of `t`
 /// (rows scaled so that `t ∈ [−1, 1]³`).
 fn slack_bound(rows: &[LpRow], scale: f64) -> f64 {
@@ -440,8 +444,9 @@ fn row_slack_bound(r: &LpRow, scale: f64) -> f64 {
 /// residual is at most the margin; *infeasible* is declared only at a proven optimum above the
 /// margin, certified by the Lagrangian bound of the active rows' multipliers
 /// ([`active_set::dual_bound`]; those rows alone are then infeasible at the margin), else by
-/// Seidel's method on those rows alone. Whenever the active-set method stops short of a proof (step limit, degeneracy) or the
-/// re-check fails, the answer is Seidel's ([`solve`] with `seed`).
+/// Seidel's method on those rows alone. Whenever the active-set method stops short of a proof
+/// (step limit, degeneracy) or the re-check fails, the answer is Seidel's ([`solve`] with
+/// `seed`).
 pub fn solve_warm(
     rows: &[LpRow],
     t_max: f64,
@@ -509,8 +514,7 @@ pub fn solve_warm(
                     certificate,
                 };
             }
-            let box_ids: [(u32, u32); DIM] =
-                std::array::from_fn(|v| (BOX + 2 * v as u32, BOX + 2 * v as u32 + 1));
+            let box_ids = top_box_ids();
             let mut basis: Basis<DIM> = ([0; DIM], 0);
             for &k in ans.active_rows() {
                 basis_push(&mut basis, k as u32);

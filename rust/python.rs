@@ -4,7 +4,8 @@
 //! calling thread waits for the worker's message in slices of `progress_interval_s` (at most
 //! 0.1 s, so it returns as soon as the solve ends), and between slices calls the Python progress
 //! callback and checks for Ctrl-C, which sets the solver's cancel flag (the best answer so far
-//! comes back with status "cancelled"). Quaternions do not cross this interface: rotations are 3×3 matrices.
+//! comes back with status "cancelled"). Quaternions do not cross this interface: rotations are
+//! 3×3 matrices.
 
 use crate::bound::lens_rows as core_lens_rows;
 use crate::error::errors;

@@ -93,8 +93,8 @@ pub fn probe(
 /// the six unknowns — a left rotation increment `ω` (`R ← exp(ω) R`) and a translation increment
 /// `Δt` — by central differences of its exact error; the LP
 /// `min s  s.t.  e_k + ∇e_k · (ω, Δt) ≤ s,  |ω|_∞ ≤ ρ,  |Δt|_∞ ≤ ρ_t` (seven unknowns, our own
-/// [`active_set::minimize`]) proposes a step, which is kept when the exact `E` decreases; the trust
-/// region grows after good steps and shrinks after bad ones. Near a sharp minimum (the generic
+/// [`active_set::minimize`]) proposes a step, which is kept when the exact `E` decreases; the
+/// trust region grows after good steps and shrinks after bad ones. Near a sharp minimum (the generic
 /// case for L∞) the steps converge fast. Only the exact `E` decides, so the result is never worse
 /// than `start`. It stops at `E ≤ good_enough` (radians; the search passes its absolute
 /// tolerance, below which a smaller `E` changes no decision and the answer is already certified
