@@ -8,26 +8,13 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 from contextlib import redirect_stdout
 
 import pytest
 
 from bbhec.reference import golden
 
-IN_CI = os.environ.get("CI", "").lower() == "true"
 CASE = 16
-
-
-@pytest.fixture(scope="module")
-def core():
-    try:
-        import bbhec._core as c
-    except ImportError as exc:
-        if IN_CI:
-            pytest.fail(f"bbhec._core missing under CI=true ({exc})")
-        pytest.skip(f"the Rust extension bbhec._core is not built ({exc})")
-    return c
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,24 +19,9 @@ from bbhec.reference import (BoxLP, exact_errors, lens_rows, load_corr_arrays, m
                              problem_arrays, rotation_distance, rotation_from_rotvec)
 from bbhec.reference import golden
 
-IN_CI = os.environ.get("CI", "").lower() == "true"
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+from conftest import _missing  # the skip-or-fail-under-CI policy (conftest also gives `core`)
+
 ROUND = 1e-12  # rounding slack of the cross-checks (rad)
-
-
-def _missing(reason: str):
-    if IN_CI:
-        pytest.fail(reason + " (CI=true: this must not be skipped)")
-    pytest.skip(reason)
-
-
-@pytest.fixture(scope="module")
-def core():
-    try:
-        import bbhec._core as c
-    except ImportError as exc:
-        _missing(f"the Rust extension bbhec._core is not built ({exc}); run maturin develop --release")
-    return c
 
 
 @pytest.fixture(scope="module")
@@ -216,17 +200,17 @@ def test_exact_error_matches_on_degenerate_data(core, name, pure):
 
 # ----------------------------------------------------------------------------- (d)
 REAL = ["CS_synthetic_1", "CS_synthetic_2", "CS_synthetic_3", "kuka_1", "koide_calib_a"]
-#: Wall-clock limit of each real-data solve (s).  Certifying these sets to rel_tol 1e-2 takes
-#: far longer than CI has (2 cores: CS_synthetic_1 38-78 s, CS_synthetic_3 177 s, kuka_1 28 min,
-#: koide_calib_a > 15 min); the search is seeded and polished, so a time limit still gives the
-#: upper bound asked for, and an honest (lower) certified bound.  BBHEC_REAL_DATA_TIME_LIMIT=0
-#: removes the limit.
+#: Wall-clock limit of each real-data solve (s).  On 2 cores CS_synthetic_1..3 certify to
+#: rel_tol 1e-2 within it (3.3 s, 0.9 s, 8.0 s); kuka_1 and koide_calib_a do not (kuka_1 took
+#: 28 min with an earlier core); the search is seeded and polished, so a time limit still gives
+#: the upper bound asked for, and an honest (lower) certified bound.
+#: BBHEC_REAL_DATA_TIME_LIMIT=0 removes the limit.
 REAL_TIME_LIMIT_S = float(os.environ.get("BBHEC_REAL_DATA_TIME_LIMIT", "45")) or None
 
 
 @pytest.mark.parametrize("name", REAL)
-def test_real_data(core, name):
-    path = DATA / f"{name}.npz"
+def test_real_data(core, shared_data, name):
+    path = shared_data / f"{name}.npz"
     if not path.exists():
         _missing(f"real data {path} not found (it lives in the shared folder next to the repo)")
     pb = load_corr_arrays(path)
