@@ -7,6 +7,7 @@ fault.  The same checks run for :meth:`Problem.from_arrays` (in-memory input).
 from __future__ import annotations
 
 import hashlib
+import math
 import io as _io
 import os
 import tempfile
@@ -37,7 +38,7 @@ __all__ = [
 FORMAT_VERSION = 1
 #: Keys of FORMAT.md; everything else goes to ``Problem.extras``.
 KNOWN_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_index", "K", "dist",
-              "setup", "R_cam_rel", "X_true", "units")
+              "setup", "R_cam_rel", "X_true", "units", "inlier_threshold_deg")
 REQUIRED_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_index")
 #: A motion whose gripper rotation is at most this angle does not count as rotating for the
 #: observability check (it still constrains the translation).
@@ -291,6 +292,17 @@ def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
         if fault:
             raise ck.fail("X_true", f"is not a rigid transform: {fault}")
 
+    inlier_threshold_deg = None
+    if "inlier_threshold_deg" in keys:
+        thr = ck.array("inlier_threshold_deg")
+        if thr.shape != () or thr.dtype.kind not in "iuf":
+            raise ck.fail("inlier_threshold_deg", f"must be a 0-d number (degrees), got dtype "
+                                                  f"{thr.dtype} with shape {tuple(thr.shape)}")
+        inlier_threshold_deg = float(thr)
+        if not (math.isfinite(inlier_threshold_deg) and 0.0 < inlier_threshold_deg < 90.0):
+            raise ck.fail("inlier_threshold_deg", f"must be a finite angle in (0, 90) degrees, "
+                                                  f"got {inlier_threshold_deg!r}")
+
     extras: dict[str, Any] = {}
     for key in keys:
         if key in KNOWN_KEYS:
@@ -321,6 +333,7 @@ def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
         input_kind=input_kind,
         K=K,
         dist=dist,
+        inlier_threshold_deg=inlier_threshold_deg,
     )
     if check_observability:
         n_rot, spread = observability(problem.R_B)

@@ -56,6 +56,10 @@ class Problem:
     K: Optional[np.ndarray] = None
     #: OpenCV distortion coefficients of pixel input (None when absent).
     dist: Optional[np.ndarray] = None
+    #: The file's ``inlier_threshold_deg`` (degrees): correspondences whose angular error cannot
+    #: be brought below it are outliers (written by ``bbhec match`` for natural features).  None
+    #: when the input does not say (then ``bbhec solve`` is pure L∞ unless told otherwise).
+    inlier_threshold_deg: Optional[float] = None
 
     # ----------------------------------------------------------------------------------
     @classmethod
@@ -73,6 +77,7 @@ class Problem:
         units: Optional[str] = None,
         R_cam_rel: Any = None,
         X_true: Any = None,
+        inlier_threshold_deg: Any = None,
         format_version: int = 1,
         extras: Optional[Mapping[str, Any]] = None,
         check_observability: bool = True,
@@ -95,7 +100,8 @@ class Problem:
             pair_index=pair_index,
         )
         for key, value in (("K", K), ("dist", dist), ("setup", setup), ("units", units),
-                           ("R_cam_rel", R_cam_rel), ("X_true", X_true)):
+                           ("R_cam_rel", R_cam_rel), ("X_true", X_true),
+                           ("inlier_threshold_deg", inlier_threshold_deg)):
             if value is not None:
                 data[key] = value
         return problem_from_mapping(data, source="Problem.from_arrays",
@@ -168,6 +174,8 @@ class Problem:
             out["R_cam_rel"] = self.R_cam_rel
         if self.X_true is not None:
             out["X_true"] = self.X_true
+        if self.inlier_threshold_deg is not None:
+            out["inlier_threshold_deg"] = np.float64(self.inlier_threshold_deg)
         return out
 
     def __repr__(self) -> str:
