@@ -1,7 +1,7 @@
 """The validated hand-eye problem (what :func:`bbhec.load_corr` returns)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping, Optional
 
 import numpy as np
@@ -151,6 +151,55 @@ class Problem:
         """(M,) number of correspondences of each motion."""
         return np.bincount(self.pair_index, minlength=self.n_motions)
 
+    def select(self, corr: Any = None, motions: Any = None) -> "Problem":
+        """A new problem with some correspondences and/or motions (no new checks; the views and
+        every other field are kept).
+
+        ``corr``: indices or a boolean mask of the correspondences to keep (default all).
+        ``motions``: indices of the motions to keep (default: every motion); the kept motions are
+        renumbered in the given order and ``pair_index``/``R_cam_rel`` follow.  Motions left
+        without correspondences are dropped.  ``extras['source_index']`` is not touched: use
+        :meth:`selected_indices` to map back to this problem's correspondences.
+        """
+        keep = np.ones(self.n_corr, dtype=bool)
+        if corr is not None:
+            c = np.asarray(corr)
+            if c.dtype == bool:
+                if c.shape != (self.n_corr,):
+                    raise ValueError(f"corr mask has shape {c.shape}, expected ({self.n_corr},)")
+                keep &= c
+            else:
+                m = np.zeros(self.n_corr, dtype=bool)
+                m[c.astype(np.int64)] = True
+                keep &= m
+        order = np.arange(self.n_motions) if motions is None else np.asarray(motions, dtype=np.int64)
+        keep &= np.isin(self.pair_index, order)
+        present = np.zeros(self.n_motions, dtype=bool)
+        present[self.pair_index[keep]] = True
+        order = np.array([k for k in order if present[k]], dtype=np.int64)
+        new_index = np.full(self.n_motions, -1, dtype=np.int64)
+        new_index[order] = np.arange(order.size)
+        idx = np.flatnonzero(keep)
+        # Correspondences in the new motion order, stable within a motion.
+        idx = idx[np.argsort(new_index[self.pair_index[idx]], kind="stable")]
+        return replace(
+            self,
+            pairs=np.ascontiguousarray(self.pairs[order]),
+            rays1=np.ascontiguousarray(self.rays1[idx]),
+            rays2=np.ascontiguousarray(self.rays2[idx]),
+            pair_index=np.ascontiguousarray(new_index[self.pair_index[idx]]),
+            R_cam_rel=None if self.R_cam_rel is None else np.ascontiguousarray(self.R_cam_rel[order]),
+            extras={**self.extras, "_selected": idx, "_selected_motions": order},
+        )
+
+    def selected_indices(self) -> tuple[np.ndarray, np.ndarray]:
+        """For a problem made by :meth:`select`: (indices of its correspondences in the parent,
+        indices of its motions in the parent).  Identity for any other problem."""
+        idx = self.extras.get("_selected")
+        mot = self.extras.get("_selected_motions")
+        return (np.arange(self.n_corr) if idx is None else np.asarray(idx),
+                np.arange(self.n_motions) if mot is None else np.asarray(mot))
+
     def to_arrays(self) -> dict[str, Any]:
         """The problem as corr.npz arrays (rays as (N, 3) x1/x2), for :func:`bbhec.io.save_corr`.
 
@@ -158,7 +207,8 @@ class Problem:
         """
         out: dict[str, Any] = {}
         for k, v in self.extras.items():
-            out[k] = v
+            if not k.startswith("_"):
+                out[k] = v
         out.update(
             format_version=np.int64(1),
             T_base_gripper=self.T_base_gripper,
