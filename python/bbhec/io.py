@@ -29,7 +29,9 @@ __all__ = [
     "problem_from_mapping",
     "atomic_write_bytes",
     "observability",
+    "translation_observability",
     "MIN_MOTION_ROTATION_DEG",
+    "MIN_BASELINE_REL",
     "MIN_AXIS_ANGLE_DEG",
     "UNDISTORT_TOL",
 ]
@@ -45,6 +47,11 @@ REQUIRED_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_
 MIN_MOTION_ROTATION_DEG = 0.5
 #: Two rotating motions count as having non-parallel axes when their axes differ by more.
 MIN_AXIS_ANGLE_DEG = 0.5
+#: A gripper translation (or the baseline left at the best common rotation centre) counts as zero
+#: when it is at most this fraction of the robot's reach (the largest pose or motion
+#: translation): 1e-5 is 10 µm on a 1 m arm, below any robot's repeatability (20-100 µm), and
+#: above the rounding of poses written with 6 decimals or stored as float32.
+MIN_BASELINE_REL = 1e-5
 #: Largest accepted residual of the undistortion (normalised units; ≈1e-6 px at f = 1000).
 UNDISTORT_TOL = 1e-9
 
@@ -160,6 +167,84 @@ def observability(R_B: np.ndarray) -> tuple[int, float]:
             if spread >= 45.0:  # enough to decide; spares O(M^2) on long sequences
                 return len(axes), spread
     return len(axes), spread
+
+
+def translation_observability(problem: Problem) -> tuple[bool, str]:
+    """Can the images fix the hand-eye translation t?  ``(ok, why)``.
+
+    ``ok`` False: t is unobservable (its scale along some line is free), ``why`` says why;
+    ``load_corr`` refuses such input (InputError naming 'T_base_gripper') and ``bbhec inspect``
+    reports it and exits 3.  ``ok`` True with a non-empty ``why``: t is observable up to one
+    direction (a warning for ``bbhec inspect``); ``(True, "")``: nothing to report.
+
+    Why (ALGORITHM.md §1-2).  The images of motion k fix only the *direction* of the camera
+    baseline ``tau_k = (R_B - I) t + t_B`` (each motion's correspondences are independent, so
+    each has its own unknown scale), and ``tau = 0`` gives ``e = 0`` whatever the rays.  So:
+
+    * A pure translation (``R_B = I``) has ``tau = t_B`` whatever t: it fixes R, never t.
+    * A rotating motion fixes t up to the set of ``u`` with ``(R_B - I) u`` parallel to tau.
+      When the motion also translates along its rotation axis ``a`` (``a·t_B != 0``; ``a·tau``
+      equals ``a·t_B`` for every t) that set is the line along ``a``: two such motions with
+      non-parallel axes fix t.  When it does not (``a·t_B = 0``: a rotation about a fixed line
+      ``L`` of the gripper), tau only tells that t lies in the plane through ``L`` and the
+      camera: one constraint instead of two.
+    * Refused (not ok): every rotating motion turns the gripper about one common point ``w``
+      of the gripper frame (``(R_B - I) w + t_B = 0`` for all of them; ``w = 0`` when no motion
+      translates the gripper at all).  Then ``tau_k = (R_B - I)(t - w)``: the images fix the
+      direction of ``t - w`` but never its length (every baseline scales with it), and at
+      ``t = w`` every baseline is zero, so ``E = 0`` for every rotation: the solver would
+      report a meaningless t (t = 0, E = 0 when nothing translates).  Pure translations do not
+      help (above).  A spherical wrist turned alone (its axes meet in one point) is this case.
+    * Warned (ok, with why): exactly two rotating motions and neither translates along its
+      axis (e.g. two single-joint rotations whose axes do not meet): two planes through t
+      leave t free along their line of intersection.  Three or more such motions fix t unless
+      their axes meet in one point (the refused case).  Whether other motions leave some
+      direction unobserved depends on the unknown t itself, so it is not checked here.
+
+    Zero: a translation, ``a·t_B`` or the baseline left at the least-squares common point counts
+    as zero when it is at most :data:`MIN_BASELINE_REL` times the robot's reach (the largest
+    translation of any pose or motion); the rotating motions are those of :func:`observability`.
+    """
+    R_B, t_B = problem.R_B, problem.t_B
+    M = R_B.shape[0]
+    units = f" {problem.units}" if problem.units else ""
+    tlen = np.linalg.norm(t_B, axis=1)
+    reach = max(float(np.linalg.norm(problem.solver_poses[:, :3, 3], axis=1).max()),
+                float(tlen.max()) if M else 0.0)
+    tol = MIN_BASELINE_REL * reach
+    if M == 0:
+        return True, ""
+    if float(tlen.max()) <= tol:
+        return False, (f"no motion translates the gripper (all {M} motion translations |t_B| are "
+                       f"at most {tol:.3g}{units}, {MIN_BASELINE_REL:g} of the robot's reach): "
+                       "the images fix the hand-eye translation only up to scale, and t = 0 "
+                       "fits any rotation with error 0; add motions that move the gripper")
+    rotating = np.flatnonzero(np.degrees(rotation_angle(R_B)) > MIN_MOTION_ROTATION_DEG)
+    if rotating.size == 0:
+        return True, ""  # the rotation check refuses this input
+    A = R_B[rotating] - np.eye(3)
+    w, *_ = np.linalg.lstsq(A.reshape(-1, 3), -t_B[rotating].reshape(-1), rcond=None)
+    left = np.linalg.norm(np.einsum("kij,j->ki", A, w) + t_B[rotating], axis=1)
+    if float(left.max()) <= tol:
+        where = ", ".join(f"{v:.4g}" for v in w)
+        return False, (f"every rotating motion ({rotating.size} of {M}) turns the gripper about one "
+                       f"common point ({where}){units} of the gripper frame (baselines there at "
+                       f"most {tol:.3g}{units}) and pure translations do not constrain t: the "
+                       "camera's distance from that point is unobservable from images; add "
+                       "motions that also translate the gripper")
+    axes = []
+    for k in rotating:
+        r = rotvec_from_R(R_B[k])
+        axes.append(r / np.linalg.norm(r))
+    along = np.abs(np.einsum("ki,ki->k", np.array(axes), t_B[rotating]))
+    if rotating.size == 2 and bool(np.all(along <= tol)):
+        k1, k2 = (int(k) for k in rotating)
+        return True, (f"the hand-eye translation is unobserved along one direction: the only two "
+                      f"rotating motions ({k1} and {k2}) are rotations about fixed lines (no "
+                      "translation along their axes), each fixing only the plane through its axis "
+                      "and the camera; add a motion about a third axis, or one that also "
+                      "translates along its rotation axis")
+    return True, ""
 
 
 def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
@@ -347,9 +432,18 @@ def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
             raise ck.fail("pairs", f"unobservable: {why}; hand-eye calibration needs at least two "
                                    "motions with non-parallel rotation axes (from T_base_gripper "
                                    "and pairs; `bbhec inspect` lists the motions)")
+        ok, why = translation_observability(problem)
+        if not ok:
+            raise ck.fail("T_base_gripper", f"translation unobservable: {why}")
     return problem
 
 
+
+
+#: First bytes of a zip archive (an .npz: a local file header, or the end record of an empty one).
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+#: First bytes of a single .npy array.
+_NPY_MAGIC = b"\x93NUMPY"
 
 
 def load_corr(path: Union[PathLike, Problem], *, check_observability: bool = True) -> Problem:
@@ -362,7 +456,9 @@ def load_corr(path: Union[PathLike, Problem], *, check_observability: bool = Tru
     determinant and last row within 1e-6; the view is named), pair indices out of range, pairs
     referencing views out of range, motions without correspondences, x1/x2/pair_index length
     mismatches, an unknown ``setup``, ``format_version`` other than 1, and (unless
-    ``check_observability=False``) fewer than two motions with non-parallel rotation axes.
+    ``check_observability=False``) fewer than two motions with non-parallel rotation axes or a
+    translation the images cannot fix (:func:`translation_observability`).  A file that is not
+    a zip archive (by its first bytes) is "not an .npz archive".
 
     Pixel input (``K``, optional ``dist``) is undistorted to rays; (N, 2) input is taken as
     normalised image coordinates (ray ``(x, y, 1)/norm``); (N, 3) rays are normalised.  For
@@ -383,6 +479,16 @@ def load_corr(path: Union[PathLike, Problem], *, check_observability: bool = Tru
     except OSError as exc:
         raise InputError(f"{label}: cannot read ({exc.strerror or exc})", key=None)
     sha = hashlib.sha256(blob).hexdigest()
+    # Magic bytes first: np.load takes anything that is neither a zip nor an .npy for pickled
+    # data, which misleads for a text file or an image given as corr.npz.
+    if blob.startswith(_NPY_MAGIC):
+        raise InputError(f"{label}: is a single .npy array, expected an .npz archive with the keys "
+                         "of FORMAT.md", key=None)
+    if not blob.startswith(_ZIP_MAGIC):
+        what = "is empty" if not blob else f"starts with {blob[:8]!r}"
+        raise InputError(f"{label}: not an .npz archive: the file {what}, where an .npz (a zip "
+                         f"archive) starts with {_ZIP_MAGIC[0]!r}; it is not a readable .npz "
+                         "(was another file given as CORR.npz?)", key=None)
     try:
         npz = np.load(_io.BytesIO(blob), allow_pickle=False)
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
