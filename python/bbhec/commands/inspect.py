@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import textwrap
 from typing import Optional
 
 import numpy as np
@@ -22,14 +23,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("inspect", help=HELP, description=HELP + ". Exit code 0 when the "
                               "file is valid (warnings or not), 3 when it is not.")
     p.add_argument("corr", metavar="CORR.npz", help="the file to describe")
+    p.add_argument("--conventions", action="store_true",
+                   help="also score the four pose readings (poses as given or inverted x "
+                        "eye-in-hand / eye-to-hand) by a quick seeded solve of each distinct "
+                        "problem (a few seconds) and warn when the declared one is not the best")
+    p.add_argument("--threads", type=int, metavar="N", default=0,
+                   help="solver threads for --conventions (default 0 = all cores)")
     add_verbosity(p)
     return p
 
 
-def analyse(problem) -> tuple[list[dict], list[str], Optional[str]]:
-    """Per-motion rows, warnings, and the unobservability reason (None when observable)."""
+def analyse(problem) -> tuple[list[dict], list[str], Optional[str], Optional[str]]:
+    """Per-motion rows, warnings, the unobservability reason (None when observable) and the key
+    it names (``'pairs'`` for the rotation, ``'T_base_gripper'`` for the translation)."""
     from ..geometry import axis_angle_between, rotation_angle, rotvec_from_R
-    from ..io import MIN_AXIS_ANGLE_DEG, MIN_MOTION_ROTATION_DEG, observability
+    from ..io import (MIN_AXIS_ANGLE_DEG, MIN_MOTION_ROTATION_DEG, observability,
+                      translation_observability)
 
     R_B, t_B = problem.R_B, problem.t_B
     angles = np.degrees(rotation_angle(R_B))
@@ -79,7 +88,7 @@ def analyse(problem) -> tuple[list[dict], list[str], Optional[str]]:
     unused = sorted(set(range(problem.n_views)) - set(problem.pairs.reshape(-1).tolist()))
     if unused:
         warnings.append(f"views not used by any motion: {unused}")
-    reason = None
+    reason, key = None, None
     if n_rot < 2:
         reason = (f"unobservable: only {n_rot} of {problem.n_motions} motion(s) rotate by more than "
                   f"{MIN_MOTION_ROTATION_DEG}°; at least two motions with non-parallel rotation "
@@ -87,7 +96,15 @@ def analyse(problem) -> tuple[list[dict], list[str], Optional[str]]:
     elif spread <= MIN_AXIS_ANGLE_DEG:
         reason = (f"unobservable: the {n_rot} rotating motions all have rotation axes within "
                   f"{spread:.3g}° of each other; at least two non-parallel axes are needed")
-    return rows, warnings, reason
+    if reason is not None:
+        key = "pairs"
+    else:
+        ok, why = translation_observability(problem)
+        if not ok:
+            reason, key = f"translation unobservable: {why}", "T_base_gripper"
+        elif why:
+            warnings.append(why)
+    return rows, warnings, reason, key
 
 
 def run(args) -> int:
@@ -95,7 +112,7 @@ def run(args) -> int:
     from ..io import load_corr
 
     problem = load_corr(args.corr, check_observability=False)
-    rows, warnings, reason = analyse(problem)
+    rows, warnings, reason, key = analyse(problem)
     unit = problem.units or "robot units"
     counts = problem.corr_counts
     if not getattr(args, "quiet", False):
@@ -123,5 +140,20 @@ def run(args) -> int:
         if not warnings and reason is None:
             print("  no warnings")
     if reason is not None:
-        raise InputError(f"{problem.path}: 'pairs': {reason}", key="pairs")
+        raise InputError(f"{problem.path}: '{key}': {reason}", key=key)
+    if getattr(args, "conventions", False) and not getattr(args, "quiet", False):
+        from ..conventions import score_readings
+        from ..errors import UsageError
+
+        if args.threads < 0:
+            raise UsageError(f"--threads: must be >= 0 (0 = all cores), got {args.threads}")
+
+        report = score_readings(problem, threads=args.threads)
+        print(textwrap.indent(report.summary(), "  "))
+        best = report.best
+        if report.verdict != "other" and not best.declared and best.problem != 0:
+            # Not clearly better (no warning by the rule of bbhec.conventions), but the best.
+            print(f"  warning: '{best.label}' fits slightly better ({best.error_deg:.3g}° against "
+                  f"{report.declared.error_deg:.3g}° declared), not clearly: the readings are "
+                  "not told apart (the declared one is kept)")
     return 0

@@ -1,0 +1,329 @@
+"""Which pose convention fits the images?  (``bbhec inspect --conventions``, a warning in solve.)
+
+The most common failure users report is a pose fed the wrong way round: ``T_base_gripper``
+holding base -> gripper instead of gripper -> base, or the setup declared eye-in-hand for a
+fixed camera (or the reverse).  This module scores the four *readings* of a file, poses as given
+or inverted x eye-in-hand / eye-to-hand, by a quick seeded solve each, and says when another
+reading fits clearly better than the declared one.
+
+**Only two distinct problems.**  The solver uses the poses ``P = T_base_gripper`` for
+eye-in-hand and ``P = inv(T_base_gripper)`` for eye-to-hand (ALGORITHM.md §1,
+:attr:`Problem.solver_poses`).  So "poses inverted + eye-in-hand" gives exactly the motions of
+"poses as given + eye-to-hand", and "poses inverted + eye-to-hand" those of "poses as given +
+eye-in-hand".  Each of the two problems is solved once, and the report says which readings the
+images cannot tell apart: their X is the same 4x4 matrix, which means ``T_gripper_cam`` for
+eye-in-hand and ``T_base_cam`` for eye-to-hand.  The other problem is the declared one with the
+setup flipped (``dataclasses.replace``); its ``X_true`` is dropped (it belongs to the declared
+reading), ``R_cam_rel`` is kept (it comes from the images, not the poses).
+
+**The score** of a problem is the upper bound E of a seeded, polished solve with small limits
+(``rel_tol`` 0.1, at most :data:`NODE_LIMIT` cubes and ``time_limit_s`` seconds): the answer is
+usually excellent within those limits even though the bound is not yet tight.  Its certified
+lower bound is reported too when it is above 0.  A problem that fails the observability checks
+(:func:`bbhec.io.observability`, :func:`bbhec.io.translation_observability`) is not scored: a
+degenerate reading fits "for free" (a free rotation or translation direction) and is no
+evidence.
+
+**The decision rule.**  With E_d the declared reading's E and E_o the other problem's:
+
+* another reading fits clearly better (a warning) iff ``E_o <= RATIO * E_d`` (:data:`RATIO` =
+  0.5) and ``E_d >= MIN_DECLARED_DEG`` (0.1°);
+* the declared reading fits clearly best iff ``E_d <= RATIO * E_o`` and ``E_o >=
+  MIN_DECLARED_DEG``;
+* otherwise inconclusive: the images do not tell the readings apart (gross outliers dominate
+  both L∞ errors, or the motions are too small).  No warning.
+
+Measured with the limits above: a right reading fits at the noise level (0.05° at 0.5 px, 0.2°
+at 2 px on synthetic sets; 0.07° on kuka_1, 0.57° on the noisy koide_calib_a) and a wrong one
+at 4-10° (0.3-1.4° even for synthetic motions of only 1-6°): a factor 10-100, so a factor 2
+never fires on well-calibrated noisy data, and the 0.1° floor (a few pixels at usual focal
+lengths) keeps two noise-level fits from being compared at all.  With 5-20% gross outliers the
+two L∞ errors are within 10-25% of each other (either way round): inconclusive, silent; solve
+with outlier removal first.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Optional, Union
+
+import numpy as np
+
+from .problem import Problem
+
+__all__ = ["Reading", "ConventionReport", "score_readings", "convention_warning",
+           "alternative_problem", "RATIO", "MIN_DECLARED_DEG", "NODE_LIMIT", "TIME_LIMIT_S",
+           "REL_TOL"]
+
+#: Another reading "fits clearly better" when its E is at most this fraction of the declared E.
+RATIO = 0.5
+#: ... and the declared E is at least this (degrees): below it both fits are at noise level.
+MIN_DECLARED_DEG = 0.1
+#: Limits of each quick solve: relative tolerance, cubes, seconds.
+REL_TOL = 0.1
+NODE_LIMIT = 5000
+TIME_LIMIT_S = 3.0
+
+_OTHER = {"eye-in-hand": "eye-to-hand", "eye-to-hand": "eye-in-hand"}
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One reading of the file: the poses as given or inverted, and a setup."""
+
+    #: ``"as given"`` or ``"inverted"``.
+    poses: str
+    #: ``"eye-in-hand"`` or ``"eye-to-hand"``.
+    setup: str
+    #: True for the file's own reading (poses as given, its setup).
+    declared: bool
+    #: 0: the declared reading's motions, 1: the other problem's (readings of one problem
+    #: cannot be told apart from images).
+    problem: int
+    #: E of the quick solve (degrees), or None when not scored (see ``note``).
+    error_deg: Optional[float]
+    #: Certified lower bound of the quick solve (degrees; 0 when it proved nothing yet).
+    lower_bound_deg: Optional[float]
+    #: The quick solve's status (``"node_limit"``, ``"optimal"``, ...), or ``"unobservable"``.
+    status: str
+    #: The fitted X (4x4; T_gripper_cam for eye-in-hand, T_base_cam for eye-to-hand), or None.
+    X: Optional[np.ndarray] = None
+    #: Why it was not scored (empty when scored).
+    note: str = ""
+
+    @property
+    def label(self) -> str:
+        """``"poses as given, eye-in-hand"`` and the like."""
+        return f"poses {self.poses}, {self.setup}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types."""
+        return {"poses": self.poses, "setup": self.setup, "declared": self.declared,
+                "problem": self.problem, "error_deg": _num(self.error_deg),
+                "lower_bound_deg": _num(self.lower_bound_deg), "status": self.status,
+                "X": None if self.X is None else np.asarray(self.X).tolist(), "note": self.note}
+
+
+def _num(v: Optional[float]) -> Optional[float]:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+@dataclass(frozen=True)
+class ConventionReport:
+    """The four readings of a problem, scored (see the module docstring for the rule)."""
+
+    #: The four readings: the declared one first, then the one with the same motions, then the
+    #: other problem's two (poses inverted with the declared setup first).
+    readings: tuple
+    #: ``"declared"`` (the declared reading fits clearly best), ``"other"`` (another fits
+    #: clearly better: see ``warning``), ``"inconclusive"`` or ``"unscored"``.
+    verdict: str
+    #: The one-line warning when the verdict is ``"other"``, else None.
+    warning: Optional[str]
+    #: Wall time of the whole check, seconds.
+    wall_s: float
+    #: The limits of each quick solve.
+    options: dict = field(default_factory=dict)
+
+    @property
+    def declared(self) -> Reading:
+        """The file's own reading."""
+        return self.readings[0]
+
+    @property
+    def best(self) -> Reading:
+        """The reading with the smallest E (the first of its problem on a tie; the declared one
+        when nothing was scored)."""
+        scored = [r for r in self.readings if r.error_deg is not None]
+        if not scored:
+            return self.declared
+        return min(scored, key=lambda r: r.error_deg)
+
+    @property
+    def indistinguishable(self) -> tuple:
+        """The two pairs of reading labels that images alone cannot tell apart."""
+        return tuple(tuple(r.label for r in self.readings if r.problem == p) for p in (0, 1))
+
+    def summary(self) -> str:
+        """A table of the readings, the indistinguishable pairs, the verdict (and warning)."""
+        o = self.options
+        lines = [f"conventions (quick seeded solves, rel_tol {o.get('rel_tol')}, at most "
+                 f"{o.get('node_limit')} cubes / {o.get('time_limit_s'):g} s per distinct "
+                 f"problem; {self.wall_s:.2f} s)",
+                 "  reading                        E [deg]     lower bound [deg]"]
+        best = self.best
+        for k, r in enumerate(self.readings):
+            tags = []
+            if r.declared:
+                tags.append("declared")
+            if r is best and r.error_deg is not None:
+                tags.append("best")
+            if k % 2 == 1:
+                tags.append("same motions as the line above")
+            if r.note:
+                tags.append(r.note)
+            e = "-" if r.error_deg is None else f"{r.error_deg:.4g}"
+            lb = "-" if not r.lower_bound_deg else f"{r.lower_bound_deg:.4g}"
+            lines.append(f"  {r.label:29s}  {e:10s}  {lb:17s}  {', '.join(tags)}".rstrip())
+        a, b = self.indistinguishable
+        lines.append(f"  images alone cannot tell '{a[0]}' from '{a[1]}', nor '{b[0]}' from "
+                     f"'{b[1]}' (the same motions; X is T_gripper_cam for eye-in-hand, T_base_cam "
+                     "for eye-to-hand)")
+        lines.append("  verdict: " + self._verdict_text())
+        if self.warning:
+            lines.append(f"  warning: {self.warning}")
+        return "\n".join(lines)
+
+    def _verdict_text(self) -> str:
+        d, o = self.readings[0], self.readings[2]
+        if self.verdict == "declared":
+            if o.error_deg is None:
+                return f"the declared reading fits ({d.error_deg:.3g}°); the other is {o.note}"
+            return (f"the declared reading fits clearly best ({d.error_deg:.3g}° against "
+                    f"{o.error_deg:.3g}°)")
+        if self.verdict == "other":
+            return f"another reading fits clearly better ({o.error_deg:.3g}° against {d.error_deg:.3g}°)"
+        if self.verdict == "inconclusive":
+            return (f"inconclusive: the readings fit about equally ({d.error_deg:.3g}° declared, "
+                    f"{o.error_deg:.3g}° other; not a factor {1 / RATIO:g} apart above "
+                    f"{MIN_DECLARED_DEG:g}°): gross outliers or small motions?")
+        return "not scored: " + (d.note or "the declared problem is unobservable")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types: readings, verdict, warning, declared/best labels, the pairs."""
+        return {"readings": [r.to_dict() for r in self.readings], "verdict": self.verdict,
+                "warning": self.warning, "declared": self.declared.label,
+                "best": self.best.label,
+                "indistinguishable": [list(p) for p in self.indistinguishable],
+                "rule": {"ratio": RATIO, "min_declared_deg": MIN_DECLARED_DEG},
+                "options": dict(self.options), "wall_s": float(self.wall_s)}
+
+
+# --------------------------------------------------------------------------------------
+def alternative_problem(problem: Problem) -> Problem:
+    """The other distinct problem: the declared one with the setup flipped (solver poses
+    inverted; equivalently, poses inverted with the declared setup).  No checks are run;
+    ``X_true`` is dropped."""
+    return replace(problem, setup=_OTHER[problem.setup], X_true=None)
+
+
+def _unobservable(problem: Problem) -> str:
+    """Why the problem is unobservable (rotation or translation), or ``""``."""
+    from .io import MIN_AXIS_ANGLE_DEG, observability, translation_observability
+
+    n_rot, spread = observability(problem.R_B)
+    if n_rot < 2 or spread <= MIN_AXIS_ANGLE_DEG:
+        return "unobservable (rotation axes)"
+    ok, _ = translation_observability(problem)
+    return "" if ok else "unobservable (translation)"
+
+
+def _quick_solve(problem: Problem, time_limit_s: float, node_limit: int, threads: int):
+    from .api import Options, solve
+
+    return solve(problem, Options(rel_tol=REL_TOL, node_limit=int(node_limit),
+                                  time_limit_s=float(time_limit_s), threads=int(threads)))
+
+
+def _labels(setup: str) -> tuple[tuple[str, str], ...]:
+    """(poses, setup) of the four readings in report order, for a declared setup."""
+    other = _OTHER[setup]
+    return (("as given", setup), ("inverted", other), ("inverted", setup), ("as given", other))
+
+
+def _fits_better(declared_deg: float, other_deg: float) -> bool:
+    return declared_deg >= MIN_DECLARED_DEG and other_deg <= RATIO * declared_deg
+
+
+def _warning_text(setup: str, declared_deg: float, other_deg: float,
+                  declared_lb_deg: float = 0.0) -> str:
+    other = _OTHER[setup]
+    fixed = "fixed in the base" if other == "eye-to-hand" else "on the gripper"
+    proof = " (certified: no X of the declared reading beats it)" if declared_lb_deg > other_deg else ""
+    return (f"pose convention: the images fit 'poses inverted, {setup}' (the same motions as "
+            f"'poses as given, {other}') with max error {other_deg:.3g}° against "
+            f"{declared_deg:.3g}° for the declared 'poses as given, {setup}'{proof}: either "
+            f"T_base_gripper holds base->gripper poses (invert them) or the camera is {fixed} "
+            f"(setup '{other}')")
+
+
+def score_readings(problem: Union[Problem, str], *, time_limit_s: float = TIME_LIMIT_S,
+                   node_limit: int = NODE_LIMIT, threads: int = 0) -> ConventionReport:
+    """Score the four readings of ``problem`` (a :class:`Problem` or a corr.npz path) by one
+    quick seeded solve of each of its two distinct problems (module docstring).
+
+    ``time_limit_s``/``node_limit``: limits of each solve (default 3 s, 5000 cubes; the check
+    takes at most about twice the time limit); ``threads``: solver threads (0 = all cores).
+    Returns a :class:`ConventionReport`; ``.warning`` is the line :func:`convention_warning`
+    would give for the declared E found here.
+    """
+    from .io import load_corr
+
+    problem = load_corr(problem)
+    t0 = time.perf_counter()
+    scores = []
+    for q in (problem, alternative_problem(problem)):
+        why = _unobservable(q)
+        if why:
+            scores.append((None, None, "unobservable", None, why))
+            continue
+        s = _quick_solve(q, time_limit_s, node_limit, threads)
+        scores.append((s.error_deg, s.lower_bound_deg, s.status, s.X, ""))
+    readings = []
+    for k, (poses, setup) in enumerate(_labels(problem.setup)):
+        e, lb, status, X, note = scores[k // 2]
+        readings.append(Reading(poses=poses, setup=setup, declared=(k == 0), problem=k // 2,
+                                error_deg=e, lower_bound_deg=lb, status=status,
+                                X=None if X is None else np.array(X), note=note))
+    (ed, lbd, *_), (eo, *_) = scores
+    warning = None
+    if ed is None:
+        verdict = "unscored"
+    elif eo is None:
+        verdict = "declared"
+    elif _fits_better(ed, eo):
+        verdict = "other"
+        warning = _warning_text(problem.setup, ed, eo, lbd)
+    elif eo >= MIN_DECLARED_DEG and ed <= RATIO * eo:
+        verdict = "declared"
+    else:
+        verdict = "inconclusive"
+    options = {"rel_tol": REL_TOL, "node_limit": int(node_limit),
+               "time_limit_s": float(time_limit_s), "threads": int(threads)}
+    return ConventionReport(readings=tuple(readings), verdict=verdict, warning=warning,
+                            wall_s=time.perf_counter() - t0, options=options)
+
+
+def convention_warning(problem: Union[Problem, str], declared_error_rad: float, *,
+                       time_limit_s: float = TIME_LIMIT_S, node_limit: int = NODE_LIMIT,
+                       threads: int = 0) -> Optional[str]:
+    """A one-line warning when another pose reading fits ``problem`` clearly better than the
+    declared one, else None.
+
+    ``declared_error_rad``: the declared reading's max error E (radians) on this same problem,
+    e.g. ``Solution.error_rad`` of a solve of ``problem`` (after outlier removal: pass the
+    inlier problem that E was computed on).  When it is below :data:`MIN_DECLARED_DEG` (or not
+    finite) no warning is possible and nothing is solved (instant); otherwise the other distinct
+    problem gets one quick seeded solve (at most ``time_limit_s`` seconds / ``node_limit``
+    cubes, ``threads`` threads) and the warning fires iff its E is at most :data:`RATIO` times
+    the declared E.  The warning names the reading that fits and both errors.  Never raises for
+    a problem that fails only in the other reading (unobservable, rejected): returns None.
+    """
+    from .errors import InputError
+    from .io import load_corr
+
+    declared_deg = math.degrees(float(declared_error_rad))
+    if not (math.isfinite(declared_deg) and declared_deg >= MIN_DECLARED_DEG):
+        return None
+    problem = load_corr(problem)
+    alt = alternative_problem(problem)
+    if _unobservable(alt):
+        return None
+    try:
+        s = _quick_solve(alt, time_limit_s, node_limit, threads)
+    except (InputError, ValueError):
+        return None
+    if not _fits_better(declared_deg, s.error_deg):
+        return None
+    return _warning_text(problem.setup, declared_deg, s.error_deg)
