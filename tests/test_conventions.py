@@ -82,8 +82,7 @@ def test_correct_file_never_warns(tmp_path, setup, noise_px):
     rep = score_readings(problem)
     assert rep.verdict == "declared" and rep.warning is None, rep.summary()
     assert rep.best.problem == 0 and rep.readings[0].declared
-    sol = bbhec.solve(problem, bbhec.Options(rel_tol=0.1, node_limit=5000))
-    assert convention_warning(problem, sol.error_rad) is None
+    assert convention_warning(problem, math.radians(rep.declared.error_deg)) is None
 
 
 def test_indistinguishable_readings_share_one_solve(tmp_path):

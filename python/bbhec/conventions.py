@@ -219,11 +219,44 @@ def _unobservable(problem: Problem) -> str:
     return "" if ok else "unobservable (translation)"
 
 
-def _quick_solve(problem: Problem, time_limit_s: float, node_limit: int, threads: int):
-    from .api import Options, solve
+@dataclass(frozen=True)
+class _Score:
+    error_deg: float
+    lower_bound_deg: float
+    status: str
+    X: np.ndarray
 
-    return solve(problem, Options(rel_tol=REL_TOL, node_limit=int(node_limit),
-                                  time_limit_s=float(time_limit_s), threads=int(threads)))
+
+def _quick_solve(problem: Problem, time_limit_s: float, node_limit: int, threads: int) -> _Score:
+    """One quick seeded, polished L∞ solve of the core (no outlier rounds, no refinement: the
+    score is the search's upper bound E).  Seeded from ``R_cam_rel`` when present, as
+    ``bbhec.api.solve`` does, else by the core itself.  Raises InputError when the core rejects
+    the input."""
+    from .api import Options, _core_arrays, core
+    from .errors import InputError
+
+    c = core()
+    arrays = _core_arrays(problem)
+    prior = None
+    if problem.R_cam_rel is not None:
+        try:
+            prior = c.seed_rotation(*arrays, np.ascontiguousarray(problem.R_cam_rel, dtype=np.float64))
+        except ValueError:
+            prior = None
+    opts = Options(rel_tol=REL_TOL, node_limit=int(node_limit), time_limit_s=float(time_limit_s),
+                   threads=int(threads)).check()
+    core_opts = {k: getattr(opts, k) for k in ("rel_tol", "node_limit", "time_limit_s", "threads")}
+    try:
+        raw = c.solve(*arrays, core_opts,
+                      prior_rotation=None if prior is None else np.asarray(prior, dtype=np.float64))
+    except ValueError as exc:
+        raise InputError(f"solver rejected the input: {exc}") from exc
+    X = np.eye(4)
+    X[:3, :3] = np.asarray(raw["R"], dtype=np.float64).reshape(3, 3)
+    X[:3, 3] = np.asarray(raw["t"], dtype=np.float64).reshape(3)
+    return _Score(error_deg=math.degrees(float(raw["error"])),
+                  lower_bound_deg=max(0.0, math.degrees(float(raw["lower_bound"]))),
+                  status=str(raw["status"]), X=X)
 
 
 def _labels(setup: str) -> tuple[tuple[str, str], ...]:
@@ -301,9 +334,10 @@ def convention_warning(problem: Union[Problem, str], declared_error_rad: float, 
     """A one-line warning when another pose reading fits ``problem`` clearly better than the
     declared one, else None.
 
-    ``declared_error_rad``: the declared reading's max error E (radians) on this same problem,
-    e.g. ``Solution.error_rad`` of a solve of ``problem`` (after outlier removal: pass the
-    inlier problem that E was computed on).  When it is below :data:`MIN_DECLARED_DEG` (or not
+    ``declared_error_rad``: the declared reading's L∞ max error E (radians) on this same
+    problem: the certified search's upper bound (``Solution.linf.error_rad`` when the solve
+    refined X, else ``Solution.error_rad``); after outlier removal pass the inlier problem that
+    E was computed on (``problem.select(inliers)``), so both readings see the same data.  When it is below :data:`MIN_DECLARED_DEG` (or not
     finite) no warning is possible and nothing is solved (instant); otherwise the other distinct
     problem gets one quick seeded solve (at most ``time_limit_s`` seconds / ``node_limit``
     cubes, ``threads`` threads) and the warning fires iff its E is at most :data:`RATIO` times
@@ -322,7 +356,7 @@ def convention_warning(problem: Union[Problem, str], declared_error_rad: float, 
         return None
     try:
         s = _quick_solve(alt, time_limit_s, node_limit, threads)
-    except (InputError, ValueError):
+    except InputError:
         return None
     if not _fits_better(declared_deg, s.error_deg):
         return None
