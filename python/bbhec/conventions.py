@@ -3,8 +3,8 @@
 The most common failure users report is a pose fed the wrong way round: ``T_base_gripper``
 holding base -> gripper instead of gripper -> base, or the setup declared eye-in-hand for a
 fixed camera (or the reverse).  This module scores the four *readings* of a file, poses as given
-or inverted x eye-in-hand / eye-to-hand, by a quick seeded solve each, and says when another
-reading fits clearly better than the declared one.
+or inverted x eye-in-hand / eye-to-hand, by a quick seeded solve of each distinct problem, and
+says when another reading fits clearly better than the declared one.
 
 **Only two distinct problems.**  The solver uses the poses ``P = T_base_gripper`` for
 eye-in-hand and ``P = inv(T_base_gripper)`` for eye-to-hand (ALGORITHM.md §1,
@@ -35,8 +35,8 @@ evidence.
 
 Measured with the limits above: a right reading fits at the noise level (0.05° at 0.5 px, 0.2°
 at 2 px on synthetic sets; 0.07° on kuka_1, 0.57° on the noisy koide_calib_a) and a wrong one
-at 4-10° (0.3-1.4° even for synthetic motions of only 1-6°): a factor 10-100, so a factor 2
-never fires on well-calibrated noisy data, and the 0.1° floor (a few pixels at usual focal
+at 3-10° (0.3-1.4° even for synthetic motions of only 1-6°): a factor 10-100, so a factor 2
+never fires on well-calibrated noisy data, and the 0.1° floor (1-3 px at usual focal
 lengths) keeps two noise-level fits from being compared at all.  With 5-20% gross outliers the
 two L∞ errors are within 10-25% of each other (either way round): inconclusive, silent; solve
 with outlier removal first.
