@@ -270,6 +270,13 @@ impl<'a> Search<'a> {
         }
     }
 
+    /// The pruning threshold at upper bound `u`: `U − tol`, or the decision target when lower.
+    /// Both only fall as `U` falls, so the last threshold is the smallest one used.
+    fn threshold(&self, u: f64) -> f64 {
+        let eps = u - tolerance(self.options, u);
+        self.options.target_error.map_or(eps, |t| eps.min(t))
+    }
+
     fn elapsed(&self) -> f64 {
         self.start.elapsed().as_secs_f64()
     }
@@ -411,7 +418,11 @@ impl<'a> Search<'a> {
                 break;
             }
             let u = self.best.error;
-            let eps = u - tolerance(self.options, u);
+            if self.options.target_error.is_some_and(|t| u <= t) {
+                stopped = Some(Status::TargetReached);
+                break;
+            }
+            let eps = self.threshold(u);
             if eps <= 0.0 {
                 // Nothing can have a negative error: every cube left is discarded.
                 self.stats.cubes_pruned += (frontier.len() + next.len()) as u64;
@@ -471,11 +482,11 @@ impl<'a> Search<'a> {
         }
         let u = self.best.error;
         let tol = tolerance(self.options, u);
-        let mut lower = (u - tol).max(0.0);
+        // Every cube discarded was discarded at a threshold at least the final one.
+        let mut lower = self.threshold(u).max(0.0);
         self.stats.min_size_cubes = min_size.len() as u64;
         if !min_size.is_empty() {
-            lower =
-                lower.min(self.bound_cubes(&min_size.clone(), (u - tol).max(0.0), f64::INFINITY));
+            lower = lower.min(self.bound_cubes(&min_size.clone(), lower, f64::INFINITY));
         }
         let status = match stopped {
             Some(s) => {
@@ -486,14 +497,16 @@ impl<'a> Search<'a> {
                     .options
                     .time_limit_s
                     .map_or(5.0, |t| (0.1 * t).min(5.0));
-                if s != Status::Cancelled && left.len() <= BOUND_CUBES_MAX {
-                    lower = lower.min(self.bound_cubes(&left, (u - tol).max(0.0), budget));
+                let settle = !matches!(s, Status::Cancelled | Status::TargetReached);
+                if settle && left.len() <= BOUND_CUBES_MAX {
+                    lower = lower.min(self.bound_cubes(&left, lower, budget));
                 } else if !left.is_empty() {
                     lower = 0.0;
                 }
                 s
             }
             None if u - lower <= tol * (1.0 + 1e-12) => Status::Optimal,
+            None if self.options.target_error.is_some() => Status::TargetUnreachable,
             None => Status::ResolutionLimit,
         };
         self.report(0, depth, true);

@@ -39,6 +39,13 @@ pub struct Options {
     /// Without a prior rotation, estimate one from per-motion essential matrices (§5).
     /// Default `true`.
     pub sfm_seed: bool,
+    /// Decision mode, radians: "is there a transform with `E ≤ target_error`?". The search stops
+    /// as soon as it finds one (status `target_reached`), and discards cubes at
+    /// `ε = min(U − tol, target_error)`, so a search that empties its frontier without reaching
+    /// the target certifies `L = target_error` (status `target_unreachable`) much sooner than
+    /// the optimum would be certified. Used by the outlier rounds (each asks whether a set of
+    /// correspondences can all be inliers). Default `None` (optimise).
+    pub target_error: Option<f64>,
     /// Most cutting-plane rounds per feasibility test before a cube is kept as feasible.
     /// Default `50`.
     pub max_cut_rounds: usize,
@@ -65,6 +72,7 @@ impl Default for Options {
             lp_margin: 1e-9,
             polish: true,
             sfm_seed: true,
+            target_error: None,
             max_cut_rounds: 50,
             progress: None,
             progress_interval_s: 0.2,
@@ -87,6 +95,7 @@ impl fmt::Debug for Options {
             .field("lp_margin", &self.lp_margin)
             .field("polish", &self.polish)
             .field("sfm_seed", &self.sfm_seed)
+            .field("target_error", &self.target_error)
             .field("max_cut_rounds", &self.max_cut_rounds)
             .field("progress", &self.progress.is_some())
             .field("progress_interval_s", &self.progress_interval_s)
@@ -132,6 +141,11 @@ impl Options {
         if let Some(t) = self.time_limit_s {
             if !(t.is_finite() && t > 0.0) {
                 return bad("time_limit_s", t, "finite and > 0");
+            }
+        }
+        if let Some(t) = self.target_error {
+            if !(t.is_finite() && t >= 0.0) {
+                return bad("target_error", t, "finite and >= 0");
             }
         }
         if self.node_limit == Some(0) {

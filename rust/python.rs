@@ -158,6 +158,7 @@ fn options_from(dict: Option<&Bound<'_, PyDict>>) -> PyResult<Options> {
             "polish" => o.polish = value.extract()?,
             "sfm_seed" => o.sfm_seed = value.extract()?,
             "max_cut_rounds" => o.max_cut_rounds = value.extract()?,
+            "target_error" => o.target_error = if none { None } else { Some(float(&value)?) },
             "progress_interval_s" => o.progress_interval_s = float(&value)?,
             other => return Err(value_error(format!("unknown option {other:?}"))),
         }
@@ -234,6 +235,7 @@ fn solution_dict<'py>(py: Python<'py>, s: &Solution, o: &Options) -> PyResult<Bo
     op.set_item("polish", o.polish)?;
     op.set_item("sfm_seed", o.sfm_seed)?;
     op.set_item("max_cut_rounds", o.max_cut_rounds)?;
+    op.set_item("target_error", o.target_error)?;
     op.set_item("progress_interval_s", o.progress_interval_s)?;
     d.set_item("options", op)?;
     Ok(d)

@@ -16,6 +16,13 @@ pub enum Status {
     Cancelled,
     /// Cubes reached the minimum size while still feasible; they lowered the bound (§4).
     ResolutionLimit,
+    /// Decision mode ([`crate::Options::target_error`]): a transform with `E ≤ target` was
+    /// found; the search stopped there and proved no lower bound.
+    TargetReached,
+    /// Decision mode: every cube was discarded at `ε ≤ target`, so no transform (with
+    /// `|t|_∞ ≤ max_translation`) has `E < lower_bound`, and `lower_bound` is the target
+    /// (or less, where cubes reached the minimum size).
+    TargetUnreachable,
 }
 
 impl Status {
@@ -27,6 +34,8 @@ impl Status {
             Status::NodeLimit => "node_limit",
             Status::Cancelled => "cancelled",
             Status::ResolutionLimit => "resolution_limit",
+            Status::TargetReached => "target_reached",
+            Status::TargetUnreachable => "target_unreachable",
         }
     }
 }

@@ -304,3 +304,51 @@ fn unobservable_and_invalid_problems_are_rejected() {
     .unwrap_err();
     assert!(err.contains("rel_tol"));
 }
+
+#[test]
+fn decision_mode_reaches_or_refutes_the_target() {
+    let (problem, rx, tx) = synth(&Synth {
+        seed: 11,
+        motions: 4,
+        points: 25,
+        noise_px: 0.5,
+        ..Default::default()
+    });
+    let e_true = max_error(&problem, &rx, &tx);
+    // Reachable: X_true itself fits within e_true, so the search stops at some E <= target.
+    let reach = solve(
+        &problem,
+        &Options {
+            target_error: Some(e_true),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(reach.status, Status::TargetReached);
+    assert!(reach.error <= e_true);
+    assert!(reach.lower_bound <= reach.error);
+    // Unreachable: below the certified optimum the search refutes the target, and its bound
+    // is the target itself, never above the optimum.
+    let opt = solve(
+        &problem,
+        &Options {
+            rel_tol: 1e-2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(opt.status, Status::Optimal);
+    let target = 0.5 * opt.lower_bound;
+    let refute = solve(
+        &problem,
+        &Options {
+            target_error: Some(target),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(refute.status, Status::TargetUnreachable);
+    assert!((refute.lower_bound - target).abs() <= 1e-15);
+    assert!(refute.lower_bound <= opt.error);
+    assert!(refute.stats.cubes_visited < opt.stats.cubes_visited);
+}

@@ -16,11 +16,14 @@ from .errors import InputError
 from .geometry import RIGID_TOL, rigid_fault
 from .io import load_corr
 from .problem import Problem
-from .solution import Evaluation, InputInfo, Solution, per_motion_table
+from .solution import Evaluation, InputInfo, LinfOptimum, Solution, per_motion_table
 
 __all__ = ["Options", "solve", "evaluate", "core"]
 
 ProblemLike = Union[Problem, str, "os.PathLike[str]"]
+
+#: Options handled in Python (outlier rounds and refinement), not passed to the core.
+PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss")
 
 
 def core():
@@ -76,6 +79,19 @@ class Options:
     #: Without a prior, estimate relative camera rotations from the rays to seed the upper
     #: bound (ALGORITHM.md §5).  Default True.
     sfm_seed: bool = True
+    #: Inlier threshold on the exact angular error, **degrees** (:mod:`bbhec.robust`):
+    #: correspondences are removed, in rounds each proven to remove an outlier, until the rest
+    #: fit within it; the certified L∞ optimum is then over those.  ``"file"`` (default): the
+    #: input's ``inlier_threshold_deg`` when it has one, else none.  ``None`` or ``"none"``:
+    #: pure L∞ over every correspondence.
+    inlier_threshold_deg: Union[float, str, None] = "file"
+    #: Refine the certified L∞ optimum by robust least squares over the inliers
+    #: (:mod:`bbhec.refine`) and report the refined X (the L∞ optimum stays in
+    #: ``Solution.linf``).  Default True.
+    refine: bool = True
+    #: The refinement's robust loss (scipy names: linear, huber, soft_l1, cauchy, arctan).
+    #: Default None: "huber" after outlier removal, "cauchy" when no threshold removed anything.
+    refine_loss: Optional[str] = None
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> "Options":
@@ -142,16 +158,38 @@ class Options:
         lm = real("lp_margin")
         if lm < 0:
             raise bad("lp_margin", "must be >= 0")
-        for name in ("polish", "sfm_seed"):
+        for name in ("polish", "sfm_seed", "refine"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise bad(name, "must be True or False")
+        thr = self.inlier_threshold_deg
+        if isinstance(thr, str):
+            if thr not in ("file", "none"):
+                raise bad("inlier_threshold_deg", "must be an angle in degrees, 'file' or 'none'")
+        elif thr is not None:
+            v = real("inlier_threshold_deg")
+            if not (0.0 < v < 90.0):
+                raise bad("inlier_threshold_deg", "must be an angle in (0, 90) degrees")
+        if self.refine_loss is not None:
+            from .refine import LOSSES
+
+            if self.refine_loss not in LOSSES:
+                raise bad("refine_loss", f"must be one of {', '.join(LOSSES)}")
         return self
+
+    def threshold_rad(self, problem: Problem) -> Optional[float]:
+        """The inlier threshold this solve uses for ``problem``, radians (None: pure L∞)."""
+        thr = self.inlier_threshold_deg
+        if thr == "file":
+            thr = problem.inlier_threshold_deg
+        if thr is None or thr == "none":
+            return None
+        return math.radians(float(thr))
 
     def to_core(self) -> dict[str, Any]:
         """The options dict for ``_core.solve`` (None values left out: the core's default)."""
         out: dict[str, Any] = {}
         for k, v in asdict(self).items():
-            if v is None:
+            if v is None or k in PYTHON_ONLY:
                 continue
             if isinstance(v, np.generic):
                 v = v.item()
@@ -187,29 +225,8 @@ def _as_options(options: Union[None, Options, Mapping[str, Any]]) -> Options:
                      key="options")
 
 
-def solve(
-    problem: ProblemLike,
-    options: Union[None, Options, Mapping[str, Any]] = None,
-    progress: Optional[Callable[[dict], None]] = None,
-    *,
-    prior_rotation: Optional[np.ndarray] = None,
-    use_R_cam_rel: bool = True,
-) -> Solution:
-    """Globally optimal L∞ hand-eye calibration (ALGORITHM.md §4) with a certified bound.
-
-    ``problem``: a :class:`Problem` or the path of a corr.npz.  ``options``: :class:`Options`
-    or a dict of its fields.  ``progress``: called about 5 times a second with a dict
-    ``{upper_bound, lower_bound, gap, cubes_visited, cubes_pruned, frontier, depth,
-    elapsed_s}`` (radians); see :mod:`bbhec.progress`.  The upper bound is seeded with
-    ``prior_rotation`` when given, else (``use_R_cam_rel``) with the rotation-only estimate
-    from the file's ``R_cam_rel`` when present, else the core seeds itself.  Ctrl-C returns
-    the best answer so far with status "cancelled".
-    """
-    problem = load_corr(problem)
-    opts = _as_options(options).check()
-    c = core()
-    arrays = _core_arrays(problem)
-    prior_label = "none"
+def _prior(problem: Problem, c, prior_rotation, use_R_cam_rel: bool):
+    """(prior rotation or None, its label for Solution.options)."""
     if prior_rotation is not None:
         prior = np.asarray(prior_rotation, dtype=np.float64)
         if prior.shape != (3, 3) or not np.all(np.isfinite(prior)):
@@ -220,39 +237,144 @@ def solve(
         fault = rigid_fault(T, RIGID_TOL)
         if fault:
             raise InputError(f"prior_rotation is not a rotation: {fault}", key="prior_rotation")
-        prior_label = "prior_rotation"
-    elif use_R_cam_rel and problem.R_cam_rel is not None:
+        return prior, "prior_rotation"
+    if use_R_cam_rel and problem.R_cam_rel is not None:
         try:
-            prior = c.seed_rotation(*arrays, np.ascontiguousarray(problem.R_cam_rel, dtype=np.float64))
+            prior = c.seed_rotation(*_core_arrays(problem),
+                                    np.ascontiguousarray(problem.R_cam_rel, dtype=np.float64))
         except ValueError as exc:
             raise InputError(f"R_cam_rel: the rotation seed rejected the input: {exc}",
                              key="R_cam_rel") from exc
         if prior is not None:
-            prior = np.asarray(prior, dtype=np.float64)
-            prior_label = "R_cam_rel"
-    else:
-        prior = None
-    try:
-        raw = c.solve(*arrays, opts.to_core(), prior_rotation=prior, progress=progress)
-    except ValueError as exc:
-        raise InputError(f"solver rejected the input: {exc}") from exc
-    return _solution(problem, raw, prior_label)
+            return np.asarray(prior, dtype=np.float64), "R_cam_rel"
+    return None, "none"
 
 
-def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str) -> Solution:
-    R = np.asarray(raw["R"], dtype=np.float64).reshape(3, 3)
-    t = np.asarray(raw["t"], dtype=np.float64).reshape(3)
+def _X_of(raw: Mapping[str, Any]) -> np.ndarray:
     X = np.eye(4)
-    X[:3, :3] = R
-    X[:3, 3] = t
-    errors = np.asarray(raw["errors"], dtype=np.float64).reshape(-1)
-    error = float(raw["error"])
-    # E >= 0 always, so max(0, L) is as certified as L itself.
-    lower = max(0.0, float(raw["lower_bound"]))
+    X[:3, :3] = np.asarray(raw["R"], dtype=np.float64).reshape(3, 3)
+    X[:3, 3] = np.asarray(raw["t"], dtype=np.float64).reshape(3)
+    return X
+
+
+def _errors(c, problem: Problem, X: np.ndarray) -> np.ndarray:
+    return np.asarray(c.evaluate(*_core_arrays(problem), np.ascontiguousarray(X[:3, :3]),
+                                 np.ascontiguousarray(X[:3, 3])), dtype=np.float64).reshape(-1)
+
+
+def solve(
+    problem: ProblemLike,
+    options: Union[None, Options, Mapping[str, Any]] = None,
+    progress: Optional[Callable[[dict], None]] = None,
+    *,
+    prior_rotation: Optional[np.ndarray] = None,
+    use_R_cam_rel: bool = True,
+) -> Solution:
+    """Hand-eye calibration: outlier rounds (with an inlier threshold), the globally optimal
+    L∞ solve (ALGORITHM.md §4) with a certified bound, then a robust least-squares refinement.
+
+    ``problem``: a :class:`Problem` or the path of a corr.npz.  ``options``: :class:`Options`
+    or a dict of its fields.  ``progress``: called about 5 times a second with a dict
+    ``{upper_bound, lower_bound, gap, cubes_visited, cubes_pruned, frontier, depth,
+    elapsed_s}`` (radians), and once per outlier round with ``{message}``; see
+    :mod:`bbhec.progress`.  The upper bound is seeded with ``prior_rotation`` when given, else
+    (``use_R_cam_rel``) with the rotation-only estimate from the file's ``R_cam_rel`` when
+    present, else the core seeds itself.  Ctrl-C returns the best answer so far with status
+    "cancelled".
+
+    With an inlier threshold (``Options.inlier_threshold_deg``, or the file's
+    ``inlier_threshold_deg``) the correspondences that cannot all be inliers are removed first
+    (:mod:`bbhec.robust`; ``Solution.outliers``), and the certificate is over the rest.  With
+    ``Options.refine`` (default) the reported ``X`` is the refinement's and ``Solution.linf``
+    keeps the certified optimum; ``lower_bound_rad`` is the certificate, valid for every X.
+    """
+    from .refine import refine, uncertainty
+    from .robust import readmit, remove_outliers
+
+    problem = load_corr(problem)
+    opts = _as_options(options).check()
+    c = core()
+    prior, prior_label = _prior(problem, c, prior_rotation, use_R_cam_rel)
+    thr = opts.threshold_rad(problem)
+    core_opts = opts.to_core()
+    inliers = np.ones(problem.n_corr, dtype=bool)
+    removal = None
+    if thr is not None:
+        # One translation box for every round and the final search, so all proofs agree.
+        scale = float(np.max(np.linalg.norm(problem.t_B, axis=1)))
+        t_max = float(opts.max_translation) if opts.max_translation is not None else 10.0 * scale
+        core_opts["max_translation"] = t_max
+
+        def round_progress(u: dict) -> None:
+            if progress is not None:
+                progress({"message": f"outlier round {u['round']}: removed {u['removed']}"
+                                     f"{' (proven)' if u['proven'] else ' (not proven)'}, "
+                                     f"{u['kept']} kept"})
+
+        removal = remove_outliers(problem, thr, t_max=t_max, threads=opts.threads,
+                                  seed=opts.seed, prior=prior, progress=round_progress)
+        inliers = removal.inliers.copy()
+        prior = np.ascontiguousarray(removal.X_fit[:3, :3])
+
+    def certified(mask: np.ndarray, prior_R) -> Mapping[str, Any]:
+        sub = problem if mask.all() else problem.select(corr=mask)
+        try:
+            return c.solve(*_core_arrays(sub), core_opts, prior_rotation=prior_R,
+                           progress=progress)
+        except ValueError as exc:
+            raise InputError(f"solver rejected the input: {exc}") from exc
+
+    raw = certified(inliers, prior)
+    if removal is not None:
+        # Re-admission at the certified optimum (robust.py: those within its own max error keep
+        # the certificate as it is; those above it, within the threshold, need a new search).
+        X_l = _X_of(raw)
+        E_l = float(raw["error"])
+        if E_l <= thr:
+            err_l = _errors(c, problem, X_l)
+            free = readmit(problem, inliers, err_l, E_l)
+            inliers[free] = True
+            more = readmit(problem, inliers, err_l, thr)
+            if more.size:
+                inliers[more] = True
+                raw = certified(inliers, np.ascontiguousarray(X_l[:3, :3]))
+            removal.readmitted = np.union1d(removal.readmitted,
+                                            np.union1d(free, more)).astype(np.int64)
+        removal.inliers = inliers.copy()
+    linf_X = _X_of(raw)
+    linf = LinfOptimum(X=linf_X, error_rad=float(raw["error"]),
+                       lower_bound_rad=max(0.0, float(raw["lower_bound"])),
+                       status=str(raw["status"]), tolerance_rad=float(raw["tolerance"]))
+    X = linf_X
+    refinement = None
+    loss, f_scale = "linear", 1.0
+    if opts.refine:
+        loss = opts.refine_loss or ("huber" if thr is not None else "cauchy")
+        refinement = refine(problem, linf_X, inliers, loss=loss)
+        X = refinement.X
+        f_scale = refinement.f_scale_rad
+    errors = _errors(c, problem, X)
+    unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale)
+    return _solution(problem, raw, prior_label, X=X, errors=errors, inliers=inliers,
+                     threshold=thr, removal=removal,
+                     linf=linf if (refinement is not None or removal is not None) else None,
+                     refinement=refinement, unc=unc)
+
+
+def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str, *, X: np.ndarray,
+              errors: np.ndarray, inliers: np.ndarray, threshold: Optional[float], removal,
+              linf: Optional[LinfOptimum], refinement, unc) -> Solution:
+    error = float(errors[inliers].max())
+    # E >= 0 always, so max(0, L) is as certified as L itself; L holds for every X.
+    lower = min(max(0.0, float(raw["lower_bound"])), error)
     options = dict(raw.get("options", {}))
     max_t = float(raw.get("max_translation", options.get("max_translation", float("nan"))))
     options["max_translation"] = max_t
     options["prior"] = prior_label
+    options["inlier_threshold_deg"] = None if threshold is None else math.degrees(threshold)
+    options["refine"] = refinement is not None
+    options["refine_loss"] = None if refinement is None else refinement.loss
+    support = np.flatnonzero(inliers & (errors >= error - max(1e-9 * error, 1e-12)))
     return Solution(
         X=X,
         error_rad=error,
@@ -261,8 +383,8 @@ def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str) -> Sol
         tolerance_rad=float(raw.get("tolerance", float("nan"))),
         status=str(raw["status"]),
         errors_rad=errors,
-        support=np.asarray(raw.get("support", []), dtype=np.int64).reshape(-1),
-        per_motion=per_motion_table(problem.pairs, problem.pair_index, errors),
+        support=support.astype(np.int64),
+        per_motion=per_motion_table(problem.pairs, problem.pair_index, errors, inliers),
         max_translation=max_t,
         stats=dict(raw.get("stats", {})),
         options=options,
@@ -270,6 +392,13 @@ def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str) -> Sol
         units=problem.units,
         input=InputInfo(path=problem.path, sha256=problem.sha256, N=problem.n_corr, M=problem.n_motions),
         bbhec_version=_version(),
+        inlier_threshold_rad=threshold,
+        outliers=np.flatnonzero(~inliers).astype(np.int64),
+        outlier_removal=removal,
+        linf=linf,
+        refinement=refinement,
+        uncertainty=unc,
+        warnings=tuple(unc.warnings) if unc is not None else (),
     )
 
 

@@ -16,8 +16,8 @@ import numpy as np
 
 from .geometry import quat_wxyz_from_R, rotvec_from_R
 
-__all__ = ["MotionError", "InputInfo", "Solution", "Evaluation", "RESULT_KEYS", "per_motion_table",
-           "jsonable"]
+__all__ = ["MotionError", "InputInfo", "LinfOptimum", "Solution", "Evaluation", "RESULT_KEYS",
+           "ROBUST_KEYS", "per_motion_table", "jsonable"]
 
 #: The keys of result.json (FORMAT.md), in the order they are written.
 RESULT_KEYS = (
@@ -25,6 +25,9 @@ RESULT_KEYS = (
     "rotation_axis_angle", "translation", "units", "error_deg", "lower_bound_deg", "gap_deg",
     "status", "per_motion", "support", "stats", "options", "input",
 )
+#: Keys written after RESULT_KEYS: the first two always, the others when the solve made them.
+ROBUST_KEYS = ("inlier_threshold_deg", "outliers", "outlier_rounds", "linf", "refined",
+               "uncertainty", "warnings")
 
 
 def jsonable(value: Any) -> Any:
@@ -58,41 +61,53 @@ class MotionError:
     pair: tuple[int, int]
     #: Number of correspondences of the motion.
     n_corr: int
-    #: Largest correspondence error of the motion, degrees.
+    #: Largest error of the motion's inliers, degrees.
     max_error_deg: float
-    #: Median correspondence error of the motion, degrees.
+    #: Median error of the motion's inliers, degrees.
     median_error_deg: float
+    #: Correspondences of the motion removed as outliers (0 without an inlier threshold).
+    n_outliers: int = 0
 
     def to_dict(self) -> dict[str, Any]:
-        """The result.json form: ``{pair, correspondences, max_error_deg, median_error_deg}``."""
+        """The result.json form: ``{pair, correspondences, outliers, max_error_deg,
+        median_error_deg}`` (errors over the inliers)."""
         return {
             "pair": [int(self.pair[0]), int(self.pair[1])],
             "correspondences": int(self.n_corr),
+            "outliers": int(self.n_outliers),
             "max_error_deg": jsonable(self.max_error_deg),
             "median_error_deg": jsonable(self.median_error_deg),
         }
 
 
-def per_motion_table(pairs: np.ndarray, pair_index: np.ndarray, errors_rad: np.ndarray) -> list[MotionError]:
-    """Per-motion max/median error (degrees) of per-correspondence errors (radians)."""
+def per_motion_table(pairs: np.ndarray, pair_index: np.ndarray, errors_rad: np.ndarray,
+                     inliers: Optional[np.ndarray] = None) -> list[MotionError]:
+    """Per-motion max/median error (degrees) of per-correspondence errors (radians), over the
+    ``inliers`` (a boolean mask; default all) with the count of the others."""
     out = []
     deg = np.degrees(np.asarray(errors_rad, dtype=float))
+    keep = np.ones(deg.shape, dtype=bool) if inliers is None else np.asarray(inliers, dtype=bool)
     for k in range(pairs.shape[0]):
-        e = deg[pair_index == k]
+        mine = pair_index == k
+        e = deg[mine & keep]
         out.append(MotionError(
-            index=k, pair=(int(pairs[k, 0]), int(pairs[k, 1])), n_corr=int(e.size),
+            index=k, pair=(int(pairs[k, 0]), int(pairs[k, 1])), n_corr=int(mine.sum()),
             max_error_deg=float(e.max()) if e.size else float("nan"),
             median_error_deg=float(np.median(e)) if e.size else float("nan"),
+            n_outliers=int(np.sum(mine & ~keep)),
         ))
     return out
 
 
 def _format_table(rows: Sequence[MotionError], limit: Optional[int] = None) -> list[str]:
-    lines = ["  motion  pair        corr   max err [deg]  median err [deg]"]
+    outl = any(r.n_outliers for r in rows)
+    lines = ["  motion  pair        corr" + ("  outliers" if outl else "")
+             + "   max err [deg]  median err [deg]" + ("  (inliers)" if outl else "")]
     shown = rows if limit is None or len(rows) <= limit else rows[:limit]
     for r in shown:
-        lines.append(f"  {r.index:6d}  {f'({r.pair[0]}, {r.pair[1]})':10s}  {r.n_corr:5d}   "
-                     f"{r.max_error_deg:13.6g}  {r.median_error_deg:16.6g}")
+        lines.append(f"  {r.index:6d}  {f'({r.pair[0]}, {r.pair[1]})':10s}  {r.n_corr:5d}"
+                     + (f"  {r.n_outliers:8d}" if outl else "")
+                     + f"   {r.max_error_deg:13.6g}  {r.median_error_deg:16.6g}")
     if len(shown) < len(rows):
         lines.append(f"  ... {len(rows) - len(shown)} more motions")
     return lines
@@ -117,6 +132,32 @@ class InputInfo:
 
 def _fmt_matrix(X: np.ndarray, indent: str = "    ") -> list[str]:
     return [indent + "[" + "  ".join(f"{v: .9f}" for v in row) + "]" for row in X]
+
+
+@dataclass(frozen=True)
+class LinfOptimum:
+    """The certified L∞ optimum over the inliers (the start of the refinement)."""
+
+    #: (4, 4) the L∞-optimal X.
+    X: np.ndarray
+    #: Its max error over the inliers, radians.
+    error_rad: float
+    #: Certified lower bound over the inliers, radians.
+    lower_bound_rad: float
+    #: The search's status ("optimal", "time_limit", ...).
+    status: str
+    #: The tolerance the search stopped at, radians.
+    tolerance_rad: float
+
+    @property
+    def gap_rad(self) -> float:
+        return max(0.0, self.error_rad - self.lower_bound_rad)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``linf`` block of result.json."""
+        return jsonable({"X": self.X, "error_deg": math.degrees(self.error_rad),
+                         "lower_bound_deg": math.degrees(self.lower_bound_rad),
+                         "gap_deg": math.degrees(self.gap_rad), "status": self.status})
 
 
 @dataclass(frozen=True)
@@ -161,6 +202,21 @@ class Solution:
     input: InputInfo
     #: The bbhec version that produced the solution.
     bbhec_version: str = field(default="")
+    #: The inlier threshold used, radians (None: pure L∞ over every correspondence).
+    inlier_threshold_rad: Optional[float] = None
+    #: Indices (into the input) of the correspondences removed as outliers.
+    outliers: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: How the outliers were removed (:class:`bbhec.robust.OutlierRemoval`), or None.
+    outlier_removal: Any = None
+    #: The certified L∞ optimum over the inliers when the reported X is refined from it (or
+    #: outliers were removed); None when X *is* the L∞ optimum over all correspondences.
+    linf: Optional[LinfOptimum] = None
+    #: The refinement (:class:`bbhec.refine.Refinement`) that gave X, or None (``refine=False``).
+    refinement: Any = None
+    #: 1-sigma of X (:class:`bbhec.refine.Uncertainty`), or None.
+    uncertainty: Any = None
+    #: Warnings for the user (poorly observed directions, pose conventions, ...).
+    warnings: tuple = ()
 
     # -- other forms of X -------------------------------------------------------------
     @property
@@ -203,6 +259,18 @@ class Solution:
         """True when the search finished within tolerance (status "optimal")."""
         return self.status == "optimal"
 
+    @property
+    def inliers(self) -> np.ndarray:
+        """(N,) True for the correspondences kept (all of them without a threshold)."""
+        m = np.ones(self.errors_rad.shape[0], dtype=bool)
+        m[self.outliers] = False
+        return m
+
+    @property
+    def inlier_threshold_deg(self) -> Optional[float]:
+        """The inlier threshold used, degrees (None: pure L∞)."""
+        return None if self.inlier_threshold_rad is None else math.degrees(self.inlier_threshold_rad)
+
     # -- serialisation ----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """The result.json object of FORMAT.md (plain JSON types, no NaN)."""
@@ -225,7 +293,19 @@ class Solution:
             "stats": self.stats,
             "options": self.options,
             "input": self.input.to_dict(),
+            "inlier_threshold_deg": self.inlier_threshold_deg,
+            "outliers": [int(i) for i in self.outliers],
         }
+        if self.outlier_removal is not None:
+            d["outlier_rounds"] = self.outlier_removal.to_dict()
+        if self.linf is not None:
+            d["linf"] = self.linf.to_dict()
+        if self.refinement is not None:
+            d["refined"] = self.refinement.to_dict()
+        if self.uncertainty is not None:
+            d["uncertainty"] = self.uncertainty.to_dict()
+        if self.warnings:
+            d["warnings"] = list(self.warnings)
         return jsonable(d)
 
     def to_json(self, indent: Optional[int] = 2) -> str:
@@ -260,11 +340,36 @@ class Solution:
         tt = self.t
         lines.append(f"  translation: ({tt[0]:.6f}, {tt[1]:.6f}, {tt[2]:.6f}) {unit}, "
                      f"|t| = {np.linalg.norm(tt):.6f} {unit}")
-        lines.append(f"  max angular error:        {self.error_deg:.6g} deg")
+        over = " over the inliers" if self.inlier_threshold_rad is not None else ""
+        if self.refinement is not None:
+            r = self.refinement
+            lines.append(f"  X is refined (robust least squares, {r.loss} loss, from the certified "
+                         f"L∞ optimum: moved {r.moved_rotation_deg:.3g}° / "
+                         f"{r.moved_translation:.3g} {unit}); residual sigma "
+                         f"{math.degrees(r.sigma_rad):.3g} deg")
+        lines.append(f"  max angular error:        {self.error_deg:.6g} deg{over}")
+        if self.linf is not None:
+            lines.append(f"  L∞ optimum:               {math.degrees(self.linf.error_rad):.6g} deg "
+                         f"(status {self.linf.status})")
         lines.append(f"  certified lower bound:    {self.lower_bound_deg:.6g} deg "
-                     f"(no X with |t|_inf <= {self.max_translation:.4g} {unit} does better)")
+                     f"(no X with |t|_inf <= {self.max_translation:.4g} {unit} does better{over})")
         lines.append(f"  gap:                      {self.gap_deg:.3g} deg "
-                     f"(tolerance {math.degrees(self.tolerance_rad):.3g} deg)")
+                     f"(tolerance of the L∞ search {math.degrees(self.tolerance_rad):.3g} deg)")
+        if self.inlier_threshold_rad is not None:
+            n_out = int(self.outliers.size)
+            rounds = self.outlier_removal.rounds if self.outlier_removal is not None else []
+            proven = sum(1 for r in rounds if r.proven)
+            lines.append(f"  inlier threshold {self.inlier_threshold_deg:.4g} deg: {n_out} of "
+                         f"{self.input.N} correspondences removed as outliers in {len(rounds)} "
+                         f"round(s) ({proven} proven to contain an outlier)"
+                         + (f"; per motion: " + ", ".join(f"{m.index}: {m.n_outliers}"
+                                                          for m in self.per_motion if m.n_outliers)
+                            if n_out else ""))
+        if self.uncertainty is not None:
+            lines += self.uncertainty.summary_lines()
+        for w in self.warnings:
+            if self.uncertainty is None or w not in self.uncertainty.warnings:
+                lines.append(f"  warning: {w}")
         extra = []
         if wall is not None:
             extra.append(f"time {float(wall):.2f} s")

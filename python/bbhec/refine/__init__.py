@@ -1,0 +1,11 @@
+"""Statistical refinement of the certified L∞ optimum and its uncertainty (issue 9 items 3-4).
+
+* :mod:`.residuals`: the smooth first-order angular error and its Jacobian;
+* :mod:`.lsq`: robust least squares over the inliers, started at the L∞ optimum;
+* :mod:`.uncertainty`: 1-sigma of X, the weakest direction and the next motion to take.
+"""
+from .lsq import LOSSES, Refinement, refine
+from .residuals import Residuals
+from .uncertainty import Uncertainty, uncertainty
+
+__all__ = ["LOSSES", "Refinement", "refine", "Residuals", "Uncertainty", "uncertainty"]

@@ -1,0 +1,145 @@
+"""Robust least-squares refinement of X started at the certified L∞ optimum (issue 9 item 3).
+
+The L∞ optimum is decided by the worst correspondence; with many correspondences the
+statistically efficient answer minimises a sum over all of them.  We minimise
+
+    Σ_i ρ(r_i(p)² / s²) · s²          over p = (ω, δt),  R = R_L∞ exp([ω]×),  t = t_L∞ + δt
+
+with ``r`` the smooth first-order angular error of :mod:`bbhec.refine.residuals` (equal to the
+exact error of ALGORITHM.md §2 to ~1e-6 relative on the shared real sets), over the inliers
+only, by scipy's trust-region reflective ``least_squares``.  ``ρ`` is a robust loss
+(default ``"huber"`` after outlier removal, where the data are inliers; ``"cauchy"`` when no
+threshold removed anything, so that gross errors still get little weight), and ``s`` is the
+inlier scale ``1.4826 · median|r|`` at the start (a robust σ of the residuals), times
+``loss_scale`` (default 2: the loss is quadratic within about 2σ).
+
+The refined X can have a larger max error than the L∞ optimum (it minimises another cost):
+both are reported, and the certified lower bound holds for every X.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import numpy as np
+
+from ..geometry import make_T
+from .residuals import Residuals
+
+__all__ = ["Refinement", "refine", "LOSSES", "residuals_for"]
+
+#: Robust losses accepted (scipy.optimize.least_squares names).
+LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
+
+
+@dataclass
+class Refinement:
+    """The outcome of :func:`refine`."""
+
+    #: (4, 4) refined X.
+    X: np.ndarray
+    #: The loss used and its scale ``s`` (radians).
+    loss: str
+    f_scale_rad: float
+    #: Robust σ of the residuals at the start and at the end (1.4826 · median |r|), radians.
+    sigma_start_rad: float
+    sigma_rad: float
+    #: Robust cost ``½ Σ ρ`` at the start and at the end (radians², as scipy defines it).
+    cost_start: float
+    cost: float
+    #: Function evaluations, scipy's status and message, wall time.
+    evaluations: int
+    status: int
+    message: str
+    wall_time_s: float
+    #: Number of correspondences the refinement used.
+    n_used: int
+    #: Rotation (degrees) and translation (robot units) moved from the start.
+    moved_rotation_deg: float
+    moved_translation: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``refined`` block of result.json (FORMAT.md)."""
+        return {
+            "method": "robust least squares of the first-order angular error (scipy trf)",
+            "loss": self.loss,
+            "f_scale_deg": float(np.degrees(self.f_scale_rad)),
+            "sigma_start_deg": float(np.degrees(self.sigma_start_rad)),
+            "sigma_deg": float(np.degrees(self.sigma_rad)),
+            "cost_start": float(self.cost_start),
+            "cost": float(self.cost),
+            "iterations": int(self.evaluations),
+            "status": int(self.status),
+            "message": self.message,
+            "correspondences": int(self.n_used),
+            "moved_rotation_deg": float(self.moved_rotation_deg),
+            "moved_translation": float(self.moved_translation),
+            "wall_time_s": float(self.wall_time_s),
+        }
+
+
+def residuals_for(problem, X: np.ndarray, mask: Optional[np.ndarray] = None) -> Residuals:
+    """The residual function of ``problem`` (the correspondences in ``mask``) linearised at X."""
+    sel = np.ones(problem.n_corr, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    return Residuals(problem.rays1[sel], problem.rays2[sel], problem.pair_index[sel],
+                     problem.R_B, problem.t_B, np.asarray(X[:3, :3], float),
+                     np.asarray(X[:3, 3], float))
+
+
+def _robust_sigma(r: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(r))) if r.size else 0.0
+
+
+def _rho(z: np.ndarray, loss: str) -> np.ndarray:
+    """scipy's ρ(z) for z = (r/s)²."""
+    if loss == "linear":
+        return z
+    if loss == "huber":
+        return np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
+    if loss == "soft_l1":
+        return 2 * (np.sqrt(1 + z) - 1)
+    if loss == "cauchy":
+        return np.log1p(z)
+    if loss == "arctan":
+        return np.arctan(z)
+    raise ValueError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
+
+
+def robust_cost(r: np.ndarray, loss: str, f_scale: float) -> float:
+    """``½ Σ s² ρ((r/s)²)`` (scipy's cost)."""
+    return float(0.5 * f_scale ** 2 * np.sum(_rho((r / f_scale) ** 2, loss)))
+
+
+def refine(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *, loss: str = "huber",
+           loss_scale: float = 2.0, max_evaluations: int = 200) -> Refinement:
+    """Refine X from ``X0`` by robust least squares over the correspondences in ``mask``."""
+    from scipy.optimize import least_squares
+
+    if loss not in LOSSES:
+        raise ValueError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
+    start = time.perf_counter()
+    res = residuals_for(problem, X0, mask)
+    r0, ok = res.at(res.R0, res.t0)
+    sigma0 = _robust_sigma(r0[ok])
+    f_scale = max(loss_scale * sigma0, 1e-12)
+    cost0 = robust_cost(r0, loss, f_scale)
+    x_scale = np.array([1.0, 1.0, 1.0, res.scale, res.scale, res.scale])
+    out = least_squares(res, np.zeros(6), jac=lambda p: res.jacobian(p), loss=loss,
+                        f_scale=f_scale, x_scale=x_scale, method="trf", max_nfev=max_evaluations,
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    p = out.x
+    cost = robust_cost(res(p), loss, f_scale)
+    if not np.all(np.isfinite(p)) or cost > cost0:
+        p = np.zeros(6)  # never worse than the start
+        cost = cost0
+    R, t = res.transform(p)
+    r1, ok1 = res.at(R, t)
+    return Refinement(
+        X=make_T(R, t), loss=loss, f_scale_rad=f_scale, sigma_start_rad=sigma0,
+        sigma_rad=_robust_sigma(r1[ok1]), cost_start=cost0, cost=cost,
+        evaluations=int(out.nfev), status=int(out.status), message=str(out.message),
+        wall_time_s=time.perf_counter() - start, n_used=int(ok.sum()),
+        moved_rotation_deg=float(np.degrees(np.linalg.norm(p[:3]))),
+        moved_translation=float(np.linalg.norm(p[3:])),
+    )
