@@ -1,0 +1,232 @@
+"""bbhec crossval: leave-motions-out folds, held-out scores per method, spread of X."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+import bbhec
+import bbhec.synth
+from bbhec.crossval import crossval, fold_assignment, spread_of
+from bbhec.errors import InputError
+from bbhec.geometry import R_from_rotvec, make_T
+
+pytestmark = pytest.mark.usefixtures("core")
+
+#: Fast solves: a loose tolerance and a short limit (a limit still gives the seeded X).
+FAST = dict(rel_tol=0.1, time_limit_s=1.0)
+
+FOLD_KEYS = {"fold", "train_motions", "held_out_motions", "n_train", "n_held_out", "status",
+             "train_max_error_deg",
+             "error_deg", "lower_bound_deg", "gap_deg", "X", "linf", "wall_time_s", "held_out",
+             "solution"}
+STAT_KEYS = {"n", "max_deg", "median_deg", "rms_deg"}
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return bbhec.synth.make_problem(seed=2, motions=6, points=30, noise_px=0.5)
+
+
+@pytest.fixture(scope="module")
+def result(noisy):
+    return crossval(noisy, folds=3, options=bbhec.Options(**FAST))
+
+
+def test_fold_assignment_rules():
+    inter = fold_assignment(7, 3)
+    assert [f.tolist() for f in inter] == [[0, 3, 6], [1, 4], [2, 5]]
+    blocks = fold_assignment(7, 3, "blocks")
+    assert [f.tolist() for f in blocks] == [[0, 1, 2], [3, 4], [5, 6]]
+    for folds in (inter, blocks):
+        assert sorted(np.concatenate(folds).tolist()) == list(range(7))
+
+
+def test_held_out_error_of_solve_close_to_X_true(result, noisy):
+    assert set(result.methods) == {"bbhec", "linf", "X_true"}
+    # Every correspondence is held out exactly once.
+    idx = np.sort(np.concatenate([f.held_out_corr_index for f in result.fold_results]))
+    assert idx.tolist() == list(range(noisy.n_corr))
+    b, t = result.methods["bbhec"].pooled, result.methods["X_true"].pooled
+    assert b["n"] == t["n"] == noisy.n_corr
+    # 0.5 px noise at f = 800 px: errors of a few hundredths of a degree; the fitted X must
+    # generalise about as well as the truth.
+    assert t["rms_deg"] < 0.1
+    # (Measured over seeds 2-7: RMS ratio 1.03-1.12, max ratio 0.92-1.17.)
+    assert b["rms_deg"] < 1.3 * t["rms_deg"], (b, t)
+    assert b["max_deg"] < 1.5 * t["max_deg"], (b, t)
+    # The pooled errors are the exact errors of each fold's X on its held-out motions.
+    f0 = result.fold_results[0]
+    held = noisy.select(motions=f0.held_out_motions)
+    ev = bbhec.evaluate(held, f0.solution.X)
+    np.testing.assert_allclose(result.methods["bbhec"].errors_rad[f0.held_out_corr_index],
+                               ev.errors_rad, rtol=0, atol=1e-15)
+    # X_true's held-out errors over all folds are its errors on the whole problem.
+    np.testing.assert_allclose(np.sort(result.methods["X_true"].errors_rad),
+                               np.sort(bbhec.evaluate(noisy, noisy.X_true).errors_rad), atol=1e-15)
+    # Fitted X agree across folds (noisy but well posed), a fixed X has no spread.
+    sp = result.methods["bbhec"].spread
+    assert 0 < sp["rotation_max_deg"] < 1.0 and 0 < sp["translation_max"] < 0.1
+    assert result.methods["X_true"].spread is None
+    # Without a separate L∞ answer (no refinement) it is bbhec's X, marked so.
+    assert result.methods["linf"].same_as_bbhec == (getattr(f0.solution, "linf", None) is None)
+
+
+def test_linf_marked_when_it_is_bbhecs_X(noisy):
+    """Without refinement the certified L∞ X is the reported X: marked, not shown twice."""
+    if "refine" not in {f.name for f in dataclasses.fields(bbhec.Options)}:
+        pytest.skip("this bbhec has no refinement: covered by the module's result fixture")
+    res = crossval(noisy, folds=2, options=bbhec.Options(refine=False, inlier_threshold_deg=None,
+                                                         **FAST))
+    assert res.methods["linf"].same_as_bbhec
+    np.testing.assert_array_equal(res.methods["linf"].errors_rad, res.methods["bbhec"].errors_rad)
+    text = res.summary()
+    assert "the certified L-infinity X is bbhec's X" in text
+    assert not any(line.lstrip().startswith("linf ") for line in text.splitlines())
+
+
+def test_json_has_documented_keys(result, noisy):
+    d = result.to_dict()
+    text = json.dumps(d, allow_nan=False)  # strict JSON
+    d = json.loads(text)
+    assert d["format"] == "bbhec-crossval" and d["folds"] == 3 and d["fold_rule"] == "interleaved"
+    assert d["input"]["N"] == noisy.n_corr and d["input"]["M"] == noisy.n_motions
+    assert set(d["methods"]) == {"bbhec", "linf", "X_true"}
+    for name, m in d["methods"].items():
+        assert STAT_KEYS <= set(m["held_out"]), name
+        assert len(m["per_fold"]) == 3
+        assert m["fitted"] == (name in ("bbhec", "linf"))
+        if m["fitted"]:
+            assert set(m["spread"]) == {"rotation_max_deg", "translation_max", "rotation_std_deg",
+                                        "translation_std"}
+            assert len(m["spread"]["rotation_std_deg"]) == 3
+        else:
+            assert m["spread"] is None and np.allclose(m["X"], noisy.X_true)
+    assert len(d["fold_results"]) == 3
+    seen = []
+    for f, fr in zip(d["fold_results"], result.fold_results):
+        assert FOLD_KEYS <= set(f)
+        assert sorted(f["train_motions"] + f["held_out_motions"]) == list(range(noisy.n_motions))
+        seen += f["held_out_motions"]
+        assert np.allclose(f["X"], fr.solution.X)
+        assert f["status"] == fr.solution.status
+        assert f["lower_bound_deg"] <= f["error_deg"]
+        assert set(f["held_out"]) == set(d["methods"])
+        rows = f["held_out"]["bbhec"]["per_motion"]
+        assert [r["motion"] for r in rows] == f["held_out_motions"]
+        # The fold's full result.json, with indices mapped back to the input's.
+        sol = f["solution"]
+        assert sol["format"] == "bbhec-result" and sol["status"] == f["status"]
+        assert [r["motion"] for r in sol["per_motion"]] == f["train_motions"]
+        train_corr = set(np.flatnonzero(np.isin(noisy.pair_index, f["train_motions"])).tolist())
+        assert sol["support"] and set(sol["support"]) <= train_corr
+    assert sorted(seen) == list(range(noisy.n_motions))
+
+
+def test_bad_folds(noisy):
+    for k in (1, 0, -3, noisy.n_motions + 1):
+        with pytest.raises(InputError) as ei:
+            crossval(noisy, folds=k, options=FAST)
+        assert ei.value.key == "folds"
+    with pytest.raises(InputError):
+        crossval(noisy, folds=2.5, options=FAST)
+
+
+def _two_axis_problem():
+    """Motions 0..3 rotate about z, 4..5 about x: holding out both x motions leaves the
+    training rotation axes parallel (unobservable)."""
+    rng = np.random.default_rng(0)
+    X = make_T(R_from_rotvec([0.1, -0.2, 0.3]), [0.05, 0.02, 0.1])
+    poses = [np.eye(4)]
+    axes = [[0, 0, 1]] * 4 + [[1, 0, 0]] * 2
+    for k, a in enumerate(axes):
+        B = make_T(R_from_rotvec(np.radians(20 + 3 * k) * np.asarray(a, float)),
+                   rng.normal(scale=0.1, size=3))
+        poses.append(poses[-1] @ B)
+    poses = np.array(poses)
+    x1, x2, idx = [], [], []
+    for k in range(len(axes)):
+        Ti, Tj = poses[k] @ X, poses[k + 1] @ X  # camera poses in the base frame
+        P = Ti[:3, :3] @ (rng.normal(size=(20, 3)) * 0.3 + [0, 0, 2]).T + Ti[:3, 3:4]
+        for T, out in ((Ti, x1), (Tj, x2)):
+            pc = T[:3, :3].T @ (P - T[:3, 3:4])
+            out.append((pc[:2] / pc[2]).T)
+        idx.append(np.full(20, k))
+    pairs = np.array([[k, k + 1] for k in range(len(axes))])
+    return bbhec.Problem.from_arrays(poses, pairs, np.vstack(x1), np.vstack(x2),
+                                     np.concatenate(idx), X_true=X, units="m")
+
+
+def test_unobservable_training_set_is_refused(cli, tmp_path):
+    p = _two_axis_problem()
+    # Blocks of 3: fold 2 holds out motions 3, 4, 5 (both x-axis motions).
+    with pytest.raises(InputError) as ei:
+        crossval(p, folds=2, options=FAST, rule="blocks")
+    assert ei.value.key == "pairs" and "fold 2 of 2" in str(ei.value)
+    assert "unobservable" in str(ei.value)
+    # On the CLI: exit 3, one line naming the fold, nothing on stdout.
+    path = tmp_path / "axes.npz"
+    bbhec.save_corr(path, **p.to_arrays())
+    code, out, err = cli("crossval", "--corr", path, "--folds", "2", "--rule", "blocks", "-q")
+    assert code == 3 and out == ""
+    assert err.count("\n") == 1 and "--folds 2: fold 2 of 2" in err and "unobservable" in err
+
+
+@pytest.fixture(scope="module")
+def corr_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cv") / "s.npz"
+    bbhec.synth.write_corr(path, seed=4, motions=6, points=25, noise_px=0.5)
+    return path
+
+
+def test_cli_bad_folds(cli, corr_file):
+    for k, code, what in (("1", 2, "at least 2"), ("7", 2, "2..6"), ("x", 2, "invalid int")):
+        c, out, err = cli("crossval", "--corr", corr_file, "--folds", k)
+        assert c == code and out == "", (k, c, err)
+        assert what in err and err.strip().splitlines()[-1].startswith("bbhec: error:")
+    c, out, err = cli("crossval", "--corr", corr_file, "--time-limit", "-1")
+    assert c == 2 and "--time-limit" in err
+
+
+def test_cli_text_and_json(cli, corr_file):
+    args = ("crossval", "--corr", corr_file, "--folds", "2", "--tol", "0.1", "--time-limit", "1")
+    code, out, err = cli(*args)
+    assert code == 0, err
+    assert "2 folds (interleaved" in out and "held-out error, pooled over the 150" in out
+    for word in ("bbhec", "X_true", "median [deg]", "RMS [deg]", "spread of X", "per-axis std"):
+        assert word in out, word
+    assert "fold 1/2: solving 3 motions" in err and "fold 2/2:" in err
+    code, out, err = cli(*args, "--json", "-q")
+    assert code == 0 and err == ""
+    d = json.loads(out)
+    assert d["folds"] == 2 and d["input"]["N"] == 150 and d["options"]["time_limit_s"] == 1.0
+    assert d["options"]["rel_tol"] == 0.1
+    assert [f["held_out_motions"] for f in d["fold_results"]] == [[0, 2, 4], [1, 3, 5]]
+    assert d["methods"]["X_true"]["held_out"]["rms_deg"] > 0
+
+
+def test_spread_of():
+    X = make_T(np.eye(3), [0, 0, 0])
+    Y = make_T(R_from_rotvec([0, 0, math.radians(2.0)]), [0.3, 0.4, 0])
+    sp = spread_of([X, Y])
+    assert sp["rotation_max_deg"] == pytest.approx(2.0)
+    assert sp["translation_max"] == pytest.approx(0.5)
+    assert sp["rotation_std_deg"][2] == pytest.approx(math.sqrt(2.0), rel=1e-6)
+    assert sp["translation_std"][:2] == pytest.approx([0.3 / math.sqrt(2), 0.4 / math.sqrt(2)])
+
+
+def test_real_data_small(shared_data):
+    p = bbhec.load_corr(shared_data / "CS_synthetic_2.npz")
+    res = crossval(p, folds=3, options=bbhec.Options(rel_tol=0.05, time_limit_s=3.0))
+    assert set(res.methods) == {"bbhec", "linf", "X_true", "X_reference"}
+    b = res.methods["bbhec"].pooled
+    ref = res.methods["X_reference"].pooled
+    truth = res.methods["X_true"].pooled
+    assert b["n"] == p.n_corr == 972
+    # Rendered data: held-out errors of the fitted X within a small factor of the truth's.
+    assert b["rms_deg"] < 2.0 * truth["rms_deg"] and b["max_deg"] < 0.05, (b, truth)
+    assert ref["max_deg"] == pytest.approx(bbhec.evaluate(p, p.extras["X_reference"]).max_deg)
+    assert "fitted on all motions" in res.summary()
