@@ -270,11 +270,14 @@ impl<'a> Search<'a> {
         }
     }
 
-    /// The pruning threshold at upper bound `u`: `U − tol`, or the decision target when lower.
-    /// Both only fall as `U` falls, so the last threshold is the smallest one used.
+    /// The pruning threshold at upper bound `u`: `U − tol`, or in decision mode the target
+    /// itself (the question is whether any `E < target`, so every cube is tested there, also
+    /// when `U − tol` is lower: that would prove less). `U − tol` only falls as `U` falls, so the
+    /// last threshold is the smallest one used.
     fn threshold(&self, u: f64) -> f64 {
-        let eps = u - tolerance(self.options, u);
-        self.options.target_error.map_or(eps, |t| eps.min(t))
+        self.options
+            .target_error
+            .unwrap_or_else(|| u - tolerance(self.options, u))
     }
 
     fn elapsed(&self) -> f64 {
@@ -505,8 +508,10 @@ impl<'a> Search<'a> {
                 }
                 s
             }
+            None if self.options.target_error.is_some_and(|t| lower >= t) => {
+                Status::TargetUnreachable
+            }
             None if u - lower <= tol * (1.0 + 1e-12) => Status::Optimal,
-            None if self.options.target_error.is_some() => Status::TargetUnreachable,
             None => Status::ResolutionLimit,
         };
         self.report(0, depth, true);

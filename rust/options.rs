@@ -41,9 +41,9 @@ pub struct Options {
     pub sfm_seed: bool,
     /// Decision mode, radians: "is there a transform with `E ≤ target_error`?". The search stops
     /// as soon as it finds one (status `target_reached`), and discards cubes at
-    /// `ε = min(U − tol, target_error)`, so a search that empties its frontier without reaching
-    /// the target certifies `L = target_error` (status `target_unreachable`) much sooner than
-    /// the optimum would be certified. Used by the outlier rounds (each asks whether a set of
+    /// `ε = target_error`, so a search that empties its frontier without reaching the target
+    /// certifies `L = target_error` (status `target_unreachable`), much sooner than the optimum
+    /// would be certified when the target is well below it. Used by the outlier rounds (each asks whether a set of
     /// correspondences can all be inliers). Default `None` (optimise).
     pub target_error: Option<f64>,
     /// Most cutting-plane rounds per feasibility test before a cube is kept as feasible.

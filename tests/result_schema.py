@@ -12,6 +12,34 @@ RESULT_KEYS = {
     "status", "per_motion", "support", "stats", "options", "input",
 }
 STATUSES = {"optimal", "time_limit", "node_limit", "cancelled", "resolution_limit"}
+#: Keys of robust and refined solves (FORMAT.md): the first two always, the rest when made.
+OPTIONAL_KEYS = {"inlier_threshold_deg", "outliers", "outlier_rounds", "linf", "refined",
+                 "uncertainty", "warnings"}
+
+
+def _check_robust(d: dict, problem) -> None:
+    assert "inlier_threshold_deg" in d and "outliers" in d
+    thr = d["inlier_threshold_deg"]
+    assert thr is None or (_num(thr) and thr > 0)
+    out = d["outliers"]
+    assert isinstance(out, list) and all(isinstance(i, int) for i in out)
+    assert out == sorted(set(out)) and (thr is not None or not out)
+    assert not set(out) & set(d["support"])
+    assert sum(r["outliers"] for r in d["per_motion"]) == len(out)
+    if problem is not None:
+        assert all(0 <= i < problem.n_corr for i in out)
+    if "linf" in d:
+        lf = d["linf"]
+        assert set(lf) == {"X", "error_deg", "lower_bound_deg", "gap_deg", "status"}
+        assert lf["status"] in STATUSES and lf["status"] == d["status"]
+        assert abs(lf["lower_bound_deg"] - d["lower_bound_deg"]) < 1e-12
+        assert lf["lower_bound_deg"] <= lf["error_deg"] + 1e-12
+    if "refined" in d:
+        assert "linf" in d and {"loss", "iterations", "cost"} <= set(d["refined"])
+    if "uncertainty" in d:
+        u = d["uncertainty"]
+        assert len(u["rotation_deg"]) == 3 and len(u["translation"]) == 3
+        assert u["weakest"] in ("rotation", "translation")
 
 
 def _num(v) -> bool:
@@ -42,7 +70,9 @@ def check_result(d: dict, problem=None) -> None:
     that the forms of X agree, and (with ``problem``) that it describes that problem."""
     # Round trip through strict JSON: no NaN/inf, only JSON types.
     d = json.loads(json.dumps(d, allow_nan=False))
-    assert set(d) == RESULT_KEYS, f"keys differ: extra {set(d) - RESULT_KEYS}, missing {RESULT_KEYS - set(d)}"
+    assert set(d) - OPTIONAL_KEYS == RESULT_KEYS, \
+        f"keys differ: extra {set(d) - RESULT_KEYS - OPTIONAL_KEYS}, missing {RESULT_KEYS - set(d)}"
+    _check_robust(d, problem)
     assert d["format"] == "bbhec-result"
     assert d["format_version"] == 1 and isinstance(d["format_version"], int)
     assert isinstance(d["bbhec_version"], str) and d["bbhec_version"]
@@ -69,7 +99,8 @@ def check_result(d: dict, problem=None) -> None:
     pm = d["per_motion"]
     assert isinstance(pm, list) and pm
     for row in pm:
-        assert set(row) == {"pair", "correspondences", "max_error_deg", "median_error_deg"}
+        assert set(row) == {"pair", "correspondences", "outliers", "max_error_deg", "median_error_deg"}
+        assert isinstance(row["outliers"], int) and 0 <= row["outliers"] <= row["correspondences"]
         assert len(row["pair"]) == 2 and all(isinstance(v, int) for v in row["pair"])
         assert isinstance(row["correspondences"], int) and row["correspondences"] > 0
         assert _num(row["max_error_deg"]) and _num(row["median_error_deg"])

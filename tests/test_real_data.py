@@ -45,9 +45,16 @@ def test_solve_beats_X_reference(shared_data, name):
     p = load_corr(shared_data / f"{name}.npz")
     sol = solve(p, Options(threads=0, time_limit_s=TIME_LIMIT_S))
     e_ref = evaluate(p, p.extras["X_reference"]).max_rad
-    assert sol.error_rad <= e_ref + 1e-9, (name, sol.error_deg, math.degrees(e_ref), sol.status)
-    # The reported error is the exact error at the reported X.
+    # The certified L∞ optimum (the refinement's start) beats the reference on the L∞ error.
+    linf = sol.linf
+    assert linf.error_rad <= e_ref + 1e-9, (name, math.degrees(linf.error_rad),
+                                            math.degrees(e_ref), sol.status)
+    assert abs(evaluate(p, linf.X).max_rad - linf.error_rad) < 1e-12
+    # The reported (refined) X: its error is the exact error there, and its RMS error over all
+    # correspondences is below the reference's and the L∞ optimum's.
     assert abs(evaluate(p, sol).max_rad - sol.error_rad) < 1e-12
+    rms = lambda X: float(np.sqrt(np.mean(evaluate(p, X).errors_rad ** 2)))  # noqa: E731
+    assert rms(sol.X) < min(rms(p.extras["X_reference"]), rms(linf.X)), name
     # The certificate: no transform within the translation bound beats the lower bound.
     assert np.abs(p.extras["X_reference"][:3, 3]).max() <= sol.max_translation
     assert sol.lower_bound_rad <= e_ref + 1e-12

@@ -42,7 +42,7 @@ def problem():
 def test_to_dict_is_format_md_result(problem, tmp_path):
     sol = _solution(problem, raw_result(problem), "none")
     d = sol.to_dict()
-    assert tuple(d) == RESULT_KEYS
+    assert tuple(d) == RESULT_KEYS + ("inlier_threshold_deg", "outliers")
     check_result(d, problem)
     assert d["status"] == "optimal" and sol.optimal
     assert d["support"] == [3, 17]

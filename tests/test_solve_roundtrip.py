@@ -18,7 +18,9 @@ pytestmark = pytest.mark.usefixtures("core")
 # rel_tol 0.1 keeps the suite fast on 2 cores (every certificate check below holds for any
 # tolerance); the time limit keeps a slow core from hanging the suite: the tests then fail on
 # the status instead.
-FAST = dict(threads=2, rel_tol=0.1, time_limit_s=60.0)
+#: These tests check the certified L∞ search itself, so the refinement is off (test_refine.py
+#: covers it; with it on, X is the refined answer and E(X) is above the L∞ optimum).
+FAST = dict(threads=2, rel_tol=0.1, time_limit_s=60.0, refine=False)
 
 
 def write(path, arrays):

@@ -361,9 +361,19 @@ def solve(
                      refinement=refinement, unc=unc)
 
 
-def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str, *, X: np.ndarray,
-              errors: np.ndarray, inliers: np.ndarray, threshold: Optional[float], removal,
-              linf: Optional[LinfOptimum], refinement, unc) -> Solution:
+def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str, *,
+              X: Optional[np.ndarray] = None, errors: Optional[np.ndarray] = None,
+              inliers: Optional[np.ndarray] = None, threshold: Optional[float] = None,
+              removal=None, linf: Optional[LinfOptimum] = None, refinement=None,
+              unc=None) -> Solution:
+    """The Solution of a core answer ``raw``; the keyword arguments (default: the core's X and
+    errors, every correspondence an inlier, no refinement) carry what Python added."""
+    if X is None:
+        X = _X_of(raw)
+    if errors is None:
+        errors = np.asarray(raw["errors"], dtype=np.float64).reshape(-1)
+    if inliers is None:
+        inliers = np.ones(errors.shape[0], dtype=bool)
     error = float(errors[inliers].max())
     # E >= 0 always, so max(0, L) is as certified as L itself; L holds for every X.
     lower = min(max(0.0, float(raw["lower_bound"])), error)

@@ -76,6 +76,13 @@ class Progress:
         self.updates += 1
         if self.quiet:
             return
+        if "message" in update:  # a stage of the solve (e.g. an outlier round): one line
+            line = f"bbhec: {update['message']}"
+            if self._bar is not None:
+                self._bar.write(line, file=self.stream)
+            else:
+                print(line, file=self.stream, flush=True)
+            return
         if self._bar is not None:
             n = int(update.get("cubes_visited", 0))
             if n > self._count:

@@ -44,6 +44,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, metavar="S", default=None, help="seed of the randomised parts (default 0)")
     p.add_argument("--no-prior", action="store_true",
                    help="do not seed the search from R_cam_rel even if the file has it")
+    p.add_argument("--inlier-threshold", metavar="DEG|none", default=None,
+                   help="angular error (degrees) above which a correspondence is an outlier: "
+                        "outliers are removed in rounds, each proven to remove one, and the "
+                        "certificate is over the rest; 'none' = pure L-inf over everything "
+                        "(default: the file's inlier_threshold_deg if it has one, else none)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="report the certified L-inf optimum itself instead of its robust "
+                        "least-squares refinement")
+    p.add_argument("--refine-loss", default=None,
+                   choices=("linear", "huber", "soft_l1", "cauchy", "arctan"),
+                   help="robust loss of the refinement (default huber after outlier removal, "
+                        "cauchy otherwise)")
+    p.add_argument("--no-convention-check", action="store_true",
+                   help="skip the check that the poses are not fed the wrong way round")
     add_verbosity(p)
     return p
 
@@ -66,9 +80,24 @@ def options_from_args(args) -> "Options":
         o.max_translation = args.max_translation
     if args.seed is not None:
         o.seed = args.seed
+    thr = getattr(args, "inlier_threshold", None)
+    if thr is not None:
+        if thr.strip().lower() == "none":
+            o.inlier_threshold_deg = "none"
+        else:
+            try:
+                o.inlier_threshold_deg = float(thr)
+            except ValueError:
+                raise UsageError(f"--inlier-threshold: expected an angle in degrees or 'none', "
+                                 f"got {thr!r}") from None
+    if getattr(args, "no_refine", False):
+        o.refine = False
+    if getattr(args, "refine_loss", None) is not None:
+        o.refine_loss = args.refine_loss
     flag = {"rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
             "time_limit_s": "--time-limit", "node_limit": "--node-limit",
-            "max_translation": "--max-translation", "seed": "--seed"}
+            "max_translation": "--max-translation", "seed": "--seed",
+            "inlier_threshold_deg": "--inlier-threshold", "refine_loss": "--refine-loss"}
     try:
         o.check()
     except InputError as exc:
@@ -87,6 +116,19 @@ def check_writable(out: Path) -> None:
         raise UsageError(f"--out {out}: folder {parent} is not writable")
 
 
+def with_convention_warning(problem, sol):
+    """``sol`` with a warning added when the poses fit clearly better read the other way round
+    (:mod:`bbhec.conventions`; scored on the inliers, with the L∞ error of the same set)."""
+    import dataclasses
+
+    from ..conventions import convention_warning
+
+    inl = problem if sol.outliers.size == 0 else problem.select(corr=sol.inliers)
+    e = sol.linf.error_rad if sol.linf is not None else sol.error_rad
+    w = convention_warning(inl, e, threads=int(sol.options.get("threads", 0) or 0))
+    return dataclasses.replace(sol, warnings=sol.warnings + (w,)) if w else sol
+
+
 def run(args) -> int:
     from .. import api
     from ..cli import EXIT_NOT_SOLVED, EXIT_OK
@@ -102,6 +144,8 @@ def run(args) -> int:
     with Progress(quiet=quiet) as progress:
         sol = api.solve(problem, options, progress=None if quiet else progress,
                         use_R_cam_rel=not args.no_prior)
+    if not getattr(args, "no_convention_check", False):
+        sol = with_convention_warning(problem, sol)
     sol.save_json(out)
     if not quiet:
         print(sol.summary(per_motion=verbose))
