@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Callable, Mapping, Optional, Union
 
@@ -23,7 +24,7 @@ __all__ = ["Options", "solve", "evaluate", "core"]
 ProblemLike = Union[Problem, str, "os.PathLike[str]"]
 
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
-PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss")
+PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "presolve")
 
 
 def core():
@@ -89,6 +90,9 @@ class Options:
     #: (:mod:`bbhec.refine`) and report the refined X (the L∞ optimum stays in
     #: ``Solution.linf``).  Default True.
     refine: bool = True
+    #: Large problems (more than 1500 correspondences) are first solved on a subsample and
+    #: refined, to seed the full search (``api._presolve``).  Default True.
+    presolve: bool = True
     #: The refinement's robust loss (scipy names: linear, huber, soft_l1, cauchy, arctan).
     #: Default None: "huber" after outlier removal, "cauchy" when no threshold removed anything.
     refine_loss: Optional[str] = None
@@ -158,7 +162,7 @@ class Options:
         lm = real("lp_margin")
         if lm < 0:
             raise bad("lp_margin", "must be >= 0")
-        for name in ("polish", "sfm_seed", "refine"):
+        for name in ("polish", "sfm_seed", "refine", "presolve"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise bad(name, "must be True or False")
         thr = self.inlier_threshold_deg
@@ -250,6 +254,50 @@ def _prior(problem: Problem, c, prior_rotation, use_R_cam_rel: bool):
     return None, "none"
 
 
+#: Problems with more correspondences than this are first solved on a subsample (see
+#: :func:`_presolve`); below it the search seeds itself well enough.
+PRESOLVE_MIN_N = 1500
+#: Correspondences per motion in the presolve's subsample.
+PRESOLVE_PER_MOTION = 16
+#: The presolve's time: this fraction of the time limit, at most PRESOLVE_MAX_S seconds.
+PRESOLVE_FRACTION = 0.25
+PRESOLVE_MAX_S = 10.0
+
+
+def _presolve(problem: Problem, c, core_opts: Mapping[str, Any], prior, seed: int):
+    """A start for a large problem: the L∞ search on a random subsample of
+    ``PRESOLVE_PER_MOTION`` correspondences per motion (a few hundred in all, so the search
+    gets deep within seconds), then the robust refinement of its answer on *all*
+    correspondences.  Measured on kuka_1 without every fifth motion (11,4k correspondences):
+    the direct search stayed at its seed's E = 1.13° for 40 s; the subsample reached 0.059° in
+    10 s, and the full search seeded from its refinement started at 0.062°.  Returns (rotation,
+    a description) or (None, None) when the problem is small.  The certificate is unaffected:
+    the prior only seeds the upper bound."""
+    from .refine import refine
+
+    if problem.n_corr <= PRESOLVE_MIN_N:
+        return None, None
+    rng = np.random.default_rng(seed)
+    idx = np.concatenate([
+        rng.choice(np.flatnonzero(problem.pair_index == k),
+                   min(PRESOLVE_PER_MOTION, int(np.sum(problem.pair_index == k))), replace=False)
+        for k in range(problem.n_motions)])
+    small = problem.select(corr=np.sort(idx))
+    limit = core_opts.get("time_limit_s")
+    budget = PRESOLVE_MAX_S if limit is None else min(PRESOLVE_MAX_S, PRESOLVE_FRACTION * limit)
+    opts = dict(core_opts, time_limit_s=budget, rel_tol=max(0.05, core_opts.get("rel_tol", 0.0)))
+    opts.pop("target_error", None)
+    try:
+        raw = c.solve(*_core_arrays(small), opts, prior_rotation=prior)
+    except ValueError:
+        return None, None  # the subsample alone is not observable: no presolve
+    ref = refine(problem, _X_of(raw), loss="cauchy")
+    return (np.ascontiguousarray(ref.X[:3, :3]),
+            f"presolve on {small.n_corr} of {problem.n_corr} correspondences "
+            f"({float(raw['stats']['wall_time_s']):.1f} s, E {math.degrees(float(raw['error'])):.4g}°"
+            f" on them), refined on all")
+
+
 def _X_of(raw: Mapping[str, Any]) -> np.ndarray:
     X = np.eye(4)
     X[:3, :3] = np.asarray(raw["R"], dtype=np.float64).reshape(3, 3)
@@ -297,6 +345,11 @@ def solve(
     prior, prior_label = _prior(problem, c, prior_rotation, use_R_cam_rel)
     thr = opts.threshold_rad(problem)
     core_opts = opts.to_core()
+    started = time.perf_counter()
+    if prior_rotation is None and opts.presolve:
+        pre, how = _presolve(problem, c, core_opts, prior, opts.seed)
+        if pre is not None:
+            prior, prior_label = pre, f"{how} (seeded from {prior_label})"
     inliers = np.ones(problem.n_corr, dtype=bool)
     removal = None
     if thr is not None:
@@ -318,6 +371,12 @@ def solve(
 
     def certified(mask: np.ndarray, prior_R) -> Mapping[str, Any]:
         sub = problem if mask.all() else problem.select(corr=mask)
+        if opts.time_limit_s is not None:
+            # The time limit covers the whole solve: what the presolve and the outlier rounds
+            # used is taken off the search (which keeps at least a tenth of it).
+            spent = time.perf_counter() - started
+            core_opts["time_limit_s"] = max(0.1 * float(opts.time_limit_s),
+                                            float(opts.time_limit_s) - spent)
         try:
             return c.solve(*_core_arrays(sub), core_opts, prior_rotation=prior_R,
                            progress=progress)

@@ -162,14 +162,16 @@ def _X(raw: dict) -> np.ndarray:
     return make_T(np.asarray(raw["R"], float).reshape(3, 3), np.asarray(raw["t"], float).reshape(3))
 
 
-def _check_motions(problem, kept: np.ndarray, threshold_rad: float) -> None:
-    """InputError when the kept set leaves a motion empty or fewer than two rotating motions."""
+def _check_motions(problem, kept: np.ndarray, threshold_rad: float, *,
+                   allow_empty: bool = False) -> None:
+    """InputError when the kept set leaves a motion empty (unless ``allow_empty``: during the
+    rounds, where re-admission may refill it) or fewer than two rotating motions."""
     from .io import MIN_AXIS_ANGLE_DEG, observability
 
     counts = np.bincount(problem.pair_index[kept], minlength=problem.n_motions)
     empty = np.flatnonzero(counts == 0)
     thr = f"{math.degrees(threshold_rad):.4g}°"
-    if empty.size:
+    if empty.size and not allow_empty:
         k = int(empty[0])
         pair = (int(problem.pairs[k, 0]), int(problem.pairs[k, 1]))
         raise InputError(
@@ -213,7 +215,7 @@ def remove_outliers(problem, threshold_rad: float, *, t_max: float, threads: int
     for _ in range(MAX_ROUNDS):
         t_round = time.perf_counter()
         n_search0 = s.count
-        _check_motions(problem, kept, thr)
+        _check_motions(problem, kept, thr, allow_empty=True)
         raw = s.decide(kept, thr, R_prev, search_seconds)
         if raw is None:
             raise InputError(f"inlier threshold {math.degrees(thr):.4g}° leaves an unobservable "
