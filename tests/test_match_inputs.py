@@ -350,6 +350,8 @@ def test_bad_pose_flags(cli, inputs):
     q.write_text("0,0,0,0,0,0,1\n0.1,0,0,0,0,0,1\n0.2,0,0,0,0,0.5,0.995\n")
     _fails(cli, inputs, "row 2 (line 3): quaternion has norm 1.11356, not 1", "--pose-format", "xyz-qxyzw", poses=str(q))
     _fails(cli, inputs, "--units 'inch': use m or mm", "--units", "inch")
+    for bad in ("0", "-1", "nan", "181"):
+        _fails(cli, inputs, "--max-rotation-mismatch must be an angle in (0, 180] degrees", "--max-rotation-mismatch", bad)
     _fails(cli, inputs, "--setup 'eye-on-hand'", "--setup", "eye-on-hand")
 
 

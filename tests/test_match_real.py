@@ -2,8 +2,11 @@
 
 * board mode: the corners agree with the per-view corners of ../shared/data/views/koide_calib_a.npz
   (within 1 px), except where that file's corners are themselves off the board's homography;
-* natural-feature mode: R_cam_rel and the epipolar geometry agree with X_reference, and (with
-  the extension built) match + solve gives an X within 1.5 deg and 15 mm of X_reference.
+* natural-feature mode: R_cam_rel and the epipolar geometry agree with X_reference, the file
+  carries the documented inlier threshold, pair 7-8 (whose camera rotation is 2.5° off the
+  robot's through the hand-eye rotation) is skipped and listed, and (with the extension built)
+  few matches exceed the threshold at X_reference and match + solve gives an X within 1.5 deg and
+  15 mm of X_reference.
 
 Skipped with a reason when the data or OpenCV are absent; failures when CI=true.
 """
@@ -119,10 +122,49 @@ def test_natural_features_geometry(koide, sift_corr):
     e = epipolar_px(a, koide["X_ref"], 698.3)
     print(f"koide natural features: {len(a['pairs'])} pairs, {len(e)} correspondences, R_cam_rel vs X_ref "
           f"median {np.median(err):.3f} max {err.max():.3f} deg, epipolar px under X_ref median {np.median(e):.2f}")
-    assert np.median(err) < 0.6 and err.max() < 3.0, err
+    assert np.median(err) < 0.6 and err.max() < 2.0, err
     # X_reference is ~0.5 deg / 5 mm from the truth and the robot poses are noisy (README: the
     # board corners' epipolar error under X_reference reaches 27 px), so this is loose.
     assert np.median(e) < 3.0
+
+
+def test_natural_features_threshold_and_skipped_pairs(koide, sift_corr):
+    import json
+
+    from bbhec.match.pipeline import inlier_threshold_deg
+
+    out, a = sift_corr
+    f = float(np.mean(np.diag(a["camera_matrix"])[:2]))
+    assert float(a["inlier_threshold_deg"]) == pytest.approx(inlier_threshold_deg(2.0, f), rel=1e-12)
+    summary = {tuple(s["pair"]): s for s in json.loads(str(a["match_summary"]))}
+    assert len(summary) == 21
+    rot_skips = {p: s["skipped"] for p, s in summary.items() if s["skipped"] and "rotation" in s["skipped"]}
+    print("koide pairs skipped by the rotation checks:", rot_skips)
+    # Measured: 7-8 (008/009_image.jpg) is 2.4° off through the hand-eye fit (1.1° in angle); the
+    # kept pairs are within 1.3° (16-17; the rest within 0.7°).  Every skip names the tolerance
+    # and both angles.
+    assert (7, 8) in rot_skips and len(rot_skips) <= 2, rot_skips
+    s78 = summary[(7, 8)]
+    assert "hand-eye rotation" in rot_skips[(7, 8)] and "> --max-rotation-mismatch 2°" in rot_skips[(7, 8)]
+    assert f"(camera {s78['rot_cam_deg']:.2f}°, robot {s78['rot_robot_deg']:.2f}°)" in rot_skips[(7, 8)]
+    assert s78["rot_residual_deg"] > 2.0 and abs(s78["rot_robot_deg"] - 31.93) < 0.01
+    kept = [s for s in summary.values() if not s["skipped"]]
+    assert len(kept) == len(a["pairs"]) >= 12
+    assert max(s["rot_residual_deg"] for s in kept) < 1.5
+
+
+def test_natural_features_errors_at_reference(koide, sift_corr, core):
+    import bbhec
+
+    out, a = sift_corr
+    e = bbhec.evaluate(bbhec.load_corr(str(out)), koide["X_ref"]).errors_deg
+    thr = float(a["inlier_threshold_deg"])
+    q50, q95, q99 = np.percentile(e, [50, 95, 99])
+    print(f"koide natural features at X_reference: N {len(e)}, median {q50:.3f}, p95 {q95:.3f}, p99 {q99:.3f}, "
+          f"max {e.max():.3f} deg; {int((e > thr).sum())} above the threshold {thr:.3f} deg")
+    # The genuine matches' errors at X_reference include this rig's robot-pose noise (board corners
+    # reach 0.88 deg): the threshold sits above their bulk and flags under 1 %.
+    assert q50 < 0.1 and q99 < thr and (e > thr).mean() < 0.01
 
 
 def test_natural_features_match_then_solve(koide, sift_corr, core):

@@ -98,6 +98,17 @@ def test_natural_features_file_and_geometry(texture_corr, texture_set):
 
     prob = bbhec.load_corr(out)
     assert prob.n_motions == 7 and prob.n_corr == N and prob.R_cam_rel.shape == (7, 3, 3)
+    # The inlier threshold: 4 x --ransac-px (2) / focal, in degrees, a 0-d float read by load_corr.
+    thr = a["inlier_threshold_deg"]
+    assert thr.shape == () and thr.dtype == np.float64
+    assert float(thr) == pytest.approx(np.degrees(4 * 2.0 / FOCAL), rel=1e-12)
+    assert prob.inlier_threshold_deg == pytest.approx(float(thr))
+    assert f"inlier_threshold_deg {float(thr):.3f}°" in stdout
+    # Every pair's rotation agrees with the robot's (rendered, exact poses): nothing skipped.
+    summary = json.loads(str(a["match_summary"]))
+    res = [s["rot_residual_deg"] for s in summary]
+    assert all(r is not None and r < 0.2 for r in res), res
+    assert max(abs(s["rot_cam_deg"] - s["rot_robot_deg"]) for s in summary) < 0.2
 
 
 def test_natural_features_match_then_solve_recovers_X(texture_corr, texture_set, core):
@@ -155,6 +166,9 @@ def test_chessboard_symmetry_resolved_by_robot_motion(cli, chess_set, tmp_path):
     assert worst[best] < 1.0 and sorted(worst.values())[1] > 50, worst
     assert epipolar_px(a, d["X"], FOCAL).max() < 0.6
     assert rotation_errors_deg(a, d["X"]).max() < 0.3  # R_cam_rel from the PnP poses
+    # Board corners carry identities (no wrong matches to catch): no inlier threshold.
+    assert "inlier_threshold_deg" not in a
+    assert json.loads(str(a["match_options"]))["max_rotation_mismatch_deg"] == 5.0  # the board default
 
 
 def test_charuco_corner_ids(cli, tmp_path):
@@ -261,6 +275,77 @@ def test_pairs_all_file_and_skip_reasons(cli, texture_set, tmp_path):
         else:
             assert s["kept"] >= 400
     assert [tuple(p) for p in a2["pairs"].tolist()] == [p for p in [(0, 2), (3, 5), (1, 7)] if not summ[p]["skipped"]]
+
+
+def _turned_pose_file(d, path, v, deg, about_pair):
+    """A copy of the pose file with view ``v``'s gripper rotation turned by ``deg`` about the
+    axis of the robot motion ``about_pair`` (so that pair's rotation angle changes by ``deg``)."""
+    from bbhec.match.checks import robot_rotations
+
+    T = d["T_base_gripper"].copy()
+    R = robot_rotations(T, [about_pair])[0]
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    w *= np.radians(deg) / np.linalg.norm(w)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    th = np.linalg.norm(w)
+    dR = np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
+    sign = 1 if about_pair[1] == v else -1  # the motion rotates further by deg
+    T[v, :3, :3] = T[v, :3, :3] @ (dR if sign > 0 else dR.T)
+    path.write_text("\n".join(",".join(repr(float(x)) for x in P.reshape(-1)) for P in T) + "\n")
+    return T
+
+
+def test_pairs_inconsistent_with_the_robot_are_skipped_and_listed(cli, texture_set, tmp_path):
+    """A robot pose that is off (here: view 4 turned by 4°) makes the camera rotation of its
+    pairs disagree with the robot's: pair 3-4 by 4° in angle, pair 4-5 in angle and/or axis.
+    Both are skipped and listed with the reason and both angles; nothing else is dropped."""
+    d = texture_set
+    poses = tmp_path / "poses_bad.csv"
+    T = _turned_pose_file(d, poses, 4, 4.0, (3, 4))
+    from bbhec.match.pairs import robot_rotation_deg
+
+    assert abs(robot_rotation_deg(T, 3, 4) - robot_rotation_deg(d["T_base_gripper"], 3, 4) - 4.0) < 1e-6
+    a, stdout, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "bad.npz"), "--max-matches", "100")
+    assert a["pairs"].tolist() == [[0, 1], [1, 2], [2, 3], [5, 6], [6, 7]]
+    rows = {ln.split()[0]: ln for ln in stdout.splitlines() if "view_" in ln}
+    assert "skipped: rotation angles differ by 4.0" in rows["3-4"] and "> --max-rotation-mismatch 2°" in rows["3-4"]
+    assert "skipped: rotation" in rows["4-5"] and "--max-rotation-mismatch 2°" in rows["4-5"]
+    summ = {tuple(s["pair"]): s for s in json.loads(str(a["match_summary"]))}
+    for p in ((3, 4), (4, 5)):
+        assert f"camera {summ[p]['rot_cam_deg']:.2f}°, robot {summ[p]['rot_robot_deg']:.2f}°" in summ[p]["skipped"]
+    assert "5 of 7 pairs kept" in stdout
+    # A looser tolerance keeps them (and says so in the file's options).
+    a2, stdout2, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "loose.npz"), "--max-matches", "100",
+                            "--max-rotation-mismatch", "10")
+    assert len(a2["pairs"]) == 7 and json.loads(str(a2["match_options"]))["max_rotation_mismatch_deg"] == 10.0
+
+
+def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_path):
+    """A robot pose turned about an axis that leaves a pair's rotation angle unchanged passes
+    the angle test; the rotation-only hand-eye fit over the other pairs catches it."""
+    d = texture_set
+    T = d["T_base_gripper"].copy()
+    from bbhec.match.checks import robot_rotations, rotation_angle_deg as ang
+
+    # Turn view 3 so that the motion 2-3, B = R_2ᵀ R_3, becomes C B Cᵀ, C a 20° turn about an
+    # axis orthogonal to B's: the same angle (15°) about an axis 20° away, ∠(B, C B Cᵀ) ≈ 5°.
+    R = robot_rotations(T, [(2, 3)])[0]
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    n = np.cross(axis, [1.0, 0.0, 0.0])
+    n *= np.radians(20.0) / np.linalg.norm(n)
+    K = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+    th = np.linalg.norm(n)
+    C = np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
+    # B' = C B Cᵀ with B = R_2ᵀ R_3: R_3' = R_2 C R_2ᵀ R_3 Cᵀ
+    T[3, :3, :3] = T[2, :3, :3] @ C @ R @ C.T
+    Bp = robot_rotations(T, [(2, 3)])[0]
+    assert abs(ang(Bp) - ang(R)) < 1e-9 and ang(Bp.T @ R) > 4.0
+    poses = tmp_path / "poses_axis.csv"
+    poses.write_text("\n".join(",".join(repr(float(x)) for x in P.reshape(-1)) for P in T) + "\n")
+    a, stdout, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "axis.npz"), "--max-matches", "100")
+    rows = {ln.split()[0]: ln for ln in stdout.splitlines() if "view_" in ln}
+    assert "from the robot's through the hand-eye rotation fitted to the pairs" in rows["2-3"], rows["2-3"]
+    assert [2, 3] not in a["pairs"].tolist() and [0, 1] in a["pairs"].tolist()
 
 
 def test_progress_lines_and_quiet(cli, texture_set, tmp_path):

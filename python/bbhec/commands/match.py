@@ -22,7 +22,13 @@ xyz-qxyzw = x y z qx qy qz qw; xyz-qwxyz = x y z qw qx qy qz (the quaternion ord
 guessed).  Camera: OpenCV YAML/JSON (camera_matrix, distortion_coefficients, image_width,
 image_height) or ROS camera_info YAML (K, D, width, height, distortion_model plumb_bob).
 
-Default: natural features (SIFT, Lowe ratio + mutual check, essential-matrix RANSAC per pair).
+Default: natural features (SIFT, Lowe ratio + mutual check, essential-matrix RANSAC per pair);
+the file then carries inlier_threshold_deg = 4 x --ransac-px / focal (radians, written in
+degrees: a RANSAC inlier's angular error is at most ransac-px/focal under its pair's own
+epipolar geometry; the factor allows for the robot's pose errors), which bbhec solve uses to
+remove outliers.
+Pairs whose camera rotation disagrees with the robot's (--max-rotation-mismatch) are skipped
+and listed in the summary table with both angles.
 --board chessboard:COLSxROWS[:SQUARE] uses the inner corners of a chessboard (COLS per row);
 the 180-degree ambiguity of symmetric boards is resolved with the robot motion (the camera's
 relative rotation angle must equal the gripper's).  --board
@@ -56,11 +62,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--max-matches", type=int, default=500,
                    help="keep at most this many matches per pair, best first (default 500)")
     p.add_argument("--ratio", type=float, default=0.8, help="Lowe ratio test threshold (default 0.8)")
-    p.add_argument("--ransac-px", type=float, default=1.0,
-                   help="essential-matrix RANSAC threshold in pixels (default 1.0)")
+    p.add_argument("--ransac-px", type=float, default=2.0,
+                   help="essential-matrix RANSAC threshold (Sampson distance) in pixels (default 2.0)")
     p.add_argument("--max-features", type=int, default=4000, help="SIFT keypoints per image, 0 = all (default 4000)")
-    p.add_argument("--max-angle-mismatch-deg", type=float, default=5.0,
-                   help="skip pairs whose camera rotation angle differs more from the robot's (default 5)")
+    p.add_argument("--max-rotation-mismatch", dest="max_rotation_mismatch", type=float, default=None, metavar="DEG",
+                   help="skip pairs whose camera rotation angle differs more from the robot's, or (where a "
+                        "robust rotation-only hand-eye fit over the pairs is possible) whose camera rotation "
+                        "differs more from the robot's through that fit (default 2 for natural features, "
+                        "5 for boards)")
+    p.add_argument("--max-angle-mismatch-deg", dest="max_rotation_mismatch", type=float, help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help="RANSAC seed (default 0)")
     add_verbosity(p)
     return p
@@ -83,7 +93,7 @@ def run(args) -> int:
         pose_format=args.pose_format, units=args.units, setup=args.setup, board=args.board,
         pairs=args.pairs, min_matches=args.min_matches, min_rotation_deg=args.min_rotation_deg,
         max_matches=args.max_matches, ratio=args.ratio, ransac_px=args.ransac_px,
-        max_features=args.max_features, max_angle_mismatch_deg=args.max_angle_mismatch_deg, seed=args.seed,
+        max_features=args.max_features, max_rotation_mismatch_deg=args.max_rotation_mismatch, seed=args.seed,
     )
     try:
         res = match_images(args.images, args.poses, args.camera, opts, progress=not quiet)

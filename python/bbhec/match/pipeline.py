@@ -7,6 +7,15 @@ directions to camera-i, for the solver's seed of ALGORITHM.md §5) and metadata 
 ``distortion_coefficients``, ``image_size``, ``match_options`` and ``match_summary`` (JSON),
 and per correspondence ``match_score`` (Lowe ratio; 0 for board corners) and ``corner_id``
 (board corner identity; -1 for natural features).
+
+Natural features also get ``inlier_threshold_deg`` (FORMAT.md; ``bbhec solve`` removes what
+cannot fit within it), see :func:`inlier_threshold_deg`.  Board corners carry identities, so they
+have no wrong matches for a threshold to catch, and get none.
+
+Every pair is checked against the robot (:mod:`.checks`): its camera rotation angle must equal
+the robot's within ``--max-rotation-mismatch``, and, where a robust rotation-only hand-eye fit
+over the pairs is justified, its whole relative rotation must agree with the robot's through
+that fit within the same tolerance.  Pairs that fail are skipped and listed with both angles.
 """
 from __future__ import annotations
 
@@ -22,12 +31,59 @@ import numpy as np
 
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
+from .checks import fit_handeye_rotation, robot_rotations
 from .pairs import robot_rotation_deg, select_pairs
 from .poses import load_poses
 
-__all__ = ["IMAGE_EXTENSIONS", "list_images", "MatchOptions", "PairReport", "MatchResult", "MatchFailed", "match_images"]
+__all__ = ["IMAGE_EXTENSIONS", "list_images", "MatchOptions", "PairReport", "MatchResult", "MatchFailed", "match_images",
+           "inlier_threshold_deg", "INLIER_THRESHOLD_FACTOR", "DEFAULT_MAX_ROTATION_MISMATCH_DEG"]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp")
+
+#: Default ``--max-rotation-mismatch`` (degrees) per mode.  Natural features: 2°.  Measured
+#: camera/robot rotation inconsistencies of correct pairs: koide_calib_a (this rig's robot is the
+#: noisiest of the shared sets) SIFT pairs at most 0.9° in angle and 1.3° through the hand-eye
+#: fit (most within 0.6°), board PnP at most 1.7° in angle; kuka_1 and the CS_synthetic sets
+#: (PnP) at most 0.14°.  Wrong motions seen: 3.0-4.9° in angle (another koide image set),
+#: 2.3-6.5° through the hand-eye fit (koide_calib_a, with various RANSAC and ratio settings).
+#: Boards: 5°, since a board's corners are right even where its PnP rotation is off
+#: (koide_calib_a: PnP 2.3° from the hand-eye fit on good corners); what the check must catch
+#: there is a wrong corner labelling (a board symmetry: tens of degrees).
+DEFAULT_MAX_ROTATION_MISMATCH_DEG = {"natural": 2.0, "board": 5.0}
+
+#: ``inlier_threshold_deg = INLIER_THRESHOLD_FACTOR · ransac_px / focal`` (radians, written in
+#: degrees); see :func:`inlier_threshold_deg`.
+INLIER_THRESHOLD_FACTOR = 4.0
+
+
+def inlier_threshold_deg(ransac_px: float, focal_px: float, factor: float = INLIER_THRESHOLD_FACTOR) -> float:
+    """The angular inlier threshold written for natural features (degrees):
+    ``factor · ransac_px / focal`` radians (defaults: 4 · 2 px / focal; 0.66° at koide's 698 px).
+
+    **Pixels to the error of ALGORITHM.md §2.**  RANSAC keeps a match when its Sampson distance
+    to the pair's essential matrix, in normalised (undistorted, z = 1) coordinates, is at most
+    ``τ = ransac_px / focal``.  The §2 error is the angle by which *each* of the two rays must
+    turn.  To first order it is ``|x_jᵀ E x_i| / (g_i + g_j)``, with ``g_i, g_j`` the gradient
+    lengths of the epipolar constraint in the two images, while the Sampson distance is
+    ``|x_jᵀ E x_i| / sqrt(g_i² + g_j²)``: so ``e`` is between ``1/√2`` of it (both points equally
+    far from their epipolar lines: each ray turns half the point-line distance) and all of it,
+    and a normalised distance ``d`` at an angle ``θ`` off the optical axis subtends at most ``d``
+    radians (``d cos²θ`` radially).  A RANSAC inlier therefore has ``e ≤ τ`` radians under its
+    own pair's motion (tests/test_match_checks.py checks this against the exact error: median
+    ``e/τ`` 0.68).
+
+    **The factor.**  The solver scores every pair under the one hand-eye motion ``X⁻¹ B X`` with
+    the robot's measured ``B`` instead of the pair's own fit, so the robot's pose errors add to
+    every correspondence of a pair.  A rotation inconsistency ``δ`` of a pair (what the pair
+    checks measure) moves each ray by up to ``δ / 2``.  ``factor = 4`` allows ``3τ`` for it
+    (0.49° at 2 px and 698 px: a rotation inconsistency near 1°; the pairs kept on
+    koide_calib_a, the noisiest robot of the shared sets, are within 0.6° except one at 1.3°).
+    Measured on the shared koide_calib_a images (SIFT, 2 px): at X_reference 4 of 1737 matches
+    (0.2 %) exceed 0.66° (median 0.057°, 95th percentile 0.32°, 99th 0.55°), the certified L∞
+    optimum of all matches is 0.40°, so a robust solve removes none of them; with 1 % random
+    wrong matches added (0-1.8° at X_reference) it removes 10 of the 17 and 2 others.
+    """
+    return float(np.degrees(factor * float(ransac_px) / float(focal_px)))
 
 
 def _natural_key(name: str):
@@ -71,10 +127,25 @@ class MatchOptions:
     min_rotation_deg: float = 1.0
     max_matches: int = 500
     ratio: float = 0.8
-    ransac_px: float = 1.0
+    #: Essential-matrix RANSAC threshold (Sampson distance, pixels at the mean focal length).
+    #: 2 px: on koide_calib_a the Sampson distances of the matches to a pair's E spread well past
+    #: 1 px (about 80 % of the genuine ones are within 1 px, 96 % within 2 px; wrong matches form
+    #: a floor of about 40 per px over all pairs), and a match within 2 px of its epipolar line
+    #: is not a gross error.  1 px kept fewer matches (1512 vs 1737 after the pair checks) and
+    #: gave a worse X after match + solve: 1.00° vs 0.31° from X_reference (1.21° vs 0.97° with
+    #: the refinement before its pose-noise stage); 0.5 px: 0.95°, 1.5 px: 0.90°.
+    ransac_px: float = 2.0
     max_features: int = 4000
-    max_angle_mismatch_deg: float = 5.0
+    #: ``--max-rotation-mismatch`` in degrees; None: :data:`DEFAULT_MAX_ROTATION_MISMATCH_DEG`
+    #: of the mode (2 for natural features, 5 for boards).
+    max_rotation_mismatch_deg: Optional[float] = None
     seed: int = 0
+
+    def rotation_tolerance_deg(self) -> float:
+        """The rotation tolerance in effect (the option, or the mode's default)."""
+        if self.max_rotation_mismatch_deg is not None:
+            return float(self.max_rotation_mismatch_deg)
+        return DEFAULT_MAX_ROTATION_MISMATCH_DEG["board" if self.board else "natural"]
 
     def check(self) -> None:
         if self.units not in ("m", "mm"):
@@ -93,8 +164,10 @@ class MatchOptions:
             raise InputError(f"--ransac-px must be positive, got {self.ransac_px}", key="ransac_px")
         if not (0 <= self.min_rotation_deg < 180):
             raise InputError(f"--min-rotation-deg must be in [0, 180), got {self.min_rotation_deg}", key="min_rotation_deg")
-        if not (self.max_angle_mismatch_deg > 0):
-            raise InputError("--max-angle-mismatch-deg must be positive", key="max_angle_mismatch_deg")
+        tol = self.max_rotation_mismatch_deg
+        if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol <= 180):
+            raise InputError(f"--max-rotation-mismatch must be an angle in (0, 180] degrees, got {tol}",
+                             key="max_rotation_mismatch_deg")
 
 
 @dataclass
@@ -106,6 +179,9 @@ class PairReport:
     inlier_ratio: Optional[float] = None  # RANSAC inliers / candidates (natural features)
     rot_robot_deg: float = float("nan")
     rot_cam_deg: Optional[float] = None
+    #: ∠(R_cam, R_Xᵀ R_B R_X) under the rotation-only hand-eye fit over the pairs (None when
+    #: the fit was not made: too few pairs, or the pair failed an earlier test).
+    rot_residual_deg: Optional[float] = None
     skipped: str = ""  # reason; empty when the pair is kept
 
 
@@ -169,7 +245,7 @@ class MatchResult:
         os.replace(tmp, path)
 
     def summary_table(self) -> str:
-        rows = [("pair", "images", "matches", "kept", "inliers", "rot robot", "rot cam", "status")]
+        rows = [("pair", "images", "matches", "kept", "inliers", "rot robot", "rot cam", "rot resid", "status")]
         for r in self.reports:
             rows.append((
                 f"{r.pair[0]}-{r.pair[1]}",
@@ -179,12 +255,15 @@ class MatchResult:
                 "-" if r.inlier_ratio is None else f"{r.inlier_ratio:.2f}",
                 f"{r.rot_robot_deg:.2f}°",
                 "-" if r.rot_cam_deg is None else f"{r.rot_cam_deg:.2f}°",
+                "-" if r.rot_residual_deg is None else f"{r.rot_residual_deg:.2f}°",
                 "ok" if not r.skipped else "skipped: " + r.skipped,
             ))
         widths = [max(len(row[c]) for row in rows) for c in range(len(rows[0]) - 1)]
         lines = []
         for row in rows:
-            lines.append("  ".join(cell.rjust(w) if 2 <= c <= 6 else cell.ljust(w) for c, (cell, w) in enumerate(zip(row, widths))) + "  " + row[-1])
+            lines.append("  ".join(cell.rjust(w) if 2 <= c <= 7 else cell.ljust(w) for c, (cell, w) in enumerate(zip(row, widths))) + "  " + row[-1])
+        lines.append("rot robot/cam: the motion's rotation angles (equal for AX = XB); rot resid: camera rotation "
+                     "vs the robot's through a rotation-only hand-eye fit over the pairs")
         kept = [r for r in self.reports if not r.skipped]
         n = sum(r.kept for r in kept)
         lines.append(f"{len(kept)} of {len(self.reports)} pairs kept, {n} correspondences")
@@ -297,8 +376,10 @@ def match_images(
     cand = select_pairs(opt.pairs, names, usable)
 
     reports: list = []
+    passed: list = []  # (report, R_rel, x1, x2, score, corner ids) of pairs that pass the per-pair tests
     X1, X2, PI, SCORE, CID, PAIRS, RREL = [], [], [], [], [], [], []
     thr = opt.ransac_px / camera.focal
+    tol = opt.rotation_tolerance_deg()
     prog = Progress(len(cand), "match: pairs", progress, stream)
     try:
         for (i, j) in cand:
@@ -359,28 +440,60 @@ def match_images(
                 prog.step()
                 continue
             mism = abs(rep.rot_cam_deg - rep.rot_robot_deg)
-            if mism > opt.max_angle_mismatch_deg:
-                # A = X⁻¹ B X: the camera's rotation angle must equal the gripper's.  A large
-                # mismatch means the essential matrix (or PnP) found a wrong motion.
-                rep.skipped = (f"camera rotation {rep.rot_cam_deg:.2f}° vs robot {rep.rot_robot_deg:.2f}° "
-                               f"(> --max-angle-mismatch-deg {opt.max_angle_mismatch_deg:g})")
+            if mism > tol:
+                # A = X⁻¹ B X: the camera's rotation angle must equal the gripper's (checks.py).
+                # The mismatch is a lower bound of the rotation error: the essential matrix (or
+                # PnP) found a wrong motion, or the robot poses of the pair are off.
+                rep.skipped = (f"rotation angles differ by {mism:.2f}° > --max-rotation-mismatch {tol:g}° "
+                               f"(camera {rep.rot_cam_deg:.2f}°, robot {rep.rot_robot_deg:.2f}°)")
                 prog.step()
                 continue
-            rep.kept = len(x1)
-            m = len(PAIRS)
-            PAIRS.append((i, j))
-            RREL.append(R_rel)
-            X1.append(x1)
-            X2.append(x2)
-            SCORE.append(score)
-            CID.append(cid)
-            PI.append(np.full(len(x1), m, np.int64))
-            prog.step(f"{rep.kept} kept")
+            passed.append((rep, R_rel, x1, x2, score, cid))
+            prog.step(f"{len(x1)} matches")
     finally:
         prog.close()
 
+    # The whole relative rotation against the robot's, through a robust rotation-only hand-eye
+    # fit over the pairs that passed (checks.py; applied only where the fit is justified).
+    notes: list = []
+    if passed:
+        R_cam = np.stack([c[1] for c in passed])
+        fit = fit_handeye_rotation(R_cam, robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol,
+                                   seed=opt.seed)
+        if fit.R_X is None:
+            notes.append(f"hand-eye rotation check {fit.note}")
+        else:
+            for k, c in enumerate(passed):
+                rep = c[0]
+                rep.rot_residual_deg = float(fit.residual_deg[k])
+                if not fit.consistent[k]:
+                    rep.skipped = (f"rotation {rep.rot_residual_deg:.2f}° from the robot's through the hand-eye "
+                                   f"rotation fitted to the pairs > --max-rotation-mismatch {tol:g}° "
+                                   f"(camera {rep.rot_cam_deg:.2f}°, robot {rep.rot_robot_deg:.2f}°)")
+    for rep, R_rel, x1, x2, score, cid in passed:
+        if rep.skipped:
+            continue
+        rep.kept = len(x1)
+        m = len(PAIRS)
+        PAIRS.append(rep.pair)
+        RREL.append(R_rel)
+        X1.append(x1)
+        X2.append(x2)
+        SCORE.append(score)
+        CID.append(cid)
+        PI.append(np.full(len(x1), m, np.int64))
+
     mode = "sift" if board_spec is None else board_spec.text
     params = asdict(opt)
+    params["max_rotation_mismatch_deg"] = tol
+    extra_arrays = {}
+    if board_spec is None:
+        thr_deg = inlier_threshold_deg(opt.ransac_px, camera.focal)
+        extra_arrays["inlier_threshold_deg"] = np.array(thr_deg, dtype=np.float64)
+        params["inlier_threshold_deg"] = thr_deg
+        params["inlier_threshold_factor"] = INLIER_THRESHOLD_FACTOR
+        notes.append(f"inlier_threshold_deg {thr_deg:.3f}° written for bbhec solve "
+                     f"({INLIER_THRESHOLD_FACTOR:g} x --ransac-px {opt.ransac_px:g} px / focal {camera.focal:.1f} px)")
     summary = [asdict(r) for r in reports]
     arrays = {
         "format_version": np.array(1, dtype=np.int64),
@@ -403,8 +516,9 @@ def match_images(
         "corner_id": np.concatenate(CID) if CID else np.zeros(0, np.int64),
         "match_options": np.array(json.dumps(params, allow_nan=False)),
         "match_summary": np.array(json.dumps(summary, default=float)),
+        **extra_arrays,
     }
-    result = MatchResult(arrays=arrays, reports=reports, view_notes=view_notes, notes=list(pose_notes))
+    result = MatchResult(arrays=arrays, reports=reports, view_notes=view_notes, notes=list(pose_notes) + notes)
     if len(PAIRS) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise MatchFailed(
