@@ -155,7 +155,7 @@ def test_cli_inspect_conventions_not_clearly_better(cli, tmp_path):
     warning line says so, the verdict stays inconclusive."""
     p = tmp_path / "o.npz"
     save_corr(p, **make_arrays(seed=0, motions=5, points=30, noise_px=1.0, outliers=0.2))
-    code, out, err = cli("inspect", "--conventions", p)
+    code, out, err = cli("inspect", "--conventions", "--no-uncertainty", p)
     assert code == 0, err
     assert "verdict: inconclusive" in out
     warn = [l for l in out.splitlines() if "warning:" in l]

@@ -101,10 +101,18 @@ def test_bad_threshold_is_a_usage_error(tmp_path, cli, value):
 
 
 def test_threshold_that_empties_a_motion_is_bad_input(tmp_path, cli, core):
+    """Motion 2's second points are all replaced by random ones: at 0.15 deg none of them can be
+    an inlier, so the motion is emptied: exit 3 naming it, nothing written."""
+    arrays = synth.make_arrays(1, 5, 25, 0.5)
+    rng = np.random.default_rng(0)
+    m2 = arrays["pair_index"] == 2
+    arrays["x2"] = arrays["x2"].copy()
+    arrays["x2"][m2] = rng.uniform(-0.35, 0.35, size=(int(m2.sum()), 2))
     path = tmp_path / "c.npz"
-    synth.write_corr(path, seed=1, motions=4, points=20, noise_px=2.0)
-    code, out, err = cli("solve", "--corr", path, "--tol", "0.1", "--inlier-threshold", "0.0005")
-    assert code == 3
+    bbhec.save_corr(path, **arrays)
+    code, out, err = cli("solve", "--corr", path, "--tol", "0.1", "--inlier-threshold",
+                         str(THRESHOLD_DEG), "-q")
+    assert code == 3, err
     line = err.strip()
-    assert len(line.splitlines()) == 1 and "leaves motion" in line and "threshold" in line
+    assert len(line.splitlines()) == 1 and "leaves motion 2 (2, 3)" in line and "threshold" in line
     assert not (tmp_path / "c.result.json").exists()

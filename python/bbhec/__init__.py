@@ -18,6 +18,7 @@ from .problem import Problem
 from .io import load_corr, save_corr
 from .solution import Evaluation, Solution
 from .api import Options, evaluate, solve
+from . import synth  # noqa: E402  (bbhec.synth.make_problem works after a plain `import bbhec`)
 
 __all__ = [
     "__version__",
@@ -30,4 +31,5 @@ __all__ = [
     "Evaluation",
     "solve",
     "evaluate",
+    "synth",
 ]

@@ -23,8 +23,13 @@ __all__ = ["Options", "solve", "evaluate", "core"]
 
 ProblemLike = Union[Problem, str, "os.PathLike[str]"]
 
+#: The pose-noise model needs this many motions to estimate the robot's noise scale.
+POSE_NOISE_MIN_MOTIONS = 4
+#: Noise models of the refinement (Options.refine_model).
+REFINE_MODELS = ("pose-noise", "plain")
+
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
-PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "presolve")
+PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve")
 
 
 def core():
@@ -93,6 +98,11 @@ class Options:
     #: Large problems (more than 1500 correspondences) are first solved on a subsample and
     #: refined, to seed the full search (``api._presolve``).  Default True.
     presolve: bool = True
+    #: The refinement's noise model: ``"plain"`` (default) treats the robot poses as exact;
+    #: ``"pose-noise"`` adds, after the plain fit, a correction of each motion's robot pose with
+    #: a prior whose scale is estimated from the data (:mod:`bbhec.refine.posenoise`; measured
+    #: there: better on held-out motions of the real sets, mixed against ground truth).
+    refine_model: str = "plain"
     #: The refinement's robust loss (scipy names: linear, huber, soft_l1, cauchy, arctan).
     #: Default None: "huber" after outlier removal, "cauchy" when no threshold removed anything.
     refine_loss: Optional[str] = None
@@ -173,6 +183,8 @@ class Options:
             v = real("inlier_threshold_deg")
             if not (0.0 < v < 90.0):
                 raise bad("inlier_threshold_deg", "must be an angle in (0, 90) degrees")
+        if self.refine_model not in REFINE_MODELS:
+            raise bad("refine_model", f"must be one of {', '.join(REFINE_MODELS)}")
         if self.refine_loss is not None:
             from .refine import LOSSES
 
@@ -336,7 +348,7 @@ def solve(
     ``Options.refine`` (default) the reported ``X`` is the refinement's and ``Solution.linf``
     keeps the certified optimum; ``lower_bound_rad`` is the certificate, valid for every X.
     """
-    from .refine import refine, uncertainty
+    from .refine import refine, refine_pose_noise, uncertainty
     from .robust import readmit, remove_outliers
 
     problem = load_corr(problem)
@@ -410,8 +422,12 @@ def solve(
     if opts.refine:
         loss = opts.refine_loss or ("huber" if thr is not None else "cauchy")
         refinement = refine(problem, linf_X, inliers, loss=loss)
-        X = refinement.X
         f_scale = refinement.f_scale_rad
+        n_motions = np.unique(problem.pair_index[inliers]).size
+        if opts.refine_model == "pose-noise" and n_motions >= POSE_NOISE_MIN_MOTIONS:
+            refinement.pose_noise = refine_pose_noise(problem, refinement.X, inliers)
+            refinement.X = refinement.pose_noise.X
+        X = refinement.X
     errors = _errors(c, problem, X)
     unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale)
     return _solution(problem, raw, prior_label, X=X, errors=errors, inliers=inliers,

@@ -347,6 +347,12 @@ class Solution:
                          f"L∞ optimum: moved {r.moved_rotation_deg:.3g}° / "
                          f"{r.moved_translation:.3g} {unit}); residual sigma "
                          f"{math.degrees(r.sigma_rad):.3g} deg")
+            if r.pose_noise is not None:
+                pn = r.pose_noise
+                lines.append(f"    with the robot's pose errors modelled per motion: estimated "
+                             f"1-sigma {math.degrees(pn.sigma_rot_rad):.3g}° / "
+                             f"{pn.sigma_trans:.3g} {unit} per motion, images "
+                             f"{math.degrees(pn.sigma_r_rad):.3g}°")
         lines.append(f"  max angular error:        {self.error_deg:.6g} deg{over}")
         if self.linf is not None:
             lines.append(f"  L∞ optimum:               {math.degrees(self.linf.error_rad):.6g} deg "

@@ -28,7 +28,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "eye-in-hand / eye-to-hand) by a quick seeded solve of each distinct "
                         "problem (a few seconds) and warn when the declared one is not the best")
     p.add_argument("--threads", type=int, metavar="N", default=0,
-                   help="solver threads for --conventions (default 0 = all cores)")
+                   help="solver threads for --conventions and the uncertainty (default 0 = all "
+                        "cores)")
+    p.add_argument("--no-uncertainty", action="store_true",
+                   help="skip the quick solve that estimates how well the data determine X "
+                        "(1-sigma per axis, weakest direction, the next motion to take)")
+    p.add_argument("--uncertainty-time", type=float, metavar="S", default=5.0,
+                   help="time limit of that quick solve, seconds (default 5)")
     add_verbosity(p)
     return p
 
@@ -107,6 +113,30 @@ def analyse(problem) -> tuple[list[dict], list[str], Optional[str], Optional[str
     return rows, warnings, reason, key
 
 
+def print_uncertainty(problem, seconds: float, threads: int) -> None:
+    """How well the data determine X: a quick solve (relative tolerance 0.1, the file's inlier
+    threshold, refined) and the 1-sigma of :mod:`bbhec.refine.uncertainty` at its answer, with
+    the weakest direction and the next motion that would shrink it most."""
+    from ..api import Options, solve
+    from ..errors import UsageError
+
+    if not (seconds > 0):
+        raise UsageError(f"--uncertainty-time: must be > 0 seconds, got {seconds}")
+    try:
+        sol = solve(problem, Options(rel_tol=0.1, time_limit_s=seconds, threads=threads))
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        # InputError is a ValueError: a threshold that empties a motion, say.  inspect still
+        # describes the file; the uncertainty is just not available.
+        print(f"  how well the data determine X: not estimated ({exc})")
+        return
+    print(f"  how well the data determine X (quick solve, {sol.stats.get('wall_time_s', 0):.1f} s"
+          f" search; max error {sol.error_deg:.3g}°"
+          + (f", {sol.outliers.size} outliers at the file's threshold" if sol.outliers.size else "")
+          + "):")
+    for line in sol.uncertainty.summary_lines():
+        print("  " + line)
+
+
 def run(args) -> int:
     from ..errors import InputError
     from ..io import load_corr
@@ -141,12 +171,15 @@ def run(args) -> int:
             print("  no warnings")
     if reason is not None:
         raise InputError(f"{problem.path}: '{key}': {reason}", key=key)
+    from ..errors import UsageError
+
+    if getattr(args, "threads", 0) < 0:
+        raise UsageError(f"--threads: must be >= 0 (0 = all cores), got {args.threads}")
+    if not getattr(args, "no_uncertainty", False) and not getattr(args, "quiet", False):
+        print_uncertainty(problem, float(getattr(args, "uncertainty_time", 5.0)),
+                          int(getattr(args, "threads", 0)))
     if getattr(args, "conventions", False) and not getattr(args, "quiet", False):
         from ..conventions import score_readings
-        from ..errors import UsageError
-
-        if args.threads < 0:
-            raise UsageError(f"--threads: must be >= 0 (0 = all cores), got {args.threads}")
 
         report = score_readings(problem, threads=args.threads)
         print(textwrap.indent(report.summary(), "  "))

@@ -2,10 +2,14 @@
 
 * :mod:`.residuals`: the smooth first-order angular error and its Jacobian;
 * :mod:`.lsq`: robust least squares over the inliers, started at the L∞ optimum;
+* :mod:`.posenoise`: the same with a correction of every motion's robot pose (errors in
+  variables), whose prior scale is estimated from the data;
 * :mod:`.uncertainty`: 1-sigma of X, the weakest direction and the next motion to take.
 """
 from .lsq import LOSSES, Refinement, refine
+from .posenoise import PoseNoiseRefinement, refine_pose_noise
 from .residuals import Residuals
 from .uncertainty import Uncertainty, uncertainty
 
-__all__ = ["LOSSES", "Refinement", "refine", "Residuals", "Uncertainty", "uncertainty"]
+__all__ = ["LOSSES", "Refinement", "refine", "PoseNoiseRefinement", "refine_pose_noise",
+           "Residuals", "Uncertainty", "uncertainty"]

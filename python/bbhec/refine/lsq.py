@@ -58,11 +58,15 @@ class Refinement:
     #: Rotation (degrees) and translation (robot units) moved from the start.
     moved_rotation_deg: float
     moved_translation: float
+    #: The second stage that modelled the robot's pose errors
+    #: (:class:`bbhec.refine.posenoise.PoseNoiseRefinement`), when it ran; X is then its X.
+    pose_noise: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         """The ``refined`` block of result.json (FORMAT.md)."""
-        return {
-            "method": "robust least squares of the first-order angular error (scipy trf)",
+        d = {
+            "method": "robust least squares of the first-order angular error (scipy trf)"
+                      + (", then robot pose errors modelled per motion" if self.pose_noise else ""),
             "loss": self.loss,
             "f_scale_deg": float(np.degrees(self.f_scale_rad)),
             "sigma_start_deg": float(np.degrees(self.sigma_start_rad)),
@@ -77,6 +81,9 @@ class Refinement:
             "moved_translation": float(self.moved_translation),
             "wall_time_s": float(self.wall_time_s),
         }
+        if self.pose_noise is not None:
+            d["pose_noise"] = self.pose_noise.to_dict()
+        return d
 
 
 def residuals_for(problem, X: np.ndarray, mask: Optional[np.ndarray] = None) -> Residuals:

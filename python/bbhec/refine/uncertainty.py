@@ -251,7 +251,7 @@ def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, lo
         inv_s = np.where(singular, 0.0, 1.0 / np.where(singular, 1.0, ev))
         Hinv = D @ (V * inv_s) @ V.T @ D
     else:
-        Hinv = D @ np.linalg.inv(Hs) @ D
+        Hinv = D @ (V / ev) @ V.T @ D
     C_gn = sigma2 * Hinv
     motions = np.unique(motion)
     M = motions.size
