@@ -56,6 +56,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    choices=("linear", "huber", "soft_l1", "cauchy", "arctan"),
                    help="robust loss of the refinement (default huber after outlier removal, "
                         "cauchy otherwise)")
+    p.add_argument("--refine-model", default=None, choices=("plain", "pose-noise"),
+                   help="noise model of the refinement: 'plain' (default) takes the robot poses "
+                        "as exact, 'pose-noise' also corrects each motion's robot pose under a "
+                        "prior whose scale is estimated from the data")
     p.add_argument("--no-convention-check", action="store_true",
                    help="skip the check that the poses are not fed the wrong way round")
     add_verbosity(p)
@@ -94,6 +98,8 @@ def options_from_args(args) -> "Options":
         o.refine = False
     if getattr(args, "refine_loss", None) is not None:
         o.refine_loss = args.refine_loss
+    if getattr(args, "refine_model", None) is not None:
+        o.refine_model = args.refine_model
     flag = {"rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
             "time_limit_s": "--time-limit", "node_limit": "--node-limit",
             "max_translation": "--max-translation", "seed": "--seed",
