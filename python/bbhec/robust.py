@@ -53,7 +53,6 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .errors import InputError
-from .geometry import make_T
 
 __all__ = ["Round", "OutlierRemoval", "remove_outliers", "readmit"]
 
@@ -151,15 +150,15 @@ class _Searcher:
 
     def errors(self, X: np.ndarray) -> np.ndarray:
         """Exact errors of every correspondence of the problem at X, radians."""
-        from .api import _core_arrays
+        from .api import _errors
 
-        return np.asarray(self.core.evaluate(*_core_arrays(self.problem),
-                                             np.ascontiguousarray(X[:3, :3]),
-                                             np.ascontiguousarray(X[:3, 3])), dtype=float)
+        return _errors(self.core, self.problem, X)
 
 
 def _X(raw: dict) -> np.ndarray:
-    return make_T(np.asarray(raw["R"], float).reshape(3, 3), np.asarray(raw["t"], float).reshape(3))
+    from .api import _X_of
+
+    return _X_of(raw)
 
 
 def _check_motions(problem, kept: np.ndarray, threshold_rad: float, *,

@@ -25,9 +25,9 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import make_T
-from .residuals import Residuals
+from .residuals import residuals_for
 
-__all__ = ["Refinement", "refine", "LOSSES", "residuals_for"]
+__all__ = ["Refinement", "refine", "LOSSES"]
 
 #: Robust losses accepted (scipy.optimize.least_squares names).
 LOSSES = ("linear", "huber", "soft_l1", "cauchy", "arctan")
@@ -84,14 +84,6 @@ class Refinement:
         if self.pose_noise is not None:
             d["pose_noise"] = self.pose_noise.to_dict()
         return d
-
-
-def residuals_for(problem, X: np.ndarray, mask: Optional[np.ndarray] = None) -> Residuals:
-    """The residual function of ``problem`` (the correspondences in ``mask``) linearised at X."""
-    sel = np.ones(problem.n_corr, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    return Residuals(problem.rays1[sel], problem.rays2[sel], problem.pair_index[sel],
-                     problem.R_B, problem.t_B, np.asarray(X[:3, :3], float),
-                     np.asarray(X[:3, 3], float))
 
 
 def _robust_sigma(r: np.ndarray) -> float:

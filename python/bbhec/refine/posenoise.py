@@ -35,8 +35,9 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import R_from_rotvec, make_T
-from .lsq import _robust_sigma
-from .residuals import Residuals
+from .lsq import _rho, _robust_sigma
+from .uncertainty import _weights
+from .residuals import Residuals, residuals_for
 
 __all__ = ["PoseNoiseRefinement", "refine_pose_noise"]
 
@@ -108,12 +109,10 @@ def refine_pose_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None
                       loss: str = "huber", em_rounds: int = 6,
                       gn_iterations: int = 8) -> PoseNoiseRefinement:
     """Refine X from ``X0`` with per-motion robot pose corrections (see the module doc)."""
-    from .uncertainty import _weights
 
     start = time.perf_counter()
     sel = np.ones(problem.n_corr, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    res = Residuals(problem.rays1[sel], problem.rays2[sel], problem.pair_index[sel], problem.R_B,
-                    problem.t_B, np.asarray(X0[:3, :3], float), np.asarray(X0[:3, 3], float))
+    res = residuals_for(problem, X0, sel)
     model = _Model(res)
     motion = res.motion
     M = model.M
@@ -134,7 +133,6 @@ def refine_pose_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None
         def cost(px_, pb_):
             rr = model.residuals(px_, pb_)
             z = (rr / f_scale) ** 2
-            from .lsq import _rho
             return float(np.sum(f_scale ** 2 * _rho(z, loss)) / sig_r ** 2
                          + np.sum(pb_[:, :3] ** 2) / sig_phi ** 2
                          + np.sum(pb_[:, 3:] ** 2) / sig_b ** 2)

@@ -25,9 +25,11 @@ gives ``r = 0`` (no information), as ``e = 0`` does.
 
 The unknowns are ``ω`` (rotation about the **camera** axes, ``R = R0 exp([ω]×)``, radians) and
 ``δt`` (translation in the gripper frame, robot units): ``p = (ω, δt)``.  The Jacobian is
-taken by central differences, vectorised over all correspondences (12 residual evaluations):
-measured against an analytic form it is as accurate to ~1e-9 relative and costs under 10 ms
-for 14k correspondences, so no analytic Jacobian is kept (see ``refine/__init__.py``).
+taken by central differences, vectorised over all correspondences (12 residual evaluations;
+measured 41 ms for kuka_1's 13,804 correspondences, a few ms for hundreds), which keeps the
+code to one residual function; ``tests/test_refine.py`` checks it against a finer difference.
+On the shared real sets ``|r|`` matched the exact ``e`` to a median 1e-7 relative (2e-6 on
+koide_calib_a), at the reference X.
 """
 from __future__ import annotations
 
@@ -37,7 +39,7 @@ import numpy as np
 
 from ..geometry import R_from_rotvec
 
-__all__ = ["Residuals"]
+__all__ = ["Residuals", "residuals_for"]
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,3 +105,12 @@ class Residuals:
             d[k] = h
             J[:, k] = (self(p + d) - self(p - d)) / (2.0 * h)
         return J
+
+
+def residuals_for(problem, X: np.ndarray, mask=None) -> Residuals:
+    """The residuals of ``problem``'s correspondences in ``mask`` (default all) linearised at
+    the (4, 4) ``X``."""
+    sel = np.ones(problem.n_corr, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    return Residuals(problem.rays1[sel], problem.rays2[sel], problem.pair_index[sel],
+                     problem.R_B, problem.t_B, np.asarray(X[:3, :3], float),
+                     np.asarray(X[:3, 3], float))

@@ -36,7 +36,7 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import R_from_rotvec
-from .residuals import Residuals
+from .residuals import Residuals, residuals_for
 
 __all__ = ["Uncertainty", "uncertainty", "ROTATION_WARN_DEG", "TRANSLATION_WARN_REL"]
 
@@ -220,9 +220,7 @@ def _next_motion(res: Residuals, X: np.ndarray, info: np.ndarray, sigma: float, 
 def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, loss: str = "linear",
                 f_scale: float = 1.0, suggest: bool = True) -> Uncertainty:
     """1-sigma of X from the residuals of the correspondences in ``mask`` (see the module doc)."""
-    sel = np.ones(problem.n_corr, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-    res = Residuals(problem.rays1[sel], problem.rays2[sel], problem.pair_index[sel], problem.R_B,
-                    problem.t_B, np.asarray(X[:3, :3], float), np.asarray(X[:3, 3], float))
+    res = residuals_for(problem, X, mask)
     r, ok = res.at(res.R0, res.t0)
     J = res.jacobian(np.zeros(6))[ok]
     r = r[ok]
