@@ -131,9 +131,11 @@ class MatchOptions:
     #: 2 px: on koide_calib_a the Sampson distances of the matches to a pair's E spread well past
     #: 1 px (about 80 % of the genuine ones are within 1 px, 96 % within 2 px; wrong matches form
     #: a floor of about 40 per px over all pairs), and a match within 2 px of its epipolar line
-    #: is not a gross error.  1 px kept fewer matches (1512 vs 1737 after the pair checks) and
-    #: gave a worse X after match + solve: 1.00° vs 0.31° from X_reference (1.21° vs 0.97° with
-    #: the refinement before its pose-noise stage); 0.5 px: 0.95°, 1.5 px: 0.90°.
+    #: is not a gross error.  1 px keeps 1512 matches after the pair checks, 2 px 1737.  Match +
+    #: solve (default refinement) at 0.5, 1, 1.5, 2, 3 px gave X 1.17°, 1.21°, 1.01°, 0.97°,
+    #: 0.98° from X_reference (6-8 mm); with ``--refine-model pose-noise`` 0.95°, 1.00°, 0.90°,
+    #: 0.31°, 1.27°: the rotation about the optical axis moves by tenths of a degree with the set
+    #: of matches, so the choice rests on the distribution above, and 2 px is never worse than 1.
     ransac_px: float = 2.0
     max_features: int = 4000
     #: ``--max-rotation-mismatch`` in degrees; None: :data:`DEFAULT_MAX_ROTATION_MISMATCH_DEG`
