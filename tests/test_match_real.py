@@ -5,8 +5,8 @@
 * natural-feature mode: R_cam_rel and the epipolar geometry agree with X_reference, the file
   carries the documented inlier threshold, pair 7-8 (whose camera rotation is 2.5° off the
   robot's through the hand-eye rotation) is skipped and listed, and (with the extension built)
-  few matches exceed the threshold at X_reference and match + solve gives an X within 1.5 deg and
-  15 mm of X_reference.
+  few matches exceed the threshold at X_reference and match + solve (file threshold, default
+  refinement) gives an X within 1.2 deg and 12 mm of X_reference (measured 0.97 deg, 7.9 mm).
 
 Skipped with a reason when the data or OpenCV are absent; failures when CI=true.
 """
@@ -179,4 +179,4 @@ def test_natural_features_match_then_solve(koide, sift_corr, core):
     mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))
     print(f"koide natural features + solve: status {sol.status}, E {sol.error_deg:.4f} deg, "
           f"LB {sol.lower_bound_deg:.4f} deg; vs X_reference {rot:.3f} deg, {mm:.2f} mm")
-    assert rot < 1.5 and mm < 15.0, (rot, mm, sol.status)
+    assert rot < 1.2 and mm < 12.0, (rot, mm, sol.status)
