@@ -2,8 +2,8 @@
 gimbal lock), units, frames, ``--which``, ``--out`` and the bad inputs (exit 3, nothing written).
 
 The parsers here are written independently of bbhec.export: the tf lines' numbers, URDF and the
-MoveIt ROS 1 launch file via xml.etree, the easy_handeye YAML via yaml.safe_load, the MoveIt
-ROS 2 launch file via ast; rpy is rebuilt with urdfdom's ``setFromRPY`` quaternion formula.
+MoveIt ROS 1 launch file via xml.etree, the easy_handeye YAML via yaml.safe_load (bbhec's
+parse_yaml_subset where PyYAML is absent), the MoveIt ROS 2 launch file via ast; rpy is rebuilt with urdfdom's ``setFromRPY`` quaternion formula.
 """
 from __future__ import annotations
 
@@ -25,6 +25,14 @@ from bbhec.synth import make_problem
 from test_solution import raw_result
 
 TOL = 1e-9
+
+try:
+    import yaml
+
+    _yaml_load = yaml.safe_load
+except ImportError:  # PyYAML is not in the [test] extra (CI installs it): bbhec's own reader
+    yaml = None
+    from bbhec.match.camera import parse_yaml_subset as _yaml_load
 
 
 # -- independent readers -----------------------------------------------------------------------
@@ -82,8 +90,7 @@ def parse_urdf(text):
 
 
 def parse_yaml(text):
-    yaml = pytest.importorskip("yaml")
-    d = yaml.safe_load(text)
+    d = _yaml_load(text)
     tr = d["transformation"]
     assert set(tr) == {"x", "y", "z", "qx", "qy", "qz", "qw"}
     assert all(isinstance(v, float) for v in tr.values())
@@ -285,9 +292,19 @@ def test_identity_and_exact_numbers(cli, make_result):
     _, tf, _ = cli("export", make_result(X), "--format", "ros-static-tf")
     assert ("--x 0.1 --y -0.25 --z 1e-05 --qx 0.0 --qy 0.0 --qz 0.0 --qw 1.0 --frame-id tool0 "
             "--child-frame-id camera_optical_frame") in tf
-    _, y, _ = cli("export", make_result(X), "--format", "yaml")
-    X2, _ = parse_yaml(y)  # 1e-05 must read back as a float, not a string
-    assert close(X2, X, 0.0)
+
+
+@pytest.mark.skipif(yaml is None, reason="PyYAML is not installed")
+def test_yaml_reads_back_with_pyyaml(cli, make_result):
+    """PyYAML (YAML 1.1) reads 1e-05 as a string: the numbers must be written 1.0e-05."""
+    X = np.eye(4)
+    X[:3, 3] = [0.1, -0.25, 1e-05]
+    _, text, _ = cli("export", make_result(X), "--format", "yaml", "--parent", "true",
+                     "--child", "1.5")
+    d = yaml.safe_load(text)
+    assert d["transformation"]["z"] == 1e-05 and d["transformation"]["qw"] == 1.0
+    assert d["parameters"]["robot_effector_frame"] == "true"
+    assert d["parameters"]["tracking_base_frame"] == "1.5"
 
 
 # -- units -------------------------------------------------------------------------------------
