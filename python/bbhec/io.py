@@ -34,13 +34,16 @@ __all__ = [
     "MIN_BASELINE_REL",
     "MIN_AXIS_ANGLE_DEG",
     "UNDISTORT_TOL",
+    "MIN_BOARD_POINTS",
+    "MIN_BOARD_VIEWS",
 ]
 
 #: The format_version this bbhec reads and writes.
 FORMAT_VERSION = 1
 #: Keys of FORMAT.md; everything else goes to ``Problem.extras``.
 KNOWN_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_index", "K", "dist",
-              "setup", "R_cam_rel", "X_true", "units", "inlier_threshold_deg")
+              "setup", "R_cam_rel", "X_true", "units", "inlier_threshold_deg", "board_points",
+              "board_uv")
 REQUIRED_KEYS = ("format_version", "T_base_gripper", "pairs", "x1", "x2", "pair_index")
 #: A motion whose gripper rotation is at most this angle does not count as rotating for the
 #: observability check (it still constrains the translation).
@@ -54,6 +57,12 @@ MIN_AXIS_ANGLE_DEG = 0.5
 MIN_BASELINE_REL = 1e-5
 #: Largest accepted residual of the undistortion (normalised units; ≈1e-6 px at f = 1000).
 UNDISTORT_TOL = 1e-9
+#: A board needs this many points, and a view sees the board when it sees this many of them
+#: (the fewest a PnP pose of a planar board takes).
+MIN_BOARD_POINTS = 4
+#: Target-based calibration needs this many views that see the board (two give one motion,
+#: and a rotation needs two motions with non-parallel axes).
+MIN_BOARD_VIEWS = 3
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -149,6 +158,66 @@ def _rays(ck: _Checker, key: str, x: np.ndarray, K: Optional[np.ndarray],
     if zero.size:
         raise ck.fail(key, f"{key}[{int(zero[0])}] is the zero vector, not a ray direction")
     return x / n[:, None]
+
+
+def _board(ck: _Checker, keys: list, V: int, K: Optional[np.ndarray],
+           dist: Optional[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The board keys (FORMAT.md): ``board_points`` (P, 3) finite, at least
+    :data:`MIN_BOARD_POINTS` and not all on one line; ``board_uv`` (V, P, 2), each entry a finite
+    point or NaN in both coordinates (not seen); at least :data:`MIN_BOARD_VIEWS` views see
+    :data:`MIN_BOARD_POINTS` or more points; pixel input must be undistortable."""
+    if "board_points" not in keys:
+        raise ck.fail("board_points", "is missing: 'board_uv' is given, and the board's "
+                                      "observations need its geometry (board_points, (P, 3))")
+    if "board_uv" not in keys:
+        raise ck.fail("board_uv", "is missing: 'board_points' is given without its observations "
+                                  "(board_uv, (V, P, 2), NaN where a view does not see a point)")
+    pts = ck.float_array("board_points", 2, "(P, 3)")
+    if pts.shape[1] != 3:
+        raise ck.fail("board_points", f"must have shape (P, 3), got {tuple(pts.shape)}")
+    P = pts.shape[0]
+    if P < MIN_BOARD_POINTS:
+        raise ck.fail("board_points", f"has {P} point(s); a board needs at least "
+                                      f"{MIN_BOARD_POINTS} (a view's board pose takes 4)")
+    s = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    if not s[1] > 1e-9 * max(s[0], 1e-300):
+        raise ck.fail("board_points", f"all {P} points lie on one line (or coincide): a board's "
+                                      "pose is undetermined about that line")
+    uv = ck.array("board_uv")
+    if uv.dtype.kind not in "fiu":
+        raise ck.fail("board_uv", f"must be a real numeric (float64) array, got dtype {uv.dtype}")
+    if uv.shape != (V, P, 2):
+        raise ck.fail("board_uv", f"must have shape (V, P, 2) = ({V}, {P}, 2) (the views of "
+                                  f"T_base_gripper, the points of board_points), got "
+                                  f"{tuple(uv.shape)}")
+    uv = uv.astype(np.float64)
+    nan = np.isnan(uv)
+    bad = np.argwhere(~np.isfinite(uv) & ~nan)
+    if bad.size:
+        v, q, c = (int(i) for i in bad[0])
+        raise ck.fail("board_uv", f"board_uv[{v}, {q}, {c}] = {uv[v, q, c]}: only NaN marks a "
+                                  "point that is not seen; infinite values are not allowed")
+    half = np.argwhere(nan[..., 0] != nan[..., 1])
+    if half.size:
+        v, q = (int(i) for i in half[0])
+        raise ck.fail("board_uv", f"board_uv[{v}, {q}] = ({uv[v, q, 0]}, {uv[v, q, 1]}) has one "
+                                  "NaN coordinate: a point not seen is NaN in both")
+    seen = ~nan[..., 0]
+    n_views = int(np.count_nonzero(seen.sum(axis=1) >= MIN_BOARD_POINTS))
+    if n_views < MIN_BOARD_VIEWS:
+        raise ck.fail("board_uv", f"only {n_views} view(s) see the board (at least "
+                                  f"{MIN_BOARD_POINTS} of its points finite); target-based "
+                                  f"calibration needs at least {MIN_BOARD_VIEWS}")
+    if K is not None and seen.any():
+        _, res = undistort_points(uv[seen], K, dist)
+        wrong = np.flatnonzero(~(res <= UNDISTORT_TOL))
+        if wrong.size:
+            v, q = (int(i) for i in np.argwhere(seen)[wrong[0]])
+            raise ck.fail("dist", f"the distortion model cannot be inverted at board_uv[{v}, {q}] "
+                                  f"= pixel ({uv[v, q, 0]:.6g}, {uv[v, q, 1]:.6g}) (residual "
+                                  f"{res[wrong[0]]:.3g}); {wrong.size} point(s) affected: check "
+                                  "K/dist and the pixel units")
+    return pts, uv
 
 
 def observability(R_B: np.ndarray) -> tuple[int, float]:
@@ -388,6 +457,10 @@ def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
             raise ck.fail("inlier_threshold_deg", f"must be a finite angle in (0, 90) degrees, "
                                                   f"got {inlier_threshold_deg!r}")
 
+    board_points = board_uv = None
+    if "board_points" in keys or "board_uv" in keys:
+        board_points, board_uv = _board(ck, keys, V, K, dist)
+
     extras: dict[str, Any] = {}
     for key in keys:
         if key in KNOWN_KEYS:
@@ -419,6 +492,8 @@ def problem_from_mapping(data: Mapping[str, Any], source: str = "<memory>", *,
         K=K,
         dist=dist,
         inlier_threshold_deg=inlier_threshold_deg,
+        board_points=None if board_points is None else np.ascontiguousarray(board_points),
+        board_uv=None if board_uv is None else np.ascontiguousarray(board_uv),
     )
     if check_observability:
         n_rot, spread = observability(problem.R_B)
@@ -455,7 +530,10 @@ def load_corr(path: Union[PathLike, Problem], *, check_observability: bool = Tru
     shapes or dtypes, non-finite values, poses that are not rigid transforms (orthonormality,
     determinant and last row within 1e-6; the view is named), pair indices out of range, pairs
     referencing views out of range, motions without correspondences, x1/x2/pair_index length
-    mismatches, an unknown ``setup``, ``format_version`` other than 1, and (unless
+    mismatches, an unknown ``setup``, ``format_version`` other than 1, the board keys
+    (``board_points`` (P, 3) finite, at least 4 points, not collinear; ``board_uv`` (V, P, 2),
+    NaN in both coordinates where not seen; each key needs the other; at least 3 views that see
+    4 or more points), and (unless
     ``check_observability=False``) fewer than two motions with non-parallel rotation axes or a
     translation the images cannot fix (:func:`translation_observability`).  A file that is not
     a zip archive (by its first bytes) is "not an .npz archive".

@@ -60,6 +60,14 @@ class Problem:
     #: be brought below it are outliers (written by ``bbhec match`` for natural features).  None
     #: when the input does not say (then ``bbhec solve`` is pure L∞ unless told otherwise).
     inlier_threshold_deg: Optional[float] = None
+    #: (P, 3) the calibration board's points in its own frame (robot units), or None when the
+    #: input has no board keys (FORMAT.md ``board_points``).  Finite, at least 4, not collinear.
+    board_points: Optional[np.ndarray] = None
+    #: (V, P, 2) where view ``v`` sees board point ``p``, as given in the input: pixels (distorted)
+    #: when :attr:`K` is given, else normalised image coordinates; NaN (both coordinates) where
+    #: the view does not see the point.  At least 3 views see the board (4 or more finite
+    #: points).  None without board keys.  :meth:`board_normalised` gives the undistorted form.
+    board_uv: Optional[np.ndarray] = None
 
     # ----------------------------------------------------------------------------------
     @classmethod
@@ -78,6 +86,8 @@ class Problem:
         R_cam_rel: Any = None,
         X_true: Any = None,
         inlier_threshold_deg: Any = None,
+        board_points: Any = None,
+        board_uv: Any = None,
         format_version: int = 1,
         extras: Optional[Mapping[str, Any]] = None,
         check_observability: bool = True,
@@ -86,7 +96,8 @@ class Problem:
 
         ``x1``/``x2`` are (N, 2) normalised image coordinates, (N, 3) ray directions, or (N, 2)
         pixels when ``K`` (and optionally ``dist``) is given; see :func:`bbhec.load_corr` for
-        every check.  Raises :class:`bbhec.InputError` on bad input.
+        every check.  ``board_points`` (P, 3) and ``board_uv`` (V, P, 2; pixels with ``K``, NaN
+        where not seen) are the optional board keys.  Raises :class:`bbhec.InputError` on bad input.
         """
         from .io import problem_from_mapping
 
@@ -101,7 +112,8 @@ class Problem:
         )
         for key, value in (("K", K), ("dist", dist), ("setup", setup), ("units", units),
                            ("R_cam_rel", R_cam_rel), ("X_true", X_true),
-                           ("inlier_threshold_deg", inlier_threshold_deg)):
+                           ("inlier_threshold_deg", inlier_threshold_deg),
+                           ("board_points", board_points), ("board_uv", board_uv)):
             if value is not None:
                 data[key] = value
         return problem_from_mapping(data, source="Problem.from_arrays",
@@ -145,6 +157,44 @@ class Problem:
     def t_B(self) -> np.ndarray:
         """(M, 3) translation of each gripper motion, in the robot's units."""
         return np.ascontiguousarray(self.B[:, :3, 3])
+
+    @property
+    def has_board(self) -> bool:
+        """True when the input carries the board keys (``board_points``, ``board_uv``)."""
+        return self.board_points is not None and self.board_uv is not None
+
+    @property
+    def board_seen(self) -> Optional[np.ndarray]:
+        """(V, P) bool: view v sees board point p (its ``board_uv`` is finite); None without a
+        board."""
+        if not self.has_board:
+            return None
+        return np.isfinite(self.board_uv).all(axis=2)
+
+    @property
+    def board_views(self) -> np.ndarray:
+        """Indices of the views that see the board (at least 4 board points); empty without one."""
+        seen = self.board_seen
+        if seen is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(seen.sum(axis=1) >= 4).astype(np.int64)
+
+    def board_normalised(self) -> Optional[np.ndarray]:
+        """(V, P, 2) the board observations as undistorted normalised image coordinates (NaN
+        where not seen): ``board_uv`` itself for normalised input, undistorted through K/dist for
+        pixel input.  None without a board."""
+        if not self.has_board:
+            return None
+        if self.K is None:
+            return self.board_uv.copy()
+        from .camera import undistort_points
+
+        out = np.full(self.board_uv.shape, np.nan)
+        seen = self.board_seen
+        if seen.any():
+            xy, _ = undistort_points(self.board_uv[seen], self.K, self.dist)
+            out[seen] = xy
+        return out
 
     @property
     def corr_counts(self) -> np.ndarray:
@@ -203,7 +253,8 @@ class Problem:
     def to_arrays(self) -> dict[str, Any]:
         """The problem as corr.npz arrays (rays as (N, 3) x1/x2), for :func:`bbhec.io.save_corr`.
 
-        Extras are included; the pixel form (K/dist) is not (the rays are already undistorted).
+        Extras are included; the pixel form (K/dist) is not (the rays are already undistorted),
+        so ``board_uv`` is written undistorted and normalised (:meth:`board_normalised`).
         """
         out: dict[str, Any] = {}
         for k, v in self.extras.items():
@@ -226,6 +277,9 @@ class Problem:
             out["X_true"] = self.X_true
         if self.inlier_threshold_deg is not None:
             out["inlier_threshold_deg"] = np.float64(self.inlier_threshold_deg)
+        if self.has_board:
+            out["board_points"] = self.board_points
+            out["board_uv"] = self.board_normalised()
         return out
 
     def __repr__(self) -> str:
