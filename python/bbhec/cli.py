@@ -27,8 +27,8 @@ EXIT_NOT_SOLVED = 4
 EXIT_INTERRUPTED = 130
 
 #: Subcommands in help order; bench and match are optional (other packages' modules).
-COMMANDS = ("solve", "synth", "inspect", "evaluate", "crossval", "board_import", "export",
-            "bench", "match")
+COMMANDS = ("solve", "synth", "inspect", "evaluate", "crossval", "compare", "board_import",
+            "export", "bench", "match")
 OPTIONAL_COMMANDS = ("bench", "match")
 
 

@@ -1,0 +1,288 @@
+"""``bbhec compare``: bbhec and the classical hand-eye methods on the same data, scored the same way.
+
+Methods (each gives X; some also the board pose Z):
+
+* ``opencv_tsai``, ``opencv_park``, ``opencv_horaud``, ``opencv_andreff``, ``opencv_daniilidis``:
+  ``cv2.calibrateHandEye`` on the robot poses and the board poses from PnP
+  (:mod:`bbhec.baselines.opencv`); X only.
+* ``opencv_shah``, ``opencv_li``: ``cv2.calibrateRobotWorldHandEye``; X and Z.
+* ``bbhec``: the X :func:`bbhec.solve` reports (refined), ``bbhec_linf``: its certified L∞
+  optimum (``Solution.linf.X``) where the solve reports one; both from the 2D-2D
+  correspondences alone (the solve does not use the board).
+* ``X_reference``, ``X_true``: the file's, where present.
+
+Scores (:mod:`bbhec.baselines.scoring`): the exact max / median / RMS angular error on the 2D-2D
+correspondences; with a board, the reprojection RMS / max of the board points through the robot
+poses, X and Z (pixels; normalised units for normalised input), where Z is the method's own
+(``Z_source`` "method") or, for methods that give only X, the mean of the per-view PnP poses
+carried into the base frame by X ("mean of PnP poses", :func:`scoring.mean_Z`); with ``X_true``,
+the rotation (degrees) and translation (robot units) error to it.
+
+Methods that need a board (the OpenCV ones) are skipped without board keys, and every OpenCV
+method without OpenCV; :attr:`CompareResult.skipped` says why.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from ..problem import Problem
+from ..solution import jsonable
+from . import opencv, scoring
+
+__all__ = ["compare", "CompareResult", "MethodResult", "Z_FROM_METHOD", "Z_FROM_MEAN"]
+
+#: ``Z_source`` of a method that estimates the board pose itself.
+Z_FROM_METHOD = "method"
+#: ``Z_source`` of a method that gives X only: Z averaged from X and the PnP poses.
+Z_FROM_MEAN = "mean of PnP poses"
+
+
+@dataclass
+class MethodResult:
+    """One method's answer and its scores (None where a score does not apply)."""
+
+    name: str
+    #: "opencv", "bbhec" or "file".
+    family: str
+    X: np.ndarray
+    max_deg: float
+    median_deg: float
+    rms_deg: float
+    #: The board pose used for the reprojection (None without a board).
+    Z: Optional[np.ndarray] = None
+    #: :data:`Z_FROM_METHOD` or :data:`Z_FROM_MEAN` (None without a board).
+    Z_source: Optional[str] = None
+    reprojection_rms_px: Optional[float] = None
+    reprojection_max_px: Optional[float] = None
+    #: Board points the chain puts behind the camera (left out of the reprojection figures).
+    reprojection_behind: int = 0
+    rotation_error_deg: Optional[float] = None
+    translation_error: Optional[float] = None
+    #: Wall time of the method itself, seconds (PnP excluded; None for fixed X).
+    time_s: Optional[float] = None
+    #: Method-specific details (bbhec: status, error and bound of the certified search).
+    info: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {"name": self.name, "family": self.family, "X": self.X, "max_deg": self.max_deg,
+             "median_deg": self.median_deg, "rms_deg": self.rms_deg,
+             "reprojection_rms_px": self.reprojection_rms_px,
+             "reprojection_max_px": self.reprojection_max_px,
+             "reprojection_behind": self.reprojection_behind,
+             "Z": self.Z, "Z_source": self.Z_source,
+             "rotation_error_deg": self.rotation_error_deg,
+             "translation_error": self.translation_error, "time_s": self.time_s}
+        d.update(self.info)
+        return jsonable(d)
+
+
+@dataclass
+class CompareResult:
+    """What :func:`compare` found: the scored methods, the skipped ones and the board poses."""
+
+    methods: list
+    #: ``[{"name", "reason"}]`` of the methods that did not run.
+    skipped: list
+    #: PnP summary (``views``, ``pnp_rms_px`` median/max, ``units``), None without a board.
+    board: Optional[dict]
+    units: Optional[str]
+    reprojection_units: Optional[str]
+    has_truth: bool
+    input: dict
+    notes: list = field(default_factory=list)
+
+    def method(self, name: str) -> Optional[MethodResult]:
+        for m in self.methods:
+            if m.name == name:
+                return m
+        return None
+
+    def to_dict(self) -> dict[str, Any]:
+        return jsonable({
+            "input": self.input,
+            "units": self.units,
+            "reprojection_units": self.reprojection_units,
+            "board": self.board,
+            "methods": [m.to_dict() for m in self.methods],
+            "skipped": self.skipped,
+            "notes": self.notes,
+        })
+
+    def table(self) -> str:
+        """The report as a text table (one row per method, then the skipped ones)."""
+        rp = "px" if self.reprojection_units == "px" else "norm."
+        u = self.units or "units"
+        head = ["method", "max deg", "median deg", "RMS deg"]
+        if self.board is not None:
+            head += [f"reproj RMS {rp}", "Z from"]
+        if self.has_truth:
+            head += ["rot err deg", f"trans err {u}"]
+
+        def num(v: Optional[float], fmt: str = ".4g") -> str:
+            return "-" if v is None or not math.isfinite(v) else format(v, fmt)
+
+        rows = []
+        for m in self.methods:
+            r = [m.name, num(m.max_deg), num(m.median_deg), num(m.rms_deg)]
+            if self.board is not None:
+                r += [num(m.reprojection_rms_px) + (f" ({m.reprojection_behind} behind)"
+                                                    if m.reprojection_behind else ""),
+                      "own" if m.Z_source == Z_FROM_METHOD else "PnP mean"]
+            if self.has_truth:
+                r += [num(m.rotation_error_deg), num(m.translation_error)]
+            rows.append(r)
+        widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+                  for i, h in enumerate(head)]
+        lines = []
+        inp = self.input
+        lines.append(f"bbhec compare: {inp.get('path') or '<memory>'} ({inp['setup']}, "
+                     f"{inp['views']} views, {inp['motions']} motions, {inp['N']} correspondences"
+                     + (f", board of {inp['board_points']} points, PnP poses in "
+                        f"{self.board['views']} views" if self.board is not None else
+                        f", board of {inp['board_points']} points, no PnP poses"
+                        if inp.get("board_points") else ", no board") + ")")
+        lines.append("  ".join(h.ljust(w) if i == 0 else h.rjust(w)
+                               for i, (h, w) in enumerate(zip(head, widths))))
+        for r in rows:
+            lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                                   for i, (c, w) in enumerate(zip(r, widths))))
+        if self.board is not None:
+            b = self.board
+            lines.append(f"board poses: cv2.solvePnP in {b['views']} views, own reprojection RMS "
+                         f"median {b['pnp_rms_median']:.4g} / max {b['pnp_rms_max']:.4g} {rp}; "
+                         "'PnP mean': Z averaged from X and the PnP poses (rotation by chordal "
+                         "mean), for methods that give X only")
+        grouped: dict = {}
+        for s in self.skipped:  # one line per reason, in order
+            grouped.setdefault(s["reason"], []).append(s["name"])
+        for reason, names in grouped.items():
+            lines.append(f"skipped {', '.join(names)}: {reason}")
+        for n in self.notes:
+            lines.append(f"note: {n}")
+        return "\n".join(lines)
+
+
+def compare(problem: Problem, options: Any = None, *, run_bbhec: bool = True,
+            progress: Optional[Callable[[dict], None]] = None,
+            hand_eye_methods: tuple = opencv.HAND_EYE_METHODS,
+            robot_world_methods: tuple = opencv.ROBOT_WORLD_METHODS) -> CompareResult:
+    """Run and score every method on ``problem`` (a :class:`Problem` or a corr.npz path).
+
+    ``options``: the :class:`bbhec.Options` of the bbhec solve (default: ``bbhec.Options()``
+    with a 30 s time limit); ``run_bbhec=False`` leaves bbhec out (skipped, with the reason).
+    ``progress`` gets the solve's progress updates.
+    """
+    from ..api import Options, solve
+    from ..io import load_corr
+
+    problem = load_corr(problem)
+    if options is None:
+        options = Options(time_limit_s=30.0)
+    skipped: list = []
+    notes: list = []
+    answers: list = []  # (name, family, X, Z or None, time_s or None, info)
+
+    poses = None
+    if not problem.has_board:
+        why = "the input has no board keys (board_points, board_uv): PnP board poses need a board"
+        for m in opencv.HAND_EYE_METHODS + opencv.ROBOT_WORLD_METHODS:
+            skipped.append({"name": f"opencv_{m.lower()}", "reason": why})
+    else:
+        ok, why = opencv.available()
+        if not ok:
+            for m in opencv.HAND_EYE_METHODS + opencv.ROBOT_WORLD_METHODS:
+                skipped.append({"name": f"opencv_{m.lower()}", "reason": why})
+        else:
+            try:
+                poses = opencv.board_poses(problem)
+            except opencv.BaselineError as exc:
+                for m in opencv.HAND_EYE_METHODS + opencv.ROBOT_WORLD_METHODS:
+                    skipped.append({"name": f"opencv_{m.lower()}", "reason": str(exc)})
+            if poses is not None and poses.failed:
+                shown = "; ".join(f"view {v}: {why}" for v, why in poses.failed[:5])
+                notes.append(f"{len(poses.failed)} view(s) that see the board got no PnP pose and "
+                             f"are left out of the board-based methods and the reprojection "
+                             f"({shown}{' ...' if len(poses.failed) > 5 else ''})")
+    if poses is not None:
+        for m in hand_eye_methods:
+            t0 = time.perf_counter()
+            try:
+                X = opencv.hand_eye(problem, poses, m)
+            except opencv.BaselineError as exc:
+                skipped.append({"name": f"opencv_{m.lower()}", "reason": str(exc)})
+                continue
+            answers.append((f"opencv_{m.lower()}", "opencv", X, None,
+                            time.perf_counter() - t0, {}))
+        for m in robot_world_methods:
+            t0 = time.perf_counter()
+            try:
+                X, Z = opencv.robot_world_hand_eye(problem, poses, m)
+            except opencv.BaselineError as exc:
+                skipped.append({"name": f"opencv_{m.lower()}", "reason": str(exc)})
+                continue
+            answers.append((f"opencv_{m.lower()}", "opencv", X, Z,
+                            time.perf_counter() - t0, {}))
+
+    if run_bbhec:
+        t0 = time.perf_counter()
+        sol = solve(problem, options, progress=progress)
+        dt = time.perf_counter() - t0
+        info = {"status": sol.status, "lower_bound_deg": math.degrees(sol.lower_bound_rad),
+                "outliers": int(sol.outliers.size)}
+        answers.append(("bbhec", "bbhec", sol.X, None, dt, info))
+        if sol.linf is not None:
+            answers.append(("bbhec_linf", "bbhec", sol.linf.X, None, dt,
+                            {"status": sol.linf.status,
+                             "lower_bound_deg": math.degrees(sol.linf.lower_bound_rad)}))
+        if sol.status != "optimal":
+            notes.append(f"the bbhec solve stopped with status {sol.status}: its X is the best "
+                         f"found, its certified lower bound so far "
+                         f"{math.degrees(sol.lower_bound_rad):.4g} deg")
+    else:
+        skipped.append({"name": "bbhec", "reason": "not run (run_bbhec=False / --no-solve)"})
+    X_ref = problem.extras.get("X_reference")
+    if X_ref is not None:
+        answers.append(("X_reference", "file", np.asarray(X_ref, dtype=float), None, None, {}))
+    if problem.X_true is not None:
+        answers.append(("X_true", "file", problem.X_true, None, None, {}))
+
+    methods = []
+    for name, family, X, Z, dt, info in answers:
+        st = scoring.angular_stats(problem, X)
+        res = MethodResult(name=name, family=family, X=np.asarray(X, dtype=float), time_s=dt,
+                           info=dict(info), **st)
+        if poses is not None:
+            if Z is None:
+                Z = scoring.mean_Z(problem, X, poses.views, poses.T_cam_board)
+                res.Z_source = Z_FROM_MEAN
+            else:
+                res.Z_source = Z_FROM_METHOD
+            res.Z = Z
+            rp = scoring.reprojection(problem, X, Z, poses.views)
+            res.reprojection_rms_px, res.reprojection_max_px = rp["rms"], rp["max"]
+            res.reprojection_behind = rp["behind"]
+        if problem.X_true is not None:
+            res.rotation_error_deg, res.translation_error = scoring.truth_errors(X, problem.X_true)
+        methods.append(res)
+
+    board = None
+    if poses is not None:
+        board = {"views": int(poses.views.size), "pnp_rms_median": float(np.median(poses.rms)),
+                 "pnp_rms_max": float(poses.rms.max()), "units": poses.units,
+                 "views_without_pose": [v for v, _ in poses.failed],
+                 "pnp": "cv2.solvePnP (SOLVEPNP_ITERATIVE)" + ("" if problem.K is not None else
+                                                             ", K = identity (normalised input)")}
+    if problem.has_board and poses is None:
+        notes.append("no board poses (see skipped): the reprojection is not scored")
+    inp = {"path": problem.path, "sha256": problem.sha256, "setup": problem.setup,
+           "views": problem.n_views, "motions": problem.n_motions, "N": problem.n_corr,
+           "board_points": None if not problem.has_board else int(problem.board_points.shape[0]),
+           "input_kind": problem.input_kind}
+    return CompareResult(methods=methods, skipped=skipped, board=board, units=problem.units,
+                         reprojection_units=None if poses is None else poses.units,
+                         has_truth=problem.X_true is not None, input=inp, notes=notes)
