@@ -24,8 +24,9 @@ to rank the correspondences by error.  Stop when either fits every kept correspo
 ``ε``.  2. ``S`` = the worst half of those above ``ε`` (at least one).  3. Prove ``S``: decision
 search on ``S`` alone.  If ``S`` can be fitted within ``ε``, add the worst kept correspondences at
 that fit (``S`` grows by half each time, so a few searches settle it); if that fit fits every kept
-correspondence, the rounds are done.  4. Remove ``S``.  A proof that runs out of time removes only the single worst
-correspondence and is recorded as unproven (``Round.proven``): nothing is dropped silently.
+correspondence, the rounds are done.  4. Remove ``S``.  A proof that runs out of its budget removes instead what the robust
+least-squares fit of the kept set puts above ``ε``, recorded as unproven (``Round.proven``,
+``Round.reason``): nothing is dropped silently.
 
 **Re-admission.**  Removing ``S`` whole also removes the inliers in it.  When the rounds end at an
 ``X`` that fits every kept correspondence within ``ε`` (its least-squares refinement, when that
@@ -35,6 +36,13 @@ solve over the kept set (:func:`bbhec.solve`), those whose error at the optimum 
 optimum's own max error are put back too: the optimum's error is unchanged and its lower bound
 stays valid (adding correspondences can only raise the optimum), so nothing needs re-proving.
 Any others within ``ε`` there need one more certified solve, which :func:`bbhec.solve` runs.
+
+**The last step** (in :func:`bbhec.solve`): the inliers' robust least-squares fit is nearer the
+truth than any L∞ fit, which a marginal correspondence can pull.  At that fit, removed
+correspondences within ``ε`` are put back and kept ones above ``ε`` are removed (a round with
+reason "robust fit": not proven by the search, since the L∞ fit could accommodate them, but
+inconsistent with the statistical answer the user takes home); the change is kept only when the
+certified L∞ optimum over the new set still fits within ``ε``.
 
 What was not built: the exact "L∞ with at most k outliers" optimum by a tree search over the
 infeasibility certificates (Chin et al., CVPR 2015).  There each certificate is a basis of at
@@ -56,8 +64,12 @@ from .errors import InputError
 
 __all__ = ["Round", "OutlierRemoval", "remove_outliers", "readmit"]
 
-#: Seconds allowed to one decision search of a round (fit or proof).
-ROUND_SEARCH_S = 10.0
+#: Cubes allowed to one decision search of a round (fit or proof): a node limit, not a time
+#: limit, so that the rounds (and which removals are proven) do not depend on the machine's
+#: speed or load.
+ROUND_SEARCH_CUBES = 1_000_000
+#: A safety cap on the seconds of one decision search.
+ROUND_SEARCH_S = 120.0
 #: Rounds at most (each removes at least one correspondence).
 MAX_ROUNDS = 200
 
@@ -78,9 +90,14 @@ class Round:
     #: Decision searches this round ran, and its wall time.
     searches: int
     seconds: float
+    #: Why the set was removed: "proven" (the search), or "robust fit" (above the threshold
+    #: at the robust least-squares fit of the kept set: when a proof ran out of its budget, and
+    #: in the last step of bbhec.api.solve).
+    reason: str = "proven"
 
     def to_dict(self) -> dict[str, Any]:
         return {"removed": [int(i) for i in self.removed], "proven": bool(self.proven),
+                "reason": self.reason,
                 "fit_error_deg": math.degrees(self.fit_error_rad),
                 "kept_after": int(self.kept_after), "searches": int(self.searches),
                 "seconds": float(self.seconds)}
@@ -139,7 +156,8 @@ class _Searcher:
         from .api import _core_arrays
 
         sub = self.problem.select(corr=mask)
-        opts = dict(self.base, target_error=float(target), time_limit_s=float(seconds))
+        opts = dict(self.base, target_error=float(target), time_limit_s=float(seconds),
+                    node_limit=ROUND_SEARCH_CUBES)
         self.count += 1
         try:
             return self.core.solve(*_core_arrays(sub), opts, prior_rotation=prior)
@@ -266,13 +284,23 @@ def remove_outliers(problem, threshold_rad: float, *, t_max: float, threads: int
             S = np.concatenate([S, grow])
         if done:
             break
+        reason = "proven"
         if not proven:
-            S = order[:1]
+            # No proof within the budget (a set that is only just infeasible needs a deep
+            # search): remove what the robust fit of the kept set puts above the threshold
+            # (its errors are ``err`` when the refinement ranked), recorded as unproven.
+            ref = refine(problem, X, kept, loss="huber")
+            err_fit = s.errors(ref.X)
+            S = np.flatnonzero(kept & (err_fit > thr))
+            if S.size == 0:
+                S = order[:1]
+            reason = "robust fit"
         kept[S] = False
         result.rounds.append(Round(removed=np.sort(S).astype(np.int64), proven=proven,
                                    fit_error_rad=fit_error, kept_after=int(kept.sum()),
                                    searches=s.count - n_search0,
-                                   seconds=time.perf_counter() - t_round))
+                                   seconds=time.perf_counter() - t_round,
+                                   reason=reason))
         if progress is not None:
             progress({"round": len(result.rounds), "kept": int(kept.sum()),
                       "removed": int(S.size), "proven": proven})

@@ -365,9 +365,11 @@ class Solution:
             n_out = int(self.outliers.size)
             rounds = self.outlier_removal.rounds if self.outlier_removal is not None else []
             proven = sum(1 for r in rounds if r.proven)
+            fit = sum(r.removed.size for r in rounds if r.reason == "robust fit")
             lines.append(f"  inlier threshold {self.inlier_threshold_deg:.4g} deg: {n_out} of "
                          f"{self.input.N} correspondences removed as outliers in {len(rounds)} "
-                         f"round(s) ({proven} proven to contain an outlier)"
+                         f"round(s) ({proven} proven to contain an outlier"
+                         + (f"; {fit} above the threshold at the robust fit" if fit else "") + ")"
                          + (f"; per motion: " + ", ".join(f"{m.index}: {m.n_outliers}"
                                                           for m in self.per_motion if m.n_outliers)
                             if n_out else ""))
