@@ -13,9 +13,17 @@
 //! * When no cube is left, `L = U − tol` is certified: since `U − max(abs_tol, rel_tol·U)` grows
 //!   with `U`, every cube discarded earlier (at a larger `U`) was discarded at a threshold at
 //!   least `L`. Cubes that reach the minimum size while feasible lower `L` to the largest `ε` at
-//!   which their own test is infeasible. A search stopped by a limit bounds the cubes left the
-//!   same way when they are few (within a budget of a tenth of the time limit, at most 5 s);
-//!   a cube left unbounded counts as 0.
+//!   which their own test is infeasible.
+//! * The bound at any moment (anytime `L`): every open cube carries the bound its ancestors
+//!   proved, `lb` = the largest `ε` at which a test of the cube or of an ancestor was
+//!   infeasible (a rotation of a child is a rotation of its parent, so the parent's bound holds
+//!   for the child). Then `L = min(threshold, min over open cubes of lb)` is certified at every
+//!   moment: a discarded cube was discarded at a threshold at least the current one, and every
+//!   rotation is in a discarded or an open cube. The pruning test alone proves nothing about the
+//!   cubes it keeps, so a kept cube is also tested at a staged level below the threshold, see
+//!   [`Search::bound_level`]; the progress calls and every stop report the largest `L` so far.
+//!   A search stopped by a limit then bisects the cubes that hold `L` down, lowest first,
+//!   within a budget of a tenth of the time limit (at most 5 s; none after a cancel).
 
 use crate::error::errors;
 use crate::feasibility::{Hints, Scratch, TestCounts, Tester, Verdict};
@@ -36,11 +44,29 @@ const BATCH: usize = 256;
 /// Feasible cubes of a batch whose centres are evaluated as candidates.
 const CANDIDATES_PER_BATCH: usize = 2;
 /// Most cubes left by a limit that are bounded one by one.
-const BOUND_CUBES_MAX: usize = 4096;
+pub(crate) const BOUND_CUBES_MAX: usize = 4096;
 /// Iterations of the local refinement of a new incumbent.
 const POLISH_ITERATIONS: usize = 60;
 /// Bisection steps per cube when bounding the cubes left by a limit or at the minimum size.
 const BOUND_STEPS: usize = 12;
+/// The staged level of a kept cube: `threshold − BOUND_STAGE · δ` (`δ` its uncertainty angle).
+/// Its test at `α = level + δ` is infeasible iff `min_t E(R_c, t) > threshold − (BOUND_STAGE − 1)δ`
+/// (the cone test is exact at the centre rotation), which holds for every cube once `U` is within
+/// `tol + (BOUND_STAGE − 1)δ` of the optimum; no test of the cube can prove more than
+/// `min_t E(R_c, t) − δ`, so the level is within `(BOUND_STAGE − 1)δ` of the best possible. Where it
+/// fails, the centre with the test's witness beats the threshold: a candidate for `U`.
+/// (Measured on the README sample and koide_calib_a: 1.25 raises `L` further than 1.5 and 2 at
+/// the same cost, and no staged test failed once `U` was the seed's.)
+const BOUND_STAGE: f64 = 1.25;
+/// A kept cube is tested at its staged level when its bound lags the threshold by more than
+/// `BOUND_LAG` times the distance of that level. Every level halves `δ`, so 1.5 tests the kept
+/// cubes of every level (3 would test every other level: measured on the README sample at
+/// rel_tol 0.1, +1.8% instructions for every other level, +2.8% for every level, which doubles
+/// how often `L` rises).
+const BOUND_LAG: f64 = 1.5;
+/// Most cutting-plane rounds of a staged test (one that needs more proves nothing: it only
+/// raises a bound).
+const BOUND_ROUNDS: usize = 8;
 
 #[derive(Clone, Copy, Debug)]
 struct Node {
@@ -50,6 +76,9 @@ struct Node {
     warm: Option<[f64; 3]>,
     /// The correspondences whose lenses the parent's test cut last (separated first).
     hints: Hints,
+    /// The bound proven for the cube, radians: the largest `ε` at which the test of the cube or
+    /// of an ancestor was infeasible (0 if none was): no rotation of the cube has `E < lb`.
+    lb: f64,
 }
 
 impl Node {
@@ -70,12 +99,19 @@ impl Node {
     }
 }
 
+// Transient (one per cube of a batch): the size of the feasible variant does not matter.
+#[allow(clippy::large_enum_variant)]
 enum Tested {
     Pruned,
     Feasible {
         t: [f64; 3],
         residual: f64,
         hints: Hints,
+        /// The cube's bound after its staged test (its `lb` where that was not run or failed).
+        lb: f64,
+        /// The witness of a staged test that was feasible: `E(R_c, t) ≤ α` is below the
+        /// threshold, a candidate for `U`.
+        better: Option<[f64; 3]>,
     },
 }
 
@@ -87,13 +123,24 @@ fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     SCRATCH.with(|s| f(&mut s.borrow_mut()))
 }
 
+/// `m[i]` = the least bound of `nodes[..=i]`.
+fn prefix_min(nodes: &[Node]) -> Vec<f64> {
+    nodes
+        .iter()
+        .scan(f64::INFINITY, |m, n| {
+            *m = m.min(n.lb);
+            Some(*m)
+        })
+        .collect()
+}
+
 /// `max(abs_tol, rel_tol · U)`.
 fn tolerance(options: &Options, u: f64) -> f64 {
     options.abs_tol.max(options.rel_tol * u)
 }
 
-/// The largest `ε ≤ hi` (to a few bisection steps) at which the cube's test is infeasible:
-/// a lower bound of `E` over the cube.
+/// The largest `ε` in `[node.lb, hi]` (to a few bisection steps) at which the cube's test is
+/// infeasible, or `node.lb`: a lower bound of `E` over the cube.
 fn cube_lower_bound(
     tester: &Tester,
     node: &Node,
@@ -103,7 +150,7 @@ fn cube_lower_bound(
 ) -> f64 {
     let rot = node.cube.centre_rotation();
     let delta = node.cube.uncertainty_angle();
-    let (mut lo, mut hi) = (0.0f64, hi);
+    let (mut lo, mut hi) = (node.lb.min(hi), hi);
     with_scratch(|s| {
         for k in 0..BOUND_STEPS {
             let mid = 0.5 * (lo + hi);
@@ -146,11 +193,15 @@ struct Search<'a> {
     problem: &'a Problem,
     options: &'a Options,
     tester: Tester<'a>,
+    /// The tester of the staged tests (fewer cutting-plane rounds).
+    bound_tester: Tester<'a>,
     stats: Stats,
     counts: TestCounts,
     best: Candidate,
     start: Instant,
     last_progress: Instant,
+    /// The largest certified lower bound so far (every one is valid, so their maximum is).
+    lower: f64,
 }
 
 impl<'a> Search<'a> {
@@ -163,12 +214,19 @@ impl<'a> Search<'a> {
             options.lp_margin * scale,
             options.max_cut_rounds,
         );
+        let bound_tester = Tester::new(
+            problem,
+            t_max,
+            options.lp_margin * scale,
+            options.max_cut_rounds.min(BOUND_ROUNDS),
+        );
         let (r0, t0) = (Matrix3::identity(), Vector3::zeros());
         let e0 = crate::error::max_error(problem, &r0, &t0);
         Search {
             problem,
             options,
             tester,
+            bound_tester,
             stats: Stats {
                 threads,
                 ..Default::default()
@@ -181,6 +239,7 @@ impl<'a> Search<'a> {
             },
             start: Instant::now(),
             last_progress: Instant::now(),
+            lower: 0.0,
         }
     }
 
@@ -303,63 +362,121 @@ impl<'a> Search<'a> {
         None
     }
 
-    fn report(&mut self, frontier: usize, depth: u32, force: bool) {
+    /// The staged level at which a cube kept at threshold `eps` is also tested, or `None`
+    /// where its bound `lb` is close enough to the threshold (or the level is not above it).
+    ///
+    /// The test of a cube of uncertainty angle `δ` at `ε` is infeasible iff
+    /// `min_t E(R_c, t) > ε + δ`, so no cube proves more than `E_c − δ`; the level
+    /// `eps − BOUND_STAGE·δ` is one that every cube proves once `U` is near the optimum. The
+    /// children inherit the bound and retest at their own level (half as far below the
+    /// threshold) once it lags by more than `BOUND_LAG` of their stage; a cube without a bound
+    /// retests at every level. So after each completed level the bound of every open cube is
+    /// within `2·BOUND_STAGE·δ` of the threshold (`δ` of the cubes open), at the cost of a second,
+    /// mostly infeasible and cheap, test of the kept cubes (about an eighth of those tested).
+    fn bound_level(eps: f64, node: &Node) -> Option<f64> {
+        let stage = BOUND_STAGE * node.cube.uncertainty_angle();
+        let level = eps - stage;
+        let due = node.lb <= 0.0 || eps - node.lb > BOUND_LAG * stage;
+        (level > node.lb && due).then_some(level)
+    }
+
+    /// Raises the running bound to the one certified now: the threshold (every cube discarded
+    /// so far was discarded at one at least as large), lowered to `open`, the least bound of
+    /// the cubes open (and of the min-size ones). Called after every batch, so the bound is
+    /// the same for any number of threads.
+    fn raise_lower(&mut self, open: f64) {
+        let l = self.threshold(self.best.error).max(0.0).min(open);
+        self.lower = self.lower.max(l);
+    }
+
+    fn report(&mut self, frontier: usize, depth: u32) {
+        if self.options.progress.is_none()
+            || self.last_progress.elapsed().as_secs_f64() < self.options.progress_interval_s
+        {
+            return;
+        }
+        self.send(self.lower, frontier as u64, depth);
+    }
+
+    /// A progress call with bound `lower` and `frontier` cubes open.
+    fn send(&mut self, lower: f64, frontier: u64, depth: u32) {
         let Some(cb) = &self.options.progress else {
             return;
         };
-        if !force && self.last_progress.elapsed().as_secs_f64() < self.options.progress_interval_s {
-            return;
-        }
         self.last_progress = Instant::now();
-        let u = self.best.error;
         cb(&Progress {
-            upper_bound: u,
-            lower_bound: if frontier == 0 {
-                (u - tolerance(self.options, u)).max(0.0)
-            } else {
-                0.0
-            },
+            upper_bound: self.best.error,
+            lower_bound: lower,
             cubes_visited: self.stats.cubes_visited,
             cubes_pruned: self.stats.cubes_pruned,
-            frontier: frontier as u64,
+            frontier,
             depth,
             elapsed_s: self.elapsed(),
         });
     }
 
-    fn test_batch(&self, batch: &[Node], eps: f64) -> Vec<(Tested, TestCounts)> {
+    /// Tests every cube of `batch` at threshold `eps`, and each cube kept at its staged level
+    /// ([`Search::bound_level`]) where that is due.
+    fn test_batch(&self, batch: &[Node], eps: f64) -> Vec<(Tested, TestCounts, bool)> {
         let seed = self.options.seed;
         batch
             .par_iter()
             .map(|node| {
                 let mut counts = TestCounts::default();
-                let alpha = eps + node.cube.uncertainty_angle();
+                let delta = node.cube.uncertainty_angle();
+                let rotation = node.cube.centre_rotation();
+                let lp_seed = node.lp_seed(seed);
+                let mut staged = false;
                 let tested = with_scratch(|s| {
                     let verdict = self.tester.test_with_hints(
-                        &node.cube.centre_rotation(),
-                        alpha,
+                        &rotation,
+                        eps + delta,
                         node.warm,
                         &node.hints,
-                        node.lp_seed(seed),
+                        lp_seed,
                         s,
                         &mut counts,
                     );
-                    match verdict {
-                        Verdict::Infeasible { .. } => Tested::Pruned,
-                        Verdict::Feasible { t, residual, .. } => Tested::Feasible {
-                            t,
-                            residual,
-                            hints: s.hints(),
-                        },
+                    let Verdict::Feasible { t, residual, .. } = verdict else {
+                        return Tested::Pruned;
+                    };
+                    let hints = s.hints();
+                    let (mut lb, mut better) = (node.lb, None);
+                    if let Some(level) = Self::bound_level(eps, node) {
+                        staged = true;
+                        // Hinted by the lenses this test just cut: they decide most staged tests.
+                        match self.bound_tester.test_with_hints(
+                            &rotation,
+                            level + delta,
+                            Some(t),
+                            &hints,
+                            lp_seed ^ 0x5DEE_CE66_D1CE_4E5B,
+                            s,
+                            &mut counts,
+                        ) {
+                            Verdict::Infeasible { .. } => lb = level,
+                            Verdict::Feasible { t, proven, .. } => {
+                                if proven {
+                                    better = Some(t);
+                                }
+                            }
+                        }
+                    }
+                    Tested::Feasible {
+                        t,
+                        residual,
+                        hints,
+                        lb,
+                        better,
                     }
                 });
-                (tested, counts)
+                (tested, counts, staged)
             })
             .collect()
     }
 
     /// Lower bounds of the cubes in `nodes` (in parallel), each below `hi`; cubes not reached
-    /// within `budget_s` seconds count as 0.
+    /// within `budget_s` seconds keep the bound they carry.
     fn bound_cubes(&mut self, nodes: &[Node], hi: f64, budget_s: f64) -> f64 {
         let seed = self.options.seed;
         let tester = &self.tester;
@@ -368,8 +485,8 @@ impl<'a> Search<'a> {
             .par_iter()
             .map(|n| {
                 let mut c = TestCounts::default();
-                if start.elapsed().as_secs_f64() > budget_s {
-                    return (0.0, c);
+                if n.lb >= hi || start.elapsed().as_secs_f64() > budget_s {
+                    return (n.lb.min(hi), c);
                 }
                 (cube_lower_bound(tester, n, hi, n.lp_seed(seed), &mut c), c)
             })
@@ -391,9 +508,16 @@ impl<'a> Search<'a> {
                 depth: 0,
                 warm: None,
                 hints: Hints::default(),
+                lb: 0.0,
             })
             .collect();
         frontier.reverse(); // popped from the back in grid order
+
+        // The least bound of frontier[..=i] (the frontier is consumed from the back), of the
+        // children made at this level, and of the min-size cubes: the anytime bound in O(1).
+        let mut frontier_min = prefix_min(&frontier);
+        let mut next_min = f64::INFINITY;
+        let mut min_size_min = f64::INFINITY;
         let mut next: Vec<Node> = Vec::new();
         let mut min_size: Vec<Node> = Vec::new();
         let mut depth = 0u32;
@@ -414,6 +538,8 @@ impl<'a> Search<'a> {
                     );
                 }
                 std::mem::swap(&mut frontier, &mut next);
+                frontier_min = prefix_min(&frontier);
+                next_min = f64::INFINITY;
                 depth += 1;
             }
             if let Some(s) = self.limit_reached() {
@@ -440,23 +566,39 @@ impl<'a> Search<'a> {
                 .rev()
                 .collect();
             let results = self.test_batch(&batch, eps);
+            // (key, index, witness): the cubes whose centres are candidates for `U`.
             let mut feasible: Vec<(f64, usize, [f64; 3])> = Vec::new();
-            for (i, (tested, counts)) in results.into_iter().enumerate() {
+            for (i, (tested, counts, staged)) in results.into_iter().enumerate() {
                 self.counts += counts;
                 self.stats.cubes_visited += 1;
+                self.stats.staged_tests += staged as u64;
                 let node = batch[i];
                 self.stats.max_depth = self.stats.max_depth.max(node.depth);
                 match tested {
                     Tested::Pruned => self.stats.cubes_pruned += 1,
-                    Tested::Feasible { t, residual, hints } => {
-                        feasible.push((residual, i, t));
+                    Tested::Feasible {
+                        t,
+                        residual,
+                        hints,
+                        lb,
+                        better,
+                    } => {
+                        // A centre whose staged test was feasible fits below the threshold:
+                        // those come first.
+                        match better {
+                            Some(tb) => feasible.push((f64::NEG_INFINITY, i, tb)),
+                            None => feasible.push((residual, i, t)),
+                        }
                         if node.cube.half_side <= self.options.min_half_side {
+                            min_size_min = min_size_min.min(lb);
                             min_size.push(Node {
                                 warm: Some(t),
                                 hints,
+                                lb,
                                 ..node
                             });
                         } else {
+                            next_min = next_min.min(lb);
                             for cube in node.cube.children() {
                                 if cube.meets_ball() {
                                     next.push(Node {
@@ -464,6 +606,7 @@ impl<'a> Search<'a> {
                                         depth: node.depth + 1,
                                         warm: Some(t),
                                         hints,
+                                        lb,
                                     });
                                 }
                             }
@@ -481,40 +624,60 @@ impl<'a> Search<'a> {
                     node.cube.half_side.min(0.05),
                 );
             }
-            self.report(frontier.len() + next.len(), depth, false);
+            let open = frontier
+                .len()
+                .checked_sub(1)
+                .map_or(f64::INFINITY, |i| frontier_min[i]);
+            self.raise_lower(open.min(next_min).min(min_size_min));
+            self.report(frontier.len() + next.len(), depth);
         }
         let u = self.best.error;
         let tol = tolerance(self.options, u);
-        // Every cube discarded was discarded at a threshold at least the final one.
+        // Every cube discarded was discarded at a threshold at least the final one; the cubes
+        // left open (a stop) and those of the minimum size lower it to their bounds.
+        let mut left: Vec<Node> = frontier;
+        left.extend(next);
         let mut lower = self.threshold(u).max(0.0);
         self.stats.min_size_cubes = min_size.len() as u64;
         if !min_size.is_empty() {
             lower = lower.min(self.bound_cubes(&min_size.clone(), lower, f64::INFINITY));
         }
-        let status = match stopped {
-            Some(s) => {
-                let mut left: Vec<Node> = frontier;
-                left.extend(next);
-                // Bound the cubes left within a small budget, unless cancelled or too many.
+        if let Some(s) = stopped {
+            // Bisect the cubes that hold the bound down, lowest first, within a small budget,
+            // unless cancelled or stopped at the target; the others keep theirs.
+            let settle = !matches!(s, Status::Cancelled | Status::TargetReached);
+            let mut low: Vec<Node> = left.iter().filter(|n| n.lb < lower).copied().collect();
+            if settle && !low.is_empty() {
                 let budget = self
                     .options
                     .time_limit_s
                     .map_or(5.0, |t| (0.1 * t).min(5.0));
-                let settle = !matches!(s, Status::Cancelled | Status::TargetReached);
-                if settle && left.len() <= BOUND_CUBES_MAX {
-                    lower = lower.min(self.bound_cubes(&left, lower, budget));
-                } else if !left.is_empty() {
-                    lower = 0.0;
+                low.sort_by(|a, b| a.lb.total_cmp(&b.lb));
+                let (head, tail) = low.split_at(low.len().min(BOUND_CUBES_MAX));
+                // The cubes not bisected cap the bound: bisect only where that can raise it.
+                let cap = tail.first().map_or(lower, |n| n.lb.min(lower));
+                if cap > head[0].lb {
+                    let head = head.to_vec();
+                    lower = self.bound_cubes(&head, cap, budget);
+                } else {
+                    lower = head[0].lb;
                 }
-                s
+            } else {
+                lower = low.iter().fold(lower, |l, n| l.min(n.lb));
             }
+        }
+        // Earlier bounds stay valid: never report less than one already reported.
+        lower = lower.max(self.lower);
+        self.lower = lower;
+        let status = match stopped {
+            Some(s) => s,
             None if self.options.target_error.is_some_and(|t| lower >= t) => {
                 Status::TargetUnreachable
             }
             None if u - lower <= tol * (1.0 + 1e-12) => Status::Optimal,
             None => Status::ResolutionLimit,
         };
-        self.report(0, depth, true);
+        self.send(lower.min(self.best.error), left.len() as u64, depth);
         self.finish(lower, tol, status)
     }
 

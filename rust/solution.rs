@@ -8,16 +8,18 @@ use std::fmt;
 pub enum Status {
     /// `U − L ≤ tolerance`: the answer is certified optimal.
     Optimal,
-    /// The time limit was reached; `lower_bound` is what was certified by then.
+    /// The time limit was reached; `lower_bound` is what was certified by then (the bound of
+    /// every cube left open, after a short bisection of those that hold it down).
     TimeLimit,
-    /// The node limit was reached.
+    /// The node limit was reached; `lower_bound` as for [`Status::TimeLimit`].
     NodeLimit,
-    /// The search was cancelled through the cancel flag.
+    /// The search was cancelled through the cancel flag; `lower_bound` is what was certified
+    /// by then (without the bisection of [`Status::TimeLimit`]).
     Cancelled,
     /// Cubes reached the minimum size while still feasible; they lowered the bound (§4).
     ResolutionLimit,
     /// Decision mode ([`crate::Options::target_error`]): a transform with `E ≤ target` was
-    /// found; the search stopped there and proved no lower bound.
+    /// found; the search stopped there, and `lower_bound` is what was certified by then.
     TargetReached,
     /// Decision mode: every cube was discarded at `ε ≤ target`, so no transform (with
     /// `|t|_∞ ≤ max_translation`) has `E < lower_bound`, and `lower_bound` is the target
@@ -65,6 +67,8 @@ pub struct Stats {
     pub min_size_cubes: u64,
     /// Times the upper bound improved.
     pub ub_updates: u64,
+    /// Kept cubes also tested at a staged level below the threshold, for the anytime bound.
+    pub staged_tests: u64,
     /// Wall-clock time, seconds.
     pub wall_time_s: f64,
     /// Worker threads used.
@@ -76,13 +80,15 @@ pub struct Stats {
 pub struct Progress {
     /// Best exact error found so far (`U`).
     pub upper_bound: f64,
-    /// Certified lower bound so far (0 until the frontier is settled).
+    /// Certified lower bound so far: no transform (with `|t|_∞ ≤ max_translation`) has `E`
+    /// below it. The threshold of the discarded cubes lowered to the bound of every open cube
+    /// (0 until one is proven for each); it never decreases from one call to the next.
     pub lower_bound: f64,
     /// Cubes tested so far.
     pub cubes_visited: u64,
     /// Cubes discarded so far.
     pub cubes_pruned: u64,
-    /// Cubes waiting to be tested.
+    /// Cubes waiting to be tested (after the last call of a stopped search: those left open).
     pub frontier: u64,
     /// Subdivision level being processed.
     pub depth: u32,

@@ -352,3 +352,160 @@ fn decision_mode_reaches_or_refutes_the_target() {
     assert!(refute.lower_bound <= opt.error);
     assert!(refute.stats.cubes_visited < opt.stats.cubes_visited);
 }
+
+/// A solve whose every progress call is recorded (and handed to `on`).
+fn solve_recording(
+    problem: &Problem,
+    options: Options,
+    on: impl Fn(&crate::Progress) + Send + Sync + 'static,
+) -> (Solution, Vec<crate::Progress>) {
+    let calls = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let sink = calls.clone();
+    let options = Options {
+        progress: Some(Arc::new(move |p: &crate::Progress| {
+            sink.lock().unwrap().push(p.clone());
+            on(p);
+        })),
+        progress_interval_s: 1e-4,
+        ..options
+    };
+    let sol = solve(problem, &options).unwrap();
+    let calls = calls.lock().unwrap().clone();
+    (sol, calls)
+}
+
+/// Every progress call's bound is at most `bound` (e.g. `E` of the true X, or the optimum),
+/// never falls from one call to the next, and the answer's is the last call's.
+fn check_anytime(calls: &[crate::Progress], sol: &Solution, bound: f64, what: &str) {
+    assert!(!calls.is_empty(), "{what}: no progress call");
+    let mut last = 0.0;
+    for p in calls {
+        assert!(
+            p.lower_bound >= last,
+            "{what}: L fell from {last} to {}",
+            p.lower_bound
+        );
+        last = p.lower_bound;
+        assert!(
+            p.lower_bound <= bound,
+            "{what}: L = {} > {bound}",
+            p.lower_bound
+        );
+        assert!(p.lower_bound <= p.upper_bound);
+    }
+    assert_eq!(
+        sol.lower_bound, last,
+        "{what}: the answer's L is not the last call's"
+    );
+    assert!(sol.lower_bound <= bound && sol.lower_bound <= sol.error);
+}
+
+/// The anytime bound (issue 10 item 2): every progress call and every stop (node limit, time
+/// limit, cancel) report a bound that no transform beats — neither the true X nor the
+/// certified optimum — that never falls, and that is positive once one was proven, also when
+/// thousands of cubes are left open (more than the stop can bisect).
+#[test]
+fn anytime_lower_bound_is_valid_monotone_and_reported_at_every_stop() {
+    // Certified at 1e-2 in 80k / 170k cubes, a bound proven after about 30k.
+    for (seed, points, noise_px) in [(4u64, 40usize, 1.0), (3, 30, 2.0)] {
+        let (problem, rx, tx) = synth(&Synth {
+            seed,
+            motions: 6,
+            points,
+            noise_px,
+            ..Default::default()
+        });
+        let e_true = max_error(&problem, &rx, &tx);
+        let tol = |rel_tol| Options {
+            rel_tol,
+            ..Default::default()
+        };
+        let (opt, calls) = solve_recording(&problem, tol(1e-2), |_| {});
+        assert_eq!(opt.status, Status::Optimal, "seed {seed}");
+        check_certificate(&opt);
+        let bound = e_true.min(opt.error);
+        check_anytime(&calls, &opt, bound, "certified solve");
+        // The bound rose before the end, not only at it.
+        assert!(
+            calls
+                .iter()
+                .any(|p| p.frontier > 0 && p.lower_bound > 0.5 * opt.error),
+            "seed {seed}: L stayed low until the frontier was empty"
+        );
+        // A node limit (deterministic): stopped with more cubes open than the stop bisects.
+        let (sol, calls) = solve_recording(
+            &problem,
+            Options {
+                node_limit: Some(45_000),
+                ..tol(1e-3)
+            },
+            |_| {},
+        );
+        assert_eq!(sol.status, Status::NodeLimit, "seed {seed}");
+        check_anytime(&calls, &sol, bound, "node limit");
+        // The same bound on one thread without progress calls (it is raised after every batch,
+        // not when a call happens to be due).
+        let quiet = solve(
+            &problem,
+            &Options {
+                node_limit: Some(45_000),
+                threads: 1,
+                ..tol(1e-3)
+            },
+        )
+        .unwrap();
+        assert_eq!(quiet.lower_bound, sol.lower_bound, "seed {seed}");
+        assert_eq!(quiet.stats.lps, sol.stats.lps, "seed {seed}");
+        let open = calls.last().unwrap().frontier;
+        assert!(
+            open > crate::bnb::BOUND_CUBES_MAX as u64,
+            "seed {seed}: only {open} cubes open at the limit"
+        );
+        assert!(
+            sol.lower_bound > 0.0,
+            "seed {seed}: L = 0 at the node limit"
+        );
+        eprintln!(
+            "seed {seed}: node limit L = {:.3} E, {open} open",
+            sol.lower_bound / sol.error
+        );
+        // Cancelled once a bound is proven: it is reported (without the stop's bisection).
+        let cancel = Arc::new(AtomicBool::new(false));
+        let flag = cancel.clone();
+        let (sol, calls) = solve_recording(
+            &problem,
+            Options {
+                cancel: Some(cancel),
+                ..tol(1e-3)
+            },
+            move |p| {
+                if p.lower_bound > 0.0 {
+                    flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+            },
+        );
+        assert_eq!(sol.status, Status::Cancelled, "seed {seed}");
+        check_anytime(&calls, &sol, bound, "cancel");
+        assert!(sol.lower_bound > 0.0);
+        // A time limit: long enough to prove a bound many times over, far too short to certify.
+        let (sol, calls) = solve_recording(
+            &problem,
+            Options {
+                time_limit_s: Some(2.0),
+                ..tol(1e-5)
+            },
+            |_| {},
+        );
+        assert_eq!(sol.status, Status::TimeLimit, "seed {seed}");
+        check_anytime(&calls, &sol, bound, "time limit");
+        assert!(
+            sol.lower_bound > 0.0,
+            "seed {seed}: L = 0 at the time limit"
+        );
+        eprintln!(
+            "seed {seed}: time limit L = {:.3} E, {} open",
+            sol.lower_bound / sol.error,
+            calls.last().unwrap().frontier
+        );
+    }
+}
