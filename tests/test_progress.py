@@ -14,7 +14,9 @@ U = {"upper_bound": math.radians(0.02), "lower_bound": math.radians(0.01), "gap"
 
 def test_format_update_in_degrees():
     s = format_update(U)
-    assert s == "UB 0.02° LB 0.01° gap 0.01° cubes 1234 (frontier 56) 1.5 s"
+    assert s == "UB 0.02° LB 0.01° gap 0.01° cubes 1234 (frontier 56) 823 cubes/s 1.5 s"
+    assert "cubes/s" not in format_update(dict(U, elapsed_s=0.0))
+    assert "50 cubes/s" in format_update(dict(U, cubes_per_s=50.0))
     assert "inf" in format_update(dict(U, upper_bound=float("inf")))
 
 
@@ -27,6 +29,16 @@ def test_plain_lines_are_periodic():
     lines = buf.getvalue().splitlines()
     assert lines == ["bbhec: " + format_update(U)]  # one line per interval, not per update
     assert p.updates == 5 and not p.uses_tqdm
+
+
+def test_plain_lines_show_the_recent_rate():
+    buf = io.StringIO()
+    p = Progress(stream=buf, use_tqdm=False, interval=0.0)
+    p(U)
+    p(dict(U, cubes_visited=3234, elapsed_s=2.5, lower_bound=math.radians(0.015)))
+    lines = buf.getvalue().splitlines()
+    assert "823 cubes/s" in lines[0]  # the average over the first 1.5 s
+    assert "2000 cubes/s" in lines[1] and "LB 0.015°" in lines[1]  # over the last second
 
 
 def test_plain_default_for_non_terminal():

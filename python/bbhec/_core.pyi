@@ -38,11 +38,17 @@ def solve(
     ``prior_rotation``: (3, 3) gripper_from_camera rotation that seeds the upper bound (§5).
     ``progress``: called on the calling thread about 5 times a second with a dict
       {upper_bound, lower_bound, gap, cubes_visited, cubes_pruned, frontier, depth, elapsed_s}
-      (radians). Ctrl-C cancels: the best answer so far comes back with status "cancelled".
+      (radians). lower_bound is certified at every call (no transform with
+      |t|_inf <= max_translation has E below it): the least bound proven for the cubes still
+      open (each carries the bound its own or an ancestor's test proved) and the threshold the
+      discarded cubes were discarded at; 0 until every open cube has one, never falling from
+      one call to the next. frontier: the cubes still open (after a stop, those left).
+      Ctrl-C cancels: the best answer so far comes back with status "cancelled".
 
     Returns a dict: R (3,3), t (3,), error (rad, exact E of §2 at (R, t)), lower_bound (rad,
-    certified), gap (rad), tolerance (rad), status ("optimal" | "time_limit" | "node_limit" |
-    "cancelled" | "resolution_limit"), errors (N,) rad, support (K,) int64, max_translation
+    certified; after a stop (time or node limit, cancel) the bound proven by then, at least the
+    last progress call's), gap (rad), tolerance (rad), status ("optimal" | "time_limit" |
+    "node_limit" | "cancelled" | "resolution_limit"), errors (N,) rad, support (K,) int64, max_translation
     (resolved t_max), stats {cubes_visited, cubes_pruned, lps, cut_rounds, max_depth,
     min_size_cubes, ub_updates, wall_time_s, threads}, options (every option used, resolved).
     Raises ValueError with a message naming the array and the fault on bad input

@@ -1,9 +1,15 @@
 """Progress reporting for long solves.
 
 :class:`Progress` is a callable for ``bbhec.solve(..., progress=...)``.  It shows a tqdm bar
-(cubes visited, with the upper/lower bound in degrees, the gap and the frontier size as
-postfix) when tqdm is installed and the stream is a terminal; otherwise it prints a plain line
-to the stream every ``interval`` seconds.  ``quiet=True`` prints nothing.
+(cubes visited and cubes per second, with the upper/lower bound in degrees, the gap and the
+frontier size as postfix) when tqdm is installed and the stream is a terminal; otherwise it
+prints a plain line to the stream every ``interval`` seconds.  ``quiet=True`` prints nothing.
+
+The lower bound is certified at every update, not only at the end: the core keeps, for every
+cube still open, the bound its tests proved, and reports the least of them (and of the
+threshold the discarded cubes were discarded at).  It is 0 until every open cube has one,
+then rises as the search goes deeper, and never falls within one search (a solve in stages,
+e.g. outlier rounds, starts each search from 0).
 """
 from __future__ import annotations
 
@@ -25,12 +31,26 @@ def _deg(v: Any) -> str:
     return f"{math.degrees(f):.6g}°"
 
 
+def _rate(u: dict) -> Optional[float]:
+    """Cubes per second: ``u['cubes_per_s']`` where given, else the average since the start."""
+    if "cubes_per_s" in u:
+        return float(u["cubes_per_s"])
+    elapsed = float(u.get("elapsed_s", 0.0) or 0.0)
+    if elapsed <= 0.0 or "cubes_visited" not in u:
+        return None
+    return int(u["cubes_visited"]) / elapsed
+
+
 def format_update(u: dict) -> str:
-    """One line: ``UB 0.0123° LB 0.0121° gap 0.0002° cubes 12345 (frontier 678) 3.2 s``."""
+    """One line:
+    ``UB 0.0123° LB 0.0121° gap 0.0002° cubes 12345 (frontier 678) 3858 cubes/s 3.2 s``."""
     parts = [f"UB {_deg(u.get('upper_bound'))}", f"LB {_deg(u.get('lower_bound'))}",
              f"gap {_deg(u.get('gap'))}", f"cubes {int(u.get('cubes_visited', 0))}"]
     if "frontier" in u:
         parts[-1] += f" (frontier {int(u['frontier'])})"
+    rate = _rate(u)
+    if rate is not None and math.isfinite(rate):
+        parts.append(f"{rate:.0f} cubes/s")
     if "elapsed_s" in u:
         parts.append(f"{float(u['elapsed_s']):.1f} s")
     return " ".join(parts)
@@ -53,6 +73,7 @@ class Progress:
         self._last_line = ""
         self._bar = None
         self._count = 0
+        self._rate_from: Optional[tuple[int, float]] = None
         if quiet:
             return
         if use_tqdm is None:
@@ -94,10 +115,24 @@ class Progress:
                 refresh=False)
             return
         now = time.monotonic()
-        self._last_line = format_update(update)
         if now - self._last_print >= self.interval:
             self._last_print = now
+            self._last_line = format_update(self._with_rate(update))
             print(f"bbhec: {self._last_line}", file=self.stream, flush=True)
+        else:
+            self._last_line = format_update(update)
+
+    def _with_rate(self, update: dict) -> dict:
+        """``update`` with the cubes per second since the last printed line (the average over
+        the whole search for the first line, or when the count went back: a new stage)."""
+        n, t = update.get("cubes_visited"), update.get("elapsed_s")
+        if n is None or t is None:
+            return update
+        n, t = int(n), float(t)
+        prev, self._rate_from = self._rate_from, (n, t)
+        if prev is None or n < prev[0] or t <= prev[1]:
+            return update
+        return dict(update, cubes_per_s=(n - prev[0]) / (t - prev[1]))
 
     def close(self) -> None:
         """Finish the display (closes the tqdm bar)."""
