@@ -230,3 +230,157 @@ def test_real_data_small(shared_data):
     assert b["rms_deg"] < 2.0 * truth["rms_deg"] and b["max_deg"] < 0.05, (b, truth)
     assert ref["max_deg"] == pytest.approx(bbhec.evaluate(p, p.extras["X_reference"]).max_deg)
     assert "fitted on all motions" in res.summary()
+
+
+# ---------------------------------------------------------------------------------------
+# Fold-fitted OpenCV baselines (board input): OpenCV's methods refitted on each fold's training
+# pairs and scored on the held-out motions like bbhec.
+from bbhec.board import from_views, synthetic_views  # noqa: E402
+from bbhec.crossval import X_REFERENCE_LABEL, opencv_method_name, training_poses  # noqa: E402
+from bbhec.geometry import inv_T, rotation_angle  # noqa: E402
+from bbhec.io import problem_from_mapping  # noqa: E402
+
+CV_METHODS = ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS", "SHAH", "LI")
+CV_NAMES = tuple(opencv_method_name(m) for m in CV_METHODS)
+
+
+def _truth_errors(X, X_true):
+    return (math.degrees(rotation_angle(X_true[:3, :3].T @ X[:3, :3])),
+            float(np.linalg.norm(X[:3, 3] - X_true[:3, 3])))
+
+
+@pytest.fixture(scope="module")
+def board_views():
+    return synthetic_views(0, views=10, noise_px=0.2)
+
+
+@pytest.fixture(scope="module")
+def board_problem(board_views):
+    pytest.importorskip("cv2", reason="OpenCV (the [vision] extra) is not installed")
+    from bbhec.baselines import opencv
+
+    a = from_views(board_views)
+    prob = problem_from_mapping(a, source="synthetic board")
+    # A reference fitted like the shared files' X_reference: OpenCV on every view.
+    a["X_reference"] = opencv.hand_eye(prob, opencv.board_poses(prob), "PARK")
+    return problem_from_mapping(a, source="synthetic board")
+
+
+@pytest.fixture(scope="module")
+def board_result(board_problem):
+    return crossval(board_problem, folds=3, options=bbhec.Options(**FAST))
+
+
+def test_fold_fitted_opencv_rows_near_X_true(board_result, board_problem):
+    res, p = board_result, board_problem
+    assert list(res.methods) == ["bbhec", "linf", *CV_NAMES, "X_true", "X_reference"]
+    X_true = p.X_true
+    truth_rms = res.methods["X_true"].pooled["rms_deg"]
+    for name in CV_NAMES:
+        m = res.methods[name]
+        assert m.fitted and m.fold_fitted and m.Xs.shape == (3, 4, 4), name
+        assert m.pooled["n"] == p.n_corr and m.spread is not None
+        # Measured (seed 0, 0.2 px, 10 views, 3 folds): 0.03-0.2 deg, 0.5-5 mm per fold.
+        for X in m.Xs:
+            rot, tr = _truth_errors(X, X_true)
+            assert rot < 0.3 and tr < 0.01, (name, rot, tr)
+        # Held out like bbhec: within a small factor of the truth's held-out RMS.
+        assert m.pooled["rms_deg"] < 8 * truth_rms, (name, m.pooled, truth_rms)
+        assert "training motions of each fold" in m.fitted_on
+    # Scored exactly like bbhec: each fold's X on its held-out motions.
+    for fr in res.fold_results:
+        held = p.select(motions=fr.held_out_motions)
+        ev = bbhec.evaluate(held, fr.baseline_X[CV_NAMES[1]])
+        np.testing.assert_allclose(res.methods[CV_NAMES[1]].errors_rad[fr.held_out_corr_index],
+                                   ev.errors_rad, rtol=0, atol=1e-15)
+        # OpenCV got the poses of the training pairs' views only.
+        train_views = sorted(set(p.pairs[fr.train_motions].ravel().tolist()))
+        assert fr.opencv["train_views"] == train_views
+        assert set(fr.opencv["views"]) <= set(train_views)
+        assert fr.opencv["pairs_used"] == fr.train_motions.size and fr.opencv["failed"] == {}
+    assert not res.methods["X_reference"].fitted
+    text = res.summary()
+    for name in CV_NAMES:
+        assert name in text
+    assert X_REFERENCE_LABEL in text and "fitted on all motions" in text
+    assert "opencv:* (fold-fitted)" in text
+    d = json.loads(json.dumps(res.to_dict(), allow_nan=False))
+    assert d["baselines"]["opencv"]["run"] and d["baselines"]["opencv"]["poses"] == "motions"
+    for name in CV_NAMES:
+        assert d["methods"][name]["fitted"] and d["methods"][name]["fold_fitted_baseline"]
+        assert len(d["methods"][name]["per_fold"]) == 3
+        for f in d["fold_results"]:
+            assert np.asarray(f["opencv"]["X"][name]).shape == (4, 4)
+            assert name in f["held_out"] and name in f["train_max_error_deg"]
+    assert not d["methods"]["X_reference"]["fold_fitted_baseline"]
+    assert "all motions" in d["methods"]["X_reference"]["fitted_on"]
+
+
+def _bumped(setup: str):
+    """Noise-free board data whose board moves in the base frame between views 3 and 4 and
+    between 6 and 7: every pair but (3, 4) and (6, 7) is consistent with one X."""
+    v = synthetic_views(1, views=9, noise_px=0.0)
+    a = from_views(v)
+    T = a["T_base_gripper"].copy()
+    T[4:] = make_T(R_from_rotvec(np.radians([3.0, -2.0, 4.0])), [0.05, -0.03, 0.02]) @ T[4:]
+    T[7:] = make_T(R_from_rotvec(np.radians([-4.0, 1.0, 2.0])), [-0.02, 0.04, 0.03]) @ T[7:]
+    if setup == "eye-to-hand":  # the same images with the camera fixed in the base
+        T = inv_T(T)
+        a["setup"] = np.array(setup)
+    a["T_base_gripper"] = T
+    return problem_from_mapping(a, check_observability=False), v["X_gt_gripper_cam"]
+
+
+@pytest.mark.parametrize("setup", ["eye-in-hand", "eye-to-hand"])
+def test_opencv_gets_only_the_training_pairs_motions(setup):
+    """Holding out exactly the inconsistent pairs (3, 4) and (6, 7): with the training pairs'
+    motions only, every OpenCV method recovers X_true; given the views' real poses it does not,
+    since OpenCV forms a motion from every pair of views, the held-out ones included."""
+    pytest.importorskip("cv2", reason="OpenCV (the [vision] extra) is not installed")
+    from bbhec.baselines import opencv
+    from bbhec.crossval import _fit_opencv
+
+    p, X_true = _bumped(setup)
+    poses = opencv.board_poses(p)
+    held = [0, 3, 6]  # fold 1 of 3, interleaved
+    train = np.setdiff1d(np.arange(p.n_motions), held)
+    tp = training_poses(p, poses, p.pairs[train])
+    assert tp["components"] == [[1, 2, 3], [4, 5, 6], [7, 8]]
+    assert tp["train_views"] == list(range(1, 9))
+    # The other components' first views coincide with view 1 and are passed once.
+    assert tp["views"] == [1, 2, 3, 5, 6, 8] and tp["T_base_gripper"].shape == (6, 4, 4)
+    Xs, failed, info = _fit_opencv(p, poses, p.pairs[train], "motions", CV_METHODS)
+    assert failed == {} and info["components"] == 3 and info["poses_passed"] == 6
+    for m, X in Xs.items():
+        rot, tr = _truth_errors(X, X_true)
+        assert rot < 1e-5 and tr < 1e-6, (setup, m, rot, tr)
+    views = training_poses(p, poses, p.pairs[train], "views")
+    assert views["views"] == list(range(1, 9))
+    Xv, _, _ = _fit_opencv(p, poses, p.pairs[train], "views", ("PARK",))
+    assert _truth_errors(Xv["PARK"], X_true)[0] > 0.1
+    with pytest.raises(InputError):
+        training_poses(p, poses, p.pairs[train], "all")
+
+
+def test_no_board_keys_no_opencv_rows(result):
+    assert not any(name.startswith("opencv") for name in result.methods)
+    assert any("no fold-fitted OpenCV rows" in n and "no board keys" in n for n in result.notes)
+    cv = result.to_dict()["baselines"]["opencv"]
+    assert cv["run"] is False and "no board keys" in cv["reason"]
+    assert "no fold-fitted OpenCV rows" in result.summary()
+    assert all(f.opencv is None for f in result.fold_results)
+
+
+def test_cli_no_baselines(cli, tmp_path, board_problem):
+    path = tmp_path / "board.npz"
+    bbhec.save_corr(path, **board_problem.to_arrays())
+    code, out, err = cli("crossval", "--corr", path, "--folds", "2", "--tol", "0.1",
+                         "--time-limit", "1", "--no-baselines", "--json", "-q")
+    assert code == 0, err
+    d = json.loads(out)
+    assert set(d["methods"]) == {"bbhec", "linf", "X_true", "X_reference"}
+    assert d["baselines"]["opencv"]["run"] is False
+    assert any("--no-baselines" in n for n in d["notes"])
+    with pytest.raises(InputError) as ei:
+        crossval(board_problem, folds=2, options=FAST, opencv_poses="all")
+    assert ei.value.key == "opencv_poses"

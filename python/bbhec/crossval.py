@@ -11,10 +11,39 @@ Methods scored the same way on the same held-out motions:
 * ``bbhec``: the X a solve reports (``Solution.X``; the refined answer once solves refine),
 * ``linf``: the certified L∞ optimum of the training set (``Solution.linf.X`` where the solve
   reports it, else the same X as ``bbhec``: ``same_as_bbhec`` says which),
+* ``opencv:tsai (fold-fitted)``, ``opencv:park (fold-fitted)``, ... (the five
+  ``cv2.calibrateHandEye`` methods and the two ``cv2.calibrateRobotWorldHandEye`` ones of
+  :mod:`bbhec.baselines.opencv`) when the problem has board keys (``Problem.has_board``, e.g. a
+  ``bbhec board-import`` of a per-view file) and OpenCV is installed: fitted in every fold on the
+  PnP board poses of the training pairs' views only, passed as the training pairs' motions
+  (below), and scored on the held-out motions exactly like ``bbhec``.  ``baselines=False``
+  (``--no-baselines``) leaves them out; without board keys or OpenCV a note says why.
 * ``X_true`` (ground truth) and ``X_reference`` (``extras['X_reference']``) when the file
   carries them.  These are fixed: they are **not** fitted on the training motions (the
   reference was typically fitted on all motions, held-out ones included), so their held-out
-  error is a yardstick, not a held-out check of their own.
+  error is a yardstick, not a held-out check of their own; the fold-fitted OpenCV rows are the
+  fair comparison.
+
+How a fold's training data reach OpenCV (``opencv_poses="motions"``, the default).  OpenCV's
+hand-eye functions take one absolute pose per view (robot pose, PnP board pose) and form a motion
+from **every** pair of the views given (``i < j``, all of them, not only consecutive ones; the
+robot-world methods use the absolute poses directly).  Giving them the views of the training
+pairs would therefore also give them every held-out motion whose two views both belong to
+training pairs, which under the interleaved rule is nearly every held-out motion (motion
+``(k, k+1)`` held out, ``(k-1, k)`` and ``(k+1, k+2)`` in training).  Instead the poses passed
+carry only the training pairs' motions: the training pairs join their views into connected
+components (runs of consecutive views); within a component the views keep their real poses, so
+every relative pose OpenCV forms there is a composition of training motions.  Each further
+component is re-anchored (robot side ``H -> D H``, board side ``C -> C E``, with ``H`` the pose
+for which ``H X C`` is the fixed board pose: ``T_base_gripper`` eye-in-hand, its inverse
+eye-to-hand) so that its first view coincides with the first view of the largest component, which
+is exact without noise (``D Z E = Z``) and uses no held-out data; the coinciding view is passed
+once.  Relative poses across components are then products of training motions and that
+identification, never a held-out pair's relative pose; their noise is that of the two identified
+views, a cost the held-out split imposes on pose-based methods.  Only views with a PnP pose and
+only training pairs whose two views have one are used (listed per fold).
+``opencv_poses="views"`` passes the real poses of the training pairs' views instead (the union of
+their views: held-out motions leak as above), for comparison.
 
 Fold rule (default ``"interleaved"``): motion ``k`` is held out in fold ``k mod K``.  Motions
 are usually consecutive pairs along a robot trajectory, so a contiguous block of motions is a
@@ -42,7 +71,8 @@ from .problem import Problem
 from .solution import InputInfo, Solution, jsonable
 
 __all__ = ["crossval", "CrossvalResult", "FoldResult", "MethodScore", "fold_assignment",
-           "DEFAULT_FOLDS", "DEFAULT_FOLD_TIME_LIMIT_S", "FOLD_RULES"]
+           "training_poses", "opencv_method_name", "DEFAULT_FOLDS", "DEFAULT_FOLD_TIME_LIMIT_S",
+           "FOLD_RULES", "OPENCV_POSES"]
 
 #: Default number of folds.
 DEFAULT_FOLDS = 5
@@ -55,8 +85,17 @@ DEFAULT_FOLD_TIME_LIMIT_S = 30.0
 #: The fold rules: ``interleaved`` (motion k in fold k mod K) and ``blocks`` (contiguous).
 FOLD_RULES = ("interleaved", "blocks")
 
-#: Methods whose X is fitted on each fold's training motions.
+#: How a fold's training data are passed to OpenCV (module docstring): ``motions`` (default:
+#: only the training pairs' relative poses) or ``views`` (the real poses of the training pairs'
+#: views; OpenCV then also forms held-out motions from them).
+OPENCV_POSES = ("motions", "views")
+
+#: bbhec's methods whose X is fitted on each fold's training motions (the OpenCV ones are too:
+#: :attr:`MethodScore.fold_fitted`).
 FITTED = ("bbhec", "linf")
+
+#: Label of the file's X_reference in the summary table.
+X_REFERENCE_LABEL = "X_reference (fitted on all motions)*"
 
 _FITTED_ON = {
     "bbhec": "the training motions of each fold (the X bbhec reports)",
@@ -175,11 +214,183 @@ def _linf_info(sol: Solution) -> Optional[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------------------------
+def opencv_method_name(method: str) -> str:
+    """The crossval name of an OpenCV method fitted per fold: ``opencv:park (fold-fitted)``."""
+    return f"opencv:{method.lower()} (fold-fitted)"
+
+
+def _opencv_fitted_on(method: str, mode: str) -> str:
+    from .baselines.opencv import HAND_EYE_METHODS
+
+    fn = ("cv2.calibrateHandEye" if method.upper() in HAND_EYE_METHODS
+          else "cv2.calibrateRobotWorldHandEye")
+    how = ("passed as the training pairs' motions" if mode == "motions"
+           else "the real poses of those views (held-out motions between them leak)")
+    return (f"the training motions of each fold ({fn} {method.upper()} on the PnP board poses of "
+            f"the training pairs' views, {how})")
+
+
+def _solver_pose(problem_setup: str, T: np.ndarray) -> np.ndarray:
+    """H with ``H X C`` the fixed board pose: T_base_gripper eye-in-hand, its inverse eye-to-hand
+    (its own inverse, so it also maps back)."""
+    from .geometry import inv_T
+
+    return T if problem_setup == "eye-in-hand" else inv_T(T)
+
+
+def training_poses(problem: Problem, poses: Any, train_pairs: np.ndarray,
+                   mode: str = "motions") -> dict[str, Any]:
+    """The absolute poses one fold passes to OpenCV (module docstring): only the views of
+    ``train_pairs`` (an (M_train, 2) array of view indices) that have a PnP pose in ``poses``
+    (:class:`bbhec.baselines.opencv.BoardPoses`).
+
+    ``mode="motions"``: the training pairs' connected components, each re-anchored so that its
+    first view coincides with the first view of the largest component (passed once), so that
+    every relative pose OpenCV forms is a product of training motions.  ``mode="views"``: the
+    real poses of those views.
+
+    Returns ``{T_base_gripper (n, 4, 4), T_cam_board (n, 4, 4), views (the real views used, in
+    the order passed; anchors that coincide with the root left out), train_views (every view of
+    a usable training pair), components (lists of views), pairs_used, pairs_without_pose}``.
+    """
+    from .geometry import inv_T
+
+    if mode not in OPENCV_POSES:
+        raise InputError(f"opencv_poses must be one of {', '.join(OPENCV_POSES)}, got {mode!r}",
+                         key="opencv_poses")
+    row = {int(v): k for k, v in enumerate(np.asarray(poses.views).tolist())}
+    G = np.asarray(problem.T_base_gripper, dtype=float)
+    C_all = np.asarray(poses.T_cam_board, dtype=float)
+    pairs = [(int(a), int(b)) for a, b in np.asarray(train_pairs, dtype=np.int64).reshape(-1, 2)]
+    usable = [(a, b) for a, b in pairs if a in row and b in row]
+    without = [[a, b] for a, b in pairs if a not in row or b not in row]
+
+    parent: dict[int, int] = {}
+
+    def find(x: int) -> int:
+        parent.setdefault(x, x)
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in usable:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    groups: dict[int, list] = {}
+    for v in sorted({v for e in usable for v in e}):
+        groups.setdefault(find(v), []).append(v)
+    comps = sorted(groups.values(), key=lambda c: (-len(c), c[0]))
+    train_views = sorted(v for c in comps for v in c)
+    out = {"train_views": train_views, "components": comps, "pairs_used": len(usable),
+           "pairs_without_pose": without}
+    if mode == "views" or not comps:
+        rows = [row[v] for v in train_views]
+        out.update(T_base_gripper=G[train_views].reshape(-1, 4, 4),
+                   T_cam_board=C_all[rows].reshape(-1, 4, 4), views=list(train_views))
+        return out
+    H = _solver_pose(problem.setup, G)
+    root = comps[0][0]
+    Hs = [H[v] for v in comps[0]]
+    Cs = [C_all[row[v]] for v in comps[0]]
+    used = list(comps[0])
+    for comp in comps[1:]:
+        a = comp[0]
+        D = H[root] @ inv_T(H[a])                    # D H_a = H_root
+        E = inv_T(C_all[row[a]]) @ C_all[row[root]]  # C_a E = C_root
+        for v in comp[1:]:
+            Hs.append(D @ H[v])
+            Cs.append(C_all[row[v]] @ E)
+            used.append(v)
+    out.update(T_base_gripper=_solver_pose(problem.setup, np.array(Hs)), T_cam_board=np.array(Cs),
+               views=used)
+    return out
+
+
+@dataclass
+class _PoseInput:
+    """What :func:`bbhec.baselines.opencv.hand_eye` reads from a problem: the robot poses (here
+    one per pose passed) and the setup."""
+
+    T_base_gripper: np.ndarray
+    setup: str
+
+
+def _fit_opencv(problem: Problem, poses: Any, train_pairs: np.ndarray, mode: str,
+                methods: Sequence[str]) -> tuple[dict, dict, dict]:
+    """Every OpenCV method on one fold's training poses: ({method: X}, {method: why it failed},
+    info about the poses passed)."""
+    from .baselines import opencv
+
+    tp = training_poses(problem, poses, train_pairs, mode)
+    n = len(tp["views"])
+    info = {"views": tp["views"], "train_views": tp["train_views"],
+            "components": len(tp["components"]), "poses_passed": n,
+            "pairs_used": tp["pairs_used"], "pairs_without_pose": tp["pairs_without_pose"]}
+    Xs: dict[str, np.ndarray] = {}
+    failed: dict[str, str] = {}
+    if n < opencv.MIN_POSE_VIEWS:
+        why = (f"only {n} pose(s) to pass (the hand-eye methods need {opencv.MIN_POSE_VIEWS})")
+        return {}, {m: why for m in methods}, info
+    fake = _PoseInput(T_base_gripper=tp["T_base_gripper"], setup=problem.setup)
+    bp = opencv.BoardPoses(views=np.arange(n, dtype=np.int64), T_cam_board=tp["T_cam_board"],
+                           rms=np.zeros(n), K=poses.K, dist=poses.dist, units=poses.units)
+    for m in methods:
+        try:
+            if m in opencv.HAND_EYE_METHODS:
+                Xs[m] = opencv.hand_eye(fake, bp, m)  # type: ignore[arg-type]
+            else:
+                Xs[m] = opencv.robot_world_hand_eye(fake, bp, m)[0]  # type: ignore[arg-type]
+        except opencv.BaselineError as exc:
+            failed[m] = str(exc)
+    return Xs, failed, info
+
+
+def _prepare_opencv(problem: Problem, baselines: bool, notes: list) -> tuple[Any, dict]:
+    """PnP board poses for the fold-fitted OpenCV methods, or None with the reason (a note)."""
+    from .baselines import opencv
+
+    all_methods = list(opencv.HAND_EYE_METHODS + opencv.ROBOT_WORLD_METHODS)
+    state: dict[str, Any] = {"run": False, "reason": None, "methods": all_methods}
+    if not baselines:
+        state["reason"] = "not run (baselines=False / --no-baselines)"
+        if problem.has_board:
+            notes.append("OpenCV's methods were not fitted per fold (--no-baselines)")
+        return None, state
+    if not problem.has_board:
+        state["reason"] = ("the input has no board keys (board_points, board_uv): OpenCV's "
+                           "methods need PnP board poses")
+        notes.append("no fold-fitted OpenCV rows: " + state["reason"] + "; convert a per-view "
+                     "board file with bbhec board-import to get them")
+        return None, state
+    ok, why = opencv.available()
+    if not ok:
+        state["reason"] = why
+        notes.append(f"no fold-fitted OpenCV rows: {why}")
+        return None, state
+    try:
+        poses = opencv.board_poses(problem)
+    except opencv.BaselineError as exc:
+        state["reason"] = str(exc)
+        notes.append(f"no fold-fitted OpenCV rows: {exc}")
+        return None, state
+    if poses.failed:
+        shown = "; ".join(f"view {v}: {w}" for v, w in poses.failed[:5])
+        notes.append(f"{len(poses.failed)} view(s) got no PnP pose; their pairs are left out of "
+                     f"the OpenCV fits ({shown}{' ...' if len(poses.failed) > 5 else ''})")
+    state.update(run=True, pnp_views=int(poses.views.size),
+                 pnp_rms_median=float(np.median(poses.rms)), pnp_units=poses.units)
+    return poses, state
+
+
+# ---------------------------------------------------------------------------------------
 @dataclass
 class MethodScore:
     """One method's held-out errors, pooled over every fold's held-out correspondences."""
 
-    #: Method name: ``bbhec``, ``linf``, ``X_true`` or ``X_reference``.
+    #: Method name: ``bbhec``, ``linf``, ``opencv:<method> (fold-fitted)``, ``X_true`` or
+    #: ``X_reference``.
     name: str
     #: What the X was fitted on (the reference: all motions; ground truth: nothing).
     fitted_on: str
@@ -189,10 +400,13 @@ class MethodScore:
     Xs: np.ndarray
     #: For ``linf``: True when its X equals ``bbhec``'s in every fold (no refinement).
     same_as_bbhec: Optional[bool] = None
+    #: True for a baseline fitted on each fold's training data (the OpenCV methods).
+    fold_fitted: bool = False
 
     @property
     def fitted(self) -> bool:
-        return self.name in FITTED
+        """Fitted on each fold's training motions (bbhec, linf, the OpenCV methods)."""
+        return self.fold_fitted or self.name in FITTED
 
     @property
     def pooled(self) -> dict[str, Any]:
@@ -236,6 +450,13 @@ class FoldResult:
     train_max_deg: dict = field(default_factory=dict)
     #: Wall time of the fold (solve and scores), seconds.
     wall_time_s: float = 0.0
+    #: The OpenCV fits of the fold (None when they did not run): the views whose poses were
+    #: passed (``views``, in order; ``train_views``: every view of a usable training pair),
+    #: ``components``, ``poses_passed``, ``pairs_used``, ``pairs_without_pose`` and ``failed``
+    #: (method -> why OpenCV gave no X in this fold).
+    opencv: Optional[dict] = None
+    #: Method name -> the X a fold-fitted baseline (an OpenCV method) gave in this fold.
+    baseline_X: dict = field(default_factory=dict)
 
     def held_out_table(self, name: str) -> list[dict[str, Any]]:
         e = self.held_out_errors[name]
@@ -276,6 +497,7 @@ class FoldResult:
             "linf": self.linf,
             "train_max_error_deg": self.train_max_deg,
             "wall_time_s": self.wall_time_s,
+            "opencv": None if self.opencv is None else {**self.opencv, "X": self.baseline_X},
             "held_out": {m: {**_stats(self.held_out_errors[m]),
                              "per_motion": self.held_out_table(m)} for m in methods},
             "solution": self.solution_dict(),
@@ -291,7 +513,8 @@ class CrossvalResult:
     rule: str
     #: The folds, in order.
     fold_results: list
-    #: Method name -> :class:`MethodScore`, in report order (bbhec, linf, X_true, X_reference).
+    #: Method name -> :class:`MethodScore`, in report order (bbhec, linf, the fold-fitted
+    #: OpenCV methods, X_true, X_reference).
     methods: dict
     #: The options each fold was solved with.
     options: dict
@@ -304,6 +527,9 @@ class CrossvalResult:
     #: Notes for the reader (e.g. an X_reference that could not be used).
     notes: list = field(default_factory=list)
     bbhec_version: str = ""
+    #: The fold-fitted baselines: ``{"opencv": {run, reason, methods, poses (how the training
+    #: data were passed), skipped: [{name, reason}], pnp_views, pnp_rms_median, pnp_units}}``.
+    baselines: dict = field(default_factory=dict)
 
     def errors_deg(self, method: str) -> np.ndarray:
         """(N,) pooled held-out errors of a method, degrees."""
@@ -318,8 +544,9 @@ class CrossvalResult:
         methods = {}
         for name, m in self.methods.items():
             methods[name] = {
-                "fitted_on": _FITTED_ON.get(name, ""),
+                "fitted_on": m.fitted_on,
                 "fitted": m.fitted,
+                "fold_fitted_baseline": m.fold_fitted,
                 "held_out": m.pooled,
                 "per_fold": [_stats(f.held_out_errors[name]) for f in self.fold_results],
                 "spread": m.spread,
@@ -340,6 +567,7 @@ class CrossvalResult:
             "options": self.options,
             "wall_time_s": self.wall_time_s,
             "methods": methods,
+            "baselines": self.baselines,
             "fold_results": [f.to_dict(names) for f in self.fold_results],
             "notes": self.notes,
         })
@@ -371,21 +599,25 @@ class CrossvalResult:
                          "found, their lower bound still certified)")
         lines.append(f"held-out error, pooled over the {self.input.N} correspondences (each held "
                      "out once):")
-        lines.append(f"  {'method':13s}  {'max [deg]':>10s}  {'median [deg]':>12s}  "
+        def label_of(name: str) -> str:
+            return X_REFERENCE_LABEL if name == "X_reference" else name
+
+        w = max(13, *(len(label_of(n)) for n in self.methods))
+        lines.append(f"  {'method':{w}s}  {'max [deg]':>10s}  {'median [deg]':>12s}  "
                      f"{'RMS [deg]':>10s}   spread of X across folds")
         linf = self.methods.get("linf")
         for name, m in self.methods.items():
             if name == "linf" and m.same_as_bbhec:
                 continue
             p = m.pooled
-            label = name + ("*" if name == "X_reference" else "")
+            label = label_of(name)
             if m.fitted:
                 sp = m.spread
                 spread = (f"rotation {sp['rotation_max_deg']:.4g} deg, translation "
                           f"{sp['translation_max']:.4g} {unit} (largest pairwise)")
             else:
                 spread = "(fixed X)"
-            lines.append(f"  {label:13s}  {p['max_deg']:10.6g}  {p['median_deg']:12.6g}  "
+            lines.append(f"  {label:{w}s}  {p['max_deg']:10.6g}  {p['median_deg']:12.6g}  "
                          f"{p['rms_deg']:10.6g}   {spread}")
         if linf is not None and linf.same_as_bbhec:
             lines.append("  (the certified L-infinity X is bbhec's X here: the solves report no "
@@ -399,9 +631,17 @@ class CrossvalResult:
                          + ", ".join(f"{v:.3g}" for v in sp["rotation_std_deg"])
                          + ") deg about the camera axes, translation ("
                          + ", ".join(f"{v:.3g}" for v in sp["translation_std"]) + f") {unit}")
+        cv = self.baselines.get("opencv", {})
+        if any(m.fold_fitted for m in self.methods.values()):
+            how = ("passed as the training pairs' motions only" if cv.get("poses") == "motions"
+                   else "the real poses of those views, so held-out motions between them leak")
+            lines.append("  opencv:* (fold-fitted): OpenCV's method refitted in every fold on the "
+                         f"PnP board poses of the training pairs' views ({how}), scored like "
+                         "bbhec")
         if "X_reference" in self.methods:
             lines.append("  * X_reference is the file's, fitted on all motions including the "
-                         "held-out ones: a yardstick, not a held-out fit")
+                         "held-out ones: a yardstick, not a held-out fit"
+                         + ("; compare the fold-fitted rows" if cv.get("run") else ""))
         for note in self.notes:
             lines.append(f"  note: {note}")
         lines.append(f"  total time {self.wall_time_s:.1f} s")
@@ -417,6 +657,8 @@ def crossval(
     *,
     rule: str = "interleaved",
     use_R_cam_rel: bool = True,
+    baselines: bool = True,
+    opencv_poses: str = "motions",
 ) -> CrossvalResult:
     """Leave-motions-out cross-validation of the solve (module docstring: fold rule, methods).
 
@@ -428,6 +670,9 @@ def crossval(
     ``n_held_out``), ``"solve"`` (the solve's progress update, see :func:`bbhec.solve`),
     ``"fold_done"`` (``status``, ``error_deg`` of the reported X, ``linf_error_deg`` of the
     certified search, ``lower_bound_deg``, ``held_out_rms_deg``, ``wall_time_s``).
+    ``baselines``: also fit OpenCV's methods in every fold when the problem has board keys and
+    OpenCV is installed (else a note says why); ``opencv_poses``: how their training data are
+    passed, ``"motions"`` (default) or ``"views"`` (module docstring).
 
     Raises :class:`InputError` with ``key="folds"`` for K out of range and ``key="pairs"``
     when a fold's training motions are unobservable (checked for every fold before any solve).
@@ -443,6 +688,9 @@ def crossval(
     else:
         opts = _as_options(options)
     opts.check()
+    if opencv_poses not in OPENCV_POSES:
+        raise InputError(f"opencv_poses must be one of {', '.join(OPENCV_POSES)}, got "
+                         f"{opencv_poses!r}", key="opencv_poses")
     K = _check_folds(folds, problem.n_motions)
     held_sets = fold_assignment(problem.n_motions, K, rule)
     all_motions = np.arange(problem.n_motions, dtype=np.int64)
@@ -471,6 +719,12 @@ def crossval(
         except InputError as exc:
             notes.append(f"X_reference not scored: {exc}")
 
+    poses, cv_state = _prepare_opencv(problem, baselines, notes)
+    cv_state["poses"] = opencv_poses
+    cv_methods = list(cv_state["methods"]) if poses is not None else []
+    cv_names = {m: opencv_method_name(m) for m in cv_methods}
+    cv_failed: dict[str, str] = {}  # method -> first fold's failure
+
     N = problem.n_corr
     fold_results: list[FoldResult] = []
     for f, (train_m, held_m, train, held) in enumerate(plans):
@@ -486,26 +740,40 @@ def crossval(
         if sol.status == "cancelled":
             raise KeyboardInterrupt
         linf = _linf_info(sol)
-        Xs = {"bbhec": sol.X, "linf": linf["X"] if linf is not None else sol.X, **fixed}
+        Xs = {"bbhec": sol.X, "linf": linf["X"] if linf is not None else sol.X}
+        cv_info = None
+        if poses is not None:
+            cv_X, why, cv_info = _fit_opencv(problem, poses, problem.pairs[train_m],
+                                             opencv_poses, cv_methods)
+            cv_info["failed"] = {cv_names[m]: w for m, w in why.items()}
+            for m, w in why.items():
+                cv_failed.setdefault(m, f"fold {f + 1}: {w}")
+            Xs.update({cv_names[m]: X for m, X in cv_X.items()})
+        Xs.update(fixed)
         held_errors = {name: evaluate(held, X).errors_rad for name, X in Xs.items()}
         linf_deg = linf["error_deg"] if linf is not None and linf["error_deg"] is not None \
             else sol.error_deg
+        others = [n for n in Xs if n not in FITTED]
         train_deg = {"bbhec": sol.error_deg, "linf": linf_deg,
-                     **{name: evaluate(train, X).max_deg for name, X in fixed.items()}}
-        for name in fixed:
-            if train_deg[name] < linf_deg - 1e-9:
-                notes.append(
-                    f"fold {f + 1}: the solve's L-infinity error on its training motions, "
-                    f"{linf_deg:.4g} deg, is above {name}'s {train_deg[name]:.4g} deg on the same "
-                    f"motions: the search stopped ({sol.status}) before reaching the optimum "
-                    "(a longer time limit may help)")
+                     **{name: evaluate(train, Xs[name]).max_deg for name in others}}
+        fr_X = {n: Xs[n] for n in others if n not in fixed}
+        below = sorted((n for n in others if train_deg[n] < linf_deg - 1e-9),
+                       key=lambda n: train_deg[n])
+        if below:
+            who = f"{below[0]}'s {train_deg[below[0]]:.4g} deg" + (
+                f" (the lowest of {len(below)} such X)" if len(below) > 1 else "")
+            notes.append(
+                f"fold {f + 1}: the solve's L-infinity error on its training motions, "
+                f"{linf_deg:.4g} deg, is above {who} on the same motions: the search stopped "
+                f"({sol.status}) before reaching the optimum (a longer time limit may help)")
         fr = FoldResult(
             index=f, train_motions=train_m, held_out_motions=held_m, n_train=train.n_corr,
             n_held_out=held.n_corr, solution=sol, linf=linf,
             train_corr_index=train.selected_indices()[0],
             held_out_corr_index=held.selected_indices()[0], held_out_pairs=held.pairs,
             held_out_pair_index=held.pair_index, held_out_errors=held_errors,
-            train_max_deg=train_deg, wall_time_s=time.monotonic() - tf)
+            train_max_deg=train_deg, wall_time_s=time.monotonic() - tf, opencv=cv_info,
+            baseline_X=fr_X)
         fold_results.append(fr)
         if progress is not None:
             progress({**base, "event": "fold_done", "status": sol.status,
@@ -515,7 +783,17 @@ def crossval(
                       "wall_time_s": fr.wall_time_s})
 
     methods: dict[str, MethodScore] = {}
-    for name in ("bbhec", "linf", *fixed):
+    skipped = []
+    for m, why in cv_failed.items():
+        skipped.append({"name": cv_names[m], "reason": why})
+        notes.append(f"{cv_names[m]} left out: OpenCV gave no X in {why}")
+        for fr in fold_results:
+            fr.held_out_errors.pop(cv_names[m], None)
+            fr.train_max_deg.pop(cv_names[m], None)
+            fr.baseline_X.pop(cv_names[m], None)
+    cv_scored = [cv_names[m] for m in cv_methods if m not in cv_failed]
+    cv_state["skipped"] = skipped
+    for name in ("bbhec", "linf", *cv_scored, *fixed):
         pooled = np.full(N, np.nan)
         for fr in fold_results:
             pooled[fr.held_out_corr_index] = fr.held_out_errors[name]
@@ -524,10 +802,15 @@ def crossval(
             Xs_f = np.array([fr.solution.X if name == "bbhec" else
                              (fr.linf["X"] if fr.linf is not None else fr.solution.X)
                              for fr in fold_results])
-        else:
+        elif name in fixed:
             Xs_f = np.repeat(fixed[name][None], K, axis=0)
-        methods[name] = MethodScore(name=name, fitted_on=_FITTED_ON[name], errors_rad=pooled,
-                                    Xs=Xs_f)
+        else:
+            Xs_f = np.array([fr.baseline_X[name] for fr in fold_results])
+        method = next((m for m, n in cv_names.items() if n == name), None)
+        fitted_on = (_FITTED_ON[name] if method is None
+                     else _opencv_fitted_on(method, opencv_poses))
+        methods[name] = MethodScore(name=name, fitted_on=fitted_on, errors_rad=pooled,
+                                    Xs=Xs_f, fold_fitted=method is not None)
     methods["linf"].same_as_bbhec = bool(np.array_equal(methods["linf"].Xs, methods["bbhec"].Xs))
 
     return CrossvalResult(
@@ -535,4 +818,4 @@ def crossval(
         options=jsonable(asdict(opts)),
         input=InputInfo(path=problem.path, sha256=problem.sha256, N=N, M=problem.n_motions),
         setup=problem.setup, units=problem.units, wall_time_s=time.monotonic() - t0,
-        notes=notes, bbhec_version=_version())
+        notes=notes, bbhec_version=_version(), baselines={"opencv": cv_state})

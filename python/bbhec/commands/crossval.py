@@ -38,12 +38,15 @@ def add_solver_flags(parser: argparse.ArgumentParser, title: str) -> None:
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..cli import add_verbosity
-    from ..crossval import DEFAULT_FOLDS, FOLD_RULES
+    from ..crossval import DEFAULT_FOLDS, FOLD_RULES, OPENCV_POSES
 
     p = subparsers.add_parser(
         "crossval", help=HELP, description=HELP + ". Each fold's training set is solved with the "
-        "options of bbhec solve; bbhec's X, the certified L-infinity X, and the file's X_true and "
-        "X_reference are scored on the held-out motions (exact errors); the report gives the "
+        "options of bbhec solve; bbhec's X, the certified L-infinity X, OpenCV's hand-eye methods "
+        "refitted in every fold on the PnP board poses of the training pairs (when the input has "
+        "board keys, e.g. from bbhec board-import, and OpenCV is installed), and the file's "
+        "X_true and X_reference (fitted on all motions: a yardstick, not a held-out fit) are "
+        "scored on the held-out motions (exact errors); the report gives the "
         "pooled held-out max / median / RMS error per method and the spread of X across folds. "
         "Progress goes to stderr, the report to stdout. Exit code 0 when every fold ran (each "
         "fold's status is reported), 2 for a bad --folds, 3 on bad input or when a fold leaves "
@@ -56,6 +59,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="fold assignment: 'interleaved' holds out motion k in fold k mod K "
                         "(default: every training set spans the whole trajectory), 'blocks' "
                         "holds out contiguous runs of motions (extrapolation to unseen poses)")
+    p.add_argument("--no-baselines", action="store_true",
+                   help="do not refit OpenCV's methods (calibrateHandEye TSAI, PARK, HORAUD, "
+                        "ANDREFF, DANIILIDIS; calibrateRobotWorldHandEye SHAH, LI) in every fold; "
+                        "they run only with board keys and OpenCV installed")
+    p.add_argument("--opencv-poses", choices=OPENCV_POSES, default="motions",
+                   help="how a fold's training data reach OpenCV, which forms a motion from every "
+                        "pair of the poses it is given: 'motions' (default) passes only the "
+                        "training pairs' motions (connected runs of views, re-anchored onto each "
+                        "other), 'views' the real poses of the training pairs' views (OpenCV then "
+                        "also uses the held-out motions between them: leaky, for comparison)")
     p.add_argument("--json", action="store_true", help="print the report as JSON (strict, no NaN)")
     add_verbosity(p)
     add_solver_flags(p, "solver options (as for bbhec solve; applied to every fold)")
@@ -120,7 +133,9 @@ def run(args) -> int:
     progress = _FoldProgress(quiet=quiet)
     try:
         res = crossval(problem, K, options, progress=progress, rule=args.rule,
-                       use_R_cam_rel=not getattr(args, "no_prior", False))
+                       use_R_cam_rel=not getattr(args, "no_prior", False),
+                       baselines=not getattr(args, "no_baselines", False),
+                       opencv_poses=getattr(args, "opencv_poses", "motions"))
     except InputError as exc:
         if exc.key == "folds":
             raise UsageError(f"--folds {K}: {exc}") from exc
