@@ -15,8 +15,10 @@
 //!
 //! and solved as `bench_case case.bin 0.1 1e-6` (golden.REL_TOL, golden.ABS_TOL).
 
-use bbhec::{solve, Correspondence, Motion, Options, Problem};
-use nalgebra::{Matrix3, Vector3};
+#[path = "common/case_file.rs"]
+mod case_file;
+
+use bbhec::{solve, Options};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -24,36 +26,7 @@ fn main() {
         eprintln!("usage: bench_case FILE REL_TOL ABS_TOL_RAD [REPEAT]");
         std::process::exit(2);
     }
-    let bytes = std::fs::read(&a[1]).expect("read the problem file");
-    let v: Vec<f64> = bytes
-        .chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-        .collect();
-    let (n, m) = (v[0] as usize, v[1] as usize);
-    let corrs = (0..n)
-        .map(|k| {
-            let r = &v[2 + 7 * k..2 + 7 * k + 7];
-            Correspondence {
-                ray_i: Vector3::new(r[0], r[1], r[2]),
-                ray_j: Vector3::new(r[3], r[4], r[5]),
-                motion: r[6] as usize,
-            }
-        })
-        .collect();
-    let base = 2 + 7 * n;
-    let motions = (0..m)
-        .map(|k| {
-            let r = &v[base + 12 * k..base + 12 * k + 12];
-            Motion {
-                rotation: Matrix3::from_row_slice(&r[..9]),
-                translation: Vector3::new(r[9], r[10], r[11]),
-            }
-        })
-        .collect();
-    let prior = v
-        .get(base + 12 * m..base + 12 * m + 9)
-        .map(Matrix3::from_row_slice);
-    let problem = Problem::new(motions, corrs, prior).expect("a valid problem");
+    let problem = case_file::read_problem(&a[1]);
     let options = Options {
         rel_tol: a[2].parse().expect("REL_TOL"),
         abs_tol: a[3].parse().expect("ABS_TOL_RAD"),
