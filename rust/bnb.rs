@@ -442,7 +442,13 @@ impl<'a> Search<'a> {
                     };
                     let hints = s.hints();
                     let (mut lb, mut better) = (node.lb, None);
-                    if let Some(level) = Self::bound_level(eps, node) {
+                    // Decision mode needs no bound below its target (its answer is the target
+                    // reached or refuted), so the staged tests are skipped there.
+                    let staged_level = match self.options.target_error {
+                        None => Self::bound_level(eps, node),
+                        Some(_) => None,
+                    };
+                    if let Some(level) = staged_level {
                         staged = true;
                         // Hinted by the lenses this test just cut: they decide most staged tests.
                         match self.bound_tester.test_with_hints(
