@@ -310,11 +310,6 @@ def _presolve(problem: Problem, c, core_opts: Mapping[str, Any], prior, seed: in
             f" on them), refined on all")
 
 
-def _motions_kept(problem: Problem, mask: np.ndarray) -> bool:
-    """True when every motion keeps at least one correspondence in ``mask``."""
-    return bool(np.all(np.bincount(problem.pair_index[mask], minlength=problem.n_motions) > 0))
-
-
 def _X_of(raw: Mapping[str, Any]) -> np.ndarray:
     X = np.eye(4)
     X[:3, :3] = np.asarray(raw["R"], dtype=np.float64).reshape(3, 3)
@@ -354,7 +349,7 @@ def solve(
     keeps the certified optimum; ``lower_bound_rad`` is the certificate, valid for every X.
     """
     from .refine import refine, refine_pose_noise, uncertainty
-    from .robust import Round, readmit, remove_outliers
+    from .robust import finish_removal, remove_outliers
 
     problem = load_corr(problem)
     opts = _as_options(options).check()
@@ -402,44 +397,8 @@ def solve(
 
     raw = certified(inliers, prior)
     if removal is not None:
-        # Re-admission at the certified optimum (robust.py: those within its own max error keep
-        # the certificate as it is; those above it, within the threshold, need a new search).
-        X_l = _X_of(raw)
-        E_l = float(raw["error"])
-        if E_l <= thr:
-            err_l = _errors(c, problem, X_l)
-            free = readmit(problem, inliers, err_l, E_l)
-            inliers[free] = True
-            more = readmit(problem, inliers, err_l, thr)
-            if more.size:
-                inliers[more] = True
-                raw = certified(inliers, np.ascontiguousarray(X_l[:3, :3]))
-            removal.readmitted = np.union1d(removal.readmitted,
-                                            np.union1d(free, more)).astype(np.int64)
-        # A last chance for removed inliers: the L∞ fits above can be pulled by a marginal
-        # correspondence; the robust fit of the kept set is nearer the truth.  Those it puts
-        # within the threshold are tried together, and kept only when the certified L∞
-        # optimum over the enlarged set still fits within the threshold.
-        if float(raw["error"]) <= thr:
-            t_step = time.perf_counter()
-            X_r = refine(problem, _X_of(raw), inliers, loss="huber").X
-            err_r = _errors(c, problem, X_r)
-            cand = readmit(problem, inliers, err_r, thr)
-            drop = np.flatnonzero(inliers & (err_r > thr)).astype(np.int64)
-            if cand.size or drop.size:
-                trial = inliers.copy()
-                trial[cand] = True
-                trial[drop] = False
-                raw2 = certified(trial, np.ascontiguousarray(X_r[:3, :3]))
-                if float(raw2["error"]) <= thr and _motions_kept(problem, trial):
-                    inliers, raw = trial, raw2
-                    removal.readmitted = np.union1d(removal.readmitted, cand).astype(np.int64)
-                    if drop.size:
-                        removal.rounds.append(Round(
-                            removed=drop, proven=False, fit_error_rad=float(err_r[drop].max()),
-                            kept_after=int(inliers.sum()), searches=1,
-                            seconds=time.perf_counter() - t_step, reason="robust fit"))
-        removal.inliers = inliers.copy()
+        raw = finish_removal(problem, removal, raw, certified, lambda X: _errors(c, problem, X))
+        inliers = removal.inliers.copy()
     linf_X = _X_of(raw)
     linf = LinfOptimum(X=linf_X, error_rad=float(raw["error"]),
                        lower_bound_rad=max(0.0, float(raw["lower_bound"])),

@@ -62,7 +62,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Round", "OutlierRemoval", "remove_outliers", "readmit"]
+__all__ = ["Round", "OutlierRemoval", "remove_outliers", "readmit", "finish_removal"]
 
 #: Cubes allowed to one decision search of a round (fit or proof): a node limit, not a time
 #: limit, so that the rounds (and which removals are proven) do not depend on the machine's
@@ -323,3 +323,61 @@ def remove_outliers(problem, threshold_rad: float, *, t_max: float, threads: int
     result.inliers = kept
     result.wall_time_s = time.perf_counter() - start
     return result
+
+
+def _motions_kept(problem, mask: np.ndarray) -> bool:
+    """True when every motion keeps at least one correspondence in ``mask``."""
+    return bool(np.all(np.bincount(problem.pair_index[mask], minlength=problem.n_motions) > 0))
+
+
+def finish_removal(problem, removal: OutlierRemoval, raw: dict,
+                   certified: Callable[[np.ndarray, Optional[np.ndarray]], dict],
+                   errors: Callable[[np.ndarray], np.ndarray]) -> dict:
+    """After the certified L∞ solve ``raw`` over ``removal.inliers``: the re-admission at its
+    optimum and the last step at the robust fit (module doc).  ``certified(mask, prior_R)``
+    runs the certified search over a mask of correspondences, ``errors(X)`` the exact errors of
+    all of them.  Updates ``removal`` (inliers, readmitted, rounds) and returns the certified
+    answer over the final inliers."""
+    from .api import _X_of
+    from .refine.lsq import refine
+
+    thr = removal.threshold_rad
+    inliers = removal.inliers.copy()
+    # At the optimum: those within its own max error keep the certificate as it is; those
+    # above it, within the threshold, need a new search.
+    X_l = _X_of(raw)
+    E_l = float(raw["error"])
+    if E_l <= thr:
+        err_l = errors(X_l)
+        free = readmit(problem, inliers, err_l, E_l)
+        inliers[free] = True
+        more = readmit(problem, inliers, err_l, thr)
+        if more.size:
+            inliers[more] = True
+            raw = certified(inliers, np.ascontiguousarray(X_l[:3, :3]))
+        removal.readmitted = np.union1d(removal.readmitted,
+                                        np.union1d(free, more)).astype(np.int64)
+    # The last step, at the robust fit of the kept set (nearer the truth than any L∞ fit,
+    # which a marginal correspondence can pull): kept only when the certified L∞ optimum of
+    # the new set still fits within the threshold.
+    if float(raw["error"]) <= thr:
+        t_step = time.perf_counter()
+        X_r = refine(problem, _X_of(raw), inliers, loss="huber").X
+        err_r = errors(X_r)
+        cand = readmit(problem, inliers, err_r, thr)
+        drop = np.flatnonzero(inliers & (err_r > thr)).astype(np.int64)
+        if cand.size or drop.size:
+            trial = inliers.copy()
+            trial[cand] = True
+            trial[drop] = False
+            raw2 = certified(trial, np.ascontiguousarray(X_r[:3, :3]))
+            if float(raw2["error"]) <= thr and _motions_kept(problem, trial):
+                inliers, raw = trial, raw2
+                removal.readmitted = np.union1d(removal.readmitted, cand).astype(np.int64)
+                if drop.size:
+                    removal.rounds.append(Round(
+                        removed=drop, proven=False, fit_error_rad=float(err_r[drop].max()),
+                        kept_after=int(inliers.sum()), searches=1,
+                        seconds=time.perf_counter() - t_step, reason="robust fit"))
+    removal.inliers = inliers
+    return raw
