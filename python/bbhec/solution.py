@@ -370,7 +370,7 @@ class Solution:
                          f"{self.input.N} correspondences removed as outliers in {len(rounds)} "
                          f"round(s) ({proven} proven to contain an outlier"
                          + (f"; {fit} above the threshold at the robust fit" if fit else "") + ")"
-                         + (f"; per motion: " + ", ".join(f"{m.index}: {m.n_outliers}"
+                         + ("; per motion: " + ", ".join(f"{m.index}: {m.n_outliers}"
                                                           for m in self.per_motion if m.n_outliers)
                             if n_out else ""))
         if self.uncertainty is not None:

@@ -20,7 +20,9 @@ def default_out(corr: str) -> Path:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from ..api import REFINE_MODELS
     from ..cli import add_verbosity
+    from ..refine import LOSSES
 
     p = subparsers.add_parser(
         "solve", help=HELP, description=HELP + ". The summary goes to stdout, progress to "
@@ -52,11 +54,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true",
                    help="report the certified L-inf optimum itself instead of its robust "
                         "least-squares refinement")
-    p.add_argument("--refine-loss", default=None,
-                   choices=("linear", "huber", "soft_l1", "cauchy", "arctan"),
+    p.add_argument("--refine-loss", default=None, choices=LOSSES,
                    help="robust loss of the refinement (default huber after outlier removal, "
                         "cauchy otherwise)")
-    p.add_argument("--refine-model", default=None, choices=("plain", "pose-noise"),
+    p.add_argument("--refine-model", default=None, choices=REFINE_MODELS,
                    help="noise model of the refinement: 'plain' (default) takes the robot poses "
                         "as exact, 'pose-noise' also corrects each motion's robot pose under a "
                         "prior whose scale is estimated from the data")
