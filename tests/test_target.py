@@ -169,6 +169,45 @@ def test_options_check_board_values():
         bbhec.Options(board="on").check()
 
 
+def test_a_wrong_k_is_freed_and_a_right_one_kept(tmp_path):
+    """intrinsics="auto": K off by 6 px / 4 px in the principal point and 1 % in focal length is
+    rejected by the likelihood ratio and by the held-out views (the predictive cost), and the
+    free K brings X back near the truth; the right K is kept."""
+    for seed in range(2):
+        v = synthetic_views(seed=seed, views=14, noise_px=0.3, pose_noise_deg=0.05,
+                            pose_noise_m=0.0005)
+        wrong = dict(v, K=v["K"] @ np.diag([1.01, 1.01, 1.0]) + np.array(
+            [[0, 0, 6.0], [0, 0, -4.0], [0, 0, 0]]))
+        for views, should_free in ((wrong, True), (v, False)):
+            path = tmp_path / f"k{seed}{should_free}.npz"
+            np.savez(path, **from_views(views))
+            sol = solve_target(bbhec.load_corr(path))
+            test = sol.bundle.intrinsics_test
+            assert test["freed"] is should_free, (seed, test)
+            assert sol.bundle.intrinsics == ("free" if should_free else "fixed")
+            rot, tr = truth_errors(sol.X, v["X_gt_gripper_cam"])
+            assert rot < 0.15 and tr < 0.004, (seed, should_free, rot, tr)
+            if should_free:
+                assert test["cv_cost_difference"] < -2 * test["cv_cost_standard_error"], test
+                # Nearer the true K than the given one (off by 9 px in focal length).
+                assert (np.abs(sol.bundle.K - v["K"]).max()
+                        < 0.6 * np.abs(wrong["K"] - v["K"]).max()), sol.bundle.K
+                assert "refined: the data reject the given K" in "\n".join(sol.summary_lines("m"))
+
+
+def test_real_k_rejected_by_the_likelihood_ratio_alone_is_kept(tmp_path, shared_data):
+    """koide_calib_a: the likelihood ratio is far past its threshold (real noise is not
+    Gaussian), but a free K predicts the held-out views no better, so the given K is kept (a
+    free K doubled the spread of X between halves of this set)."""
+    out = tmp_path / "koide.npz"
+    np.savez(out, **from_views(shared_data / "views" / "koide_calib_a.npz"))
+    sol = solve_target(bbhec.load_corr(out))
+    test = sol.bundle.intrinsics_test
+    assert test["likelihood_ratio"] > 5 * test["threshold"], test
+    assert test["freed"] is False and sol.bundle.intrinsics == "fixed", test
+    assert "does not predict held-out views better" in "\n".join(sol.summary_lines("m"))
+
+
 @pytest.mark.parametrize("name", ["CS_synthetic_1", "CS_synthetic_2", "CS_synthetic_3"])
 def test_rendered_sets_beat_the_best_opencv_method_per_axis(tmp_path, shared_data, name):
     """Issue 11: on the rendered sets the target-based X is closer to X_true than the best of

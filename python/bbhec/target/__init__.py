@@ -136,8 +136,19 @@ class TargetSolution:
             if test is not None:
                 how = ("refined: the data reject the given K" if test["freed"] else
                        "kept as given: the data do not reject them")
-                lines.append(f"  intrinsics {how} (likelihood ratio {test['likelihood_ratio']:.3g}"
-                             f", threshold {test['threshold']:.3g}): {k}")
+                why = (f"likelihood ratio {test['likelihood_ratio']:.3g}, threshold "
+                       f"{test['threshold']:.3g}")
+                if "cv_relative_difference" in test:
+                    if not test["freed"]:
+                        how = "kept as given: a free K does not predict held-out views better"
+                    why += (f"; free K changes the held-out views' pixel error by "
+                            f"{100 * test['cv_relative_difference']:+.1f} ± "
+                            f"{100 * test['cv_standard_error']:.1f} %, their predictive cost "
+                            f"by {test['cv_cost_difference']:+.3g} ± "
+                            f"{test['cv_cost_standard_error']:.2g}")
+                elif test.get("cv_note"):
+                    how, why = "kept as given", why + "; " + test["cv_note"]
+                lines.append(f"  intrinsics {how} ({why}): {k}")
             elif b.intrinsics == "free":
                 lines.append(f"  intrinsics refined: {k}")
         lines += [f"  warning: {w}" for w in self.warnings(units)]

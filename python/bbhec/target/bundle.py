@@ -12,10 +12,26 @@ one per view, as in the pose-graph formulation of Koide & Menegatti (IEEE RA-L 2
 koide3/st_handeye_graph).  ``π`` is OpenCV's pinhole + distortion model (:mod:`bbhec.camera`),
 distortion fixed.  The intrinsics fx, fy, cx, cy move only where the data reject the given
 ones: by default (``intrinsics="auto"``) the solve is run with K fixed and again with fx, fy,
-cx, cy free (at the first run's sigmas), and the free K is kept only when the likelihood-ratio
+cx, cy free (at the first run's sigmas).  The free K is kept only when (1) the likelihood-ratio
 statistic ``2 (cost_fixed − cost_free)`` exceeds the χ²(4) 0.999 quantile
-(:data:`INTRINSICS_LR_THRESHOLD`), and then re-solved with K free and the sigmas estimated
-again; ``"fixed"`` / ``"free"`` skip the test.  Unknowns: X (``R_X exp([ω_X]×)``, ``t_X + ρ_X``: rotation about the camera axes,
+(:data:`INTRINSICS_LR_THRESHOLD`) and (2) the free K predicts views it was not fitted on
+better: over :data:`INTRINSICS_CV_FOLDS` folds of the views, both models are fitted on the
+other views, and each held-out view is scored twice: (a) its predictive cost, its own robot-pose
+error fitted to it under the prior with X, Z, K held (log-likelihood units), and (b) its
+median pixel error at its reported robot pose.  The free K is kept when either improves by more
+than :data:`INTRINSICS_CV_Z` standard errors of its mean over the views ((b) also by more
+than :data:`INTRINSICS_CV_MARGIN` relative).  Then it is re-solved with K free and the sigmas
+estimated again; ``"fixed"`` / ``"free"`` skip the tests.  Why (2): the likelihood ratio assumes
+the model is right, and real data are not Gaussian (heavy-tailed robot errors, per-view corner
+biases), so it rejects a good K whenever there are many points.  Why two scores: (b) is what a
+user sees on a new view, but a wrong principal point is largely absorbed by X's rotation at the
+reported poses (a synthetic board with K off by 6 px / 1 %: (b) +12 ± 14 %, (a) −3.9 ± 0.9,
+and X 0.44° off with K fixed, 0.09° with K free).  Measured on the shared sets: CS_synthetic_1/2/3
+(rendered; the files' K is off by about a pixel) predict held-out views 41-84 % better by (b)
+with K free; kuka_1 (b) 0.3 % better, (a) 2.7 standard errors worse; koide_calib_a (b) 3.6 %
+worse, (a) within 0.3 standard errors, though their likelihood ratios are 10-100x the
+threshold.  Freeing K there made X of two halves of one set differ twice as much (koide: 0.75°
+/ 17 mm against 0.39° / 5.9 mm over three splits) as K fixed.  Unknowns: X (``R_X exp([ω_X]×)``, ``t_X + ρ_X``: rotation about the camera axes,
 translation along the gripper axes), Z likewise, and every δ_v.
 
 The cost is the negative log-likelihood, every residual divided by its sigma, under a robust
@@ -61,6 +77,15 @@ LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 INTRINSICS = ("auto", "fixed", "free")
 #: χ²(4) 0.999 quantile: the likelihood-ratio statistic above which "auto" frees fx, fy, cx, cy.
 INTRINSICS_LR_THRESHOLD = 18.467
+#: "auto" also asks the free K to predict held-out views better (module doc): folds of the
+#: views, the relative drop of the per-view median pixel error it must exceed on average, and
+#: the standard errors of that average it must exceed (a one-sided z-test).
+INTRINSICS_CV_FOLDS = 5
+INTRINSICS_CV_MARGIN = 0.05
+INTRINSICS_CV_Z = 2.0
+#: Fewer views than this: "auto" keeps the given K (too few to free four intrinsics and
+#: cross-validate them).
+INTRINSICS_MIN_VIEWS = 6
 
 
 @dataclass
@@ -418,6 +443,9 @@ def bundle_adjust(problem, X0: np.ndarray, Z0: np.ndarray, views: np.ndarray,
         lr = 2.0 * (fixed.cost - free.cost)
         test = {"likelihood_ratio": float(lr), "threshold": INTRINSICS_LR_THRESHOLD,
                 "freed": bool(lr > INTRINSICS_LR_THRESHOLD)}
+        if test["freed"]:
+            test.update(_intrinsics_cross_validation(problem, fixed, opts))
+            test["freed"] = bool(test["cv_freed"])
         if not test["freed"]:
             fixed.intrinsics_test, fixed.nfev = test, fixed.nfev + free.nfev
             return fixed
@@ -426,6 +454,103 @@ def bundle_adjust(problem, X0: np.ndarray, Z0: np.ndarray, views: np.ndarray,
         out = _bundle_adjust(problem, free.X, free.Z, views, replace(opts, intrinsics="free"))
         out.intrinsics_test, out.nfev = test, fixed.nfev + free.nfev + out.nfev
         return out
+
+
+def _view_model(problem, ba: BundleResult, views: np.ndarray, robot_noise: bool) -> "_Model":
+    """A model of ``views`` alone at ``ba``'s X, Z, K and sigmas (for views ``ba`` was not
+    fitted on)."""
+    views = np.asarray(views, dtype=np.int64)
+    m = _Model(problem.setup, np.asarray(problem.T_base_gripper, dtype=float)[views],
+               problem.board_points, np.asarray(problem.board_uv, dtype=float)[views],
+               problem.board_seen[views], ba.K if ba.K is not None else problem.K, problem.dist,
+               ba.X, ba.Z, robot_noise, "fixed")
+    m.sig = {"pixel": ba.sigma_px,
+             "rotation": math.radians(ba.sigma_rotation_deg or 1e-9),
+             "translation": ba.sigma_translation or 1e-12}
+    return m
+
+
+def predicted_view_errors(problem, ba: BundleResult, views: np.ndarray) -> np.ndarray:
+    """Per view of ``views``: the median distance (pixels, or normalised units) between its
+    board points and their projection by ``ba``'s X, Z and K at the view's *reported* robot
+    pose (a view ``ba`` was not fitted on has no pose correction)."""
+    m = _view_model(problem, ba, views, False)
+    xy, _ = m.project(np.zeros(m.n_par))
+    d = np.sqrt(np.sum((xy - m.obs) ** 2, axis=1))
+    return np.array([float(np.median(d[m.view_of == k])) for k in range(len(views))])
+
+
+def held_out_view_costs(problem, ba: BundleResult, views: np.ndarray, loss: str) -> np.ndarray:
+    """Per view of ``views``: the robust cost (negative log-likelihood, ½ Σ ρ of the normalised
+    residuals) of its board points and its own robot-pose error, that error fitted to the view
+    under the robot-noise prior at ``ba``'s sigmas, with X, Z and K held at ``ba``'s.  The
+    predictive fit of a view ``ba`` was not fitted on, free of that view's robot error."""
+    from scipy.optimize import least_squares
+
+    out = []
+    for v in np.asarray(views, dtype=np.int64):
+        m = _view_model(problem, ba, [v], True)
+
+        def f(q, m=m):
+            p = np.zeros(m.n_par)
+            p[m.i_delta:m.i_K] = q
+            return m.residuals(p)
+
+        fit = least_squares(f, np.zeros(6), loss=loss, f_scale=F_SCALE,
+                            x_scale=np.concatenate([np.full(3, m.sig["rotation"]),
+                                                    np.full(3, m.sig["translation"])]))
+        out.append(_robust_cost(f(fit.x), loss))
+    return np.array(out)
+
+
+def _intrinsics_cross_validation(problem, fixed: BundleResult, opts: BundleOptions) -> dict:
+    """Test (2) of the module doc: does a free K predict held-out views better than the given
+    one?  Fold fits start at the full fixed-K answer and keep its sigmas (no VCE rounds).
+
+    Two measures per held-out view, and the free K is kept when either is significantly
+    better (mean over the views beyond INTRINSICS_CV_Z standard errors): (a) the view's
+    predictive cost, its own robot-pose error fitted under the prior
+    (:func:`held_out_view_costs`; log-likelihood units), which sees the camera model free of
+    that view's robot error (a wrong principal point that X's rotation absorbs at the reported
+    poses shows here); (b) the relative change of its median pixel error at the reported pose
+    (:func:`predicted_view_errors`), which must also exceed INTRINSICS_CV_MARGIN: what a user
+    sees on a new view."""
+    views = np.asarray(fixed.views, dtype=np.int64)
+    if views.size < INTRINSICS_MIN_VIEWS or not opts.robot_noise:
+        why = (f"{views.size} views: too few to free and cross-validate the intrinsics (at "
+               f"least {INTRINSICS_MIN_VIEWS})" if views.size < INTRINSICS_MIN_VIEWS else
+               "without robot noise the held-out views cannot be tested")
+        return {"cv_freed": False, "cv_note": why}
+    folds = min(INTRINSICS_CV_FOLDS, views.size)
+    sig = dict(sigma_px=fixed.sigma_px, vce_rounds=0,
+               sigma_rotation_rad=math.radians(max(fixed.sigma_rotation_deg or 0.0, 1e-9)),
+               sigma_translation=max(fixed.sigma_translation or 0.0, 1e-12))
+    rel, dcost = [], []
+    for k in range(folds):
+        held = views[k::folds]
+        train = np.setdiff1d(views, held)
+        a = _bundle_adjust(problem, fixed.X, fixed.Z, train,
+                           replace(opts, intrinsics="fixed", **sig))
+        b = _bundle_adjust(problem, a.X, a.Z, train, replace(opts, intrinsics="free", **sig))
+        ea = predicted_view_errors(problem, a, held)
+        eb = predicted_view_errors(problem, b, held)
+        rel.append((eb - ea) / np.maximum(ea, 1e-300))
+        dcost.append(held_out_view_costs(problem, b, held, opts.loss)
+                     - held_out_view_costs(problem, a, held, opts.loss))
+    rel, dcost = np.concatenate(rel), np.concatenate(dcost)
+    n = rel.size
+
+    def mean_se(x):
+        return float(x.mean()), float(x.std(ddof=1) / math.sqrt(n)) if n > 1 else float("inf")
+
+    m_rel, se_rel = mean_se(rel)
+    m_cost, se_cost = mean_se(dcost)
+    by_cost = m_cost < 0 and -m_cost > INTRINSICS_CV_Z * se_cost
+    by_pixels = m_rel < -INTRINSICS_CV_MARGIN and -m_rel > INTRINSICS_CV_Z * se_rel
+    return {"cv_relative_difference": m_rel, "cv_standard_error": se_rel,
+            "cv_cost_difference": m_cost, "cv_cost_standard_error": se_cost,
+            "cv_views": int(n), "cv_margin": INTRINSICS_CV_MARGIN, "cv_z": INTRINSICS_CV_Z,
+            "cv_freed": bool(by_cost or by_pixels)}
 
 
 def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
