@@ -127,6 +127,7 @@ def test_report_with_corr_and_compare(solved, cli, tmp_path):
     assert not re.search(r'(src|href)="(?!data:)', text)
     assert not re.search(r"url\(", text)
     assert f"{sol.error_deg:.6g}" in text
+    assert "Calibration board" not in text  # no board block: no section (tests in _board.py)
 
 
 def test_report_without_corr(solved, cli, tmp_path):
@@ -137,6 +138,7 @@ def test_report_without_corr(solved, cli, tmp_path):
     text = html.read_text(encoding="utf-8")
     assert len(_imgs(text)) == 4  # bounds, per-motion bars, frames, uncertainty
     assert "no --corr" in text
+    assert "Calibration board" not in text
 
 
 def _one_line_exit_3(cli, out_path, *argv):

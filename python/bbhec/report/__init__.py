@@ -4,9 +4,11 @@
   must be the result's ``input.sha256``) and an optional ``bbhec compare --json`` report; every
   fault is one :class:`bbhec.InputError`.
 * :func:`build_report` makes one self-contained HTML page (figures inline as PNG data, no
-  script, no network): summary, U and L against time (``stats.trajectory``), per-motion error
-  box plots, the error histogram with the inlier threshold and the removed outliers, residuals
-  on the image plane per motion, the base / gripper / camera frames in 3D, the uncertainty of
+  script, no network): summary, the calibration board (only for a result with a ``board``
+  block: its X beside the 2D-2D ones, reprojection per view with the robot-pose outliers, the
+  estimated noise, the intrinsics decision, the relaxation certificate, its 1-sigma), U and L
+  against time (``stats.trajectory``), per-motion error box plots, the error histogram with
+  the inlier threshold and the removed outliers, residuals on the image plane per motion, the base / gripper / camera frames in 3D, the uncertainty of
   X, and the compare table.  The figures that need the correspondences (box plots, histogram,
   image residuals, frames) come with ``--corr``; without it the page says so and shows the
   per-motion table of result.json.
@@ -135,6 +137,7 @@ def build_report(inputs: ReportInputs, title: Optional[str] = None) -> str:
              table(summary_rows(res), raw=True)]
     for w in res.get("warnings") or []:
         parts.append(f'<p class="warn">warning: {esc(w)}</p>')
+    parts += _board_section(res, prob)
 
     parts.append("<h2>Upper and lower bound against time</h2>")
     parts.append(figure(F.png_data_uri(F.bounds((res.get("stats") or {}).get("trajectory"),
@@ -205,6 +208,76 @@ def build_report(inputs: ReportInputs, title: Optional[str] = None) -> str:
         parts.append(compare_table(inputs.compare))
     parts.append(f'<p class="note">Made by bbhec report {esc(_version())}.</p>')
     return page(title, "\n".join(parts))
+
+
+def _outlier_view_rms(problem, board: dict) -> dict:
+    """{view: reprojection RMS through the board's X and Z at the view's recorded robot pose} of
+    the views left out as robot-pose outliers (empty without the problem)."""
+    if problem is None or not getattr(problem, "has_board", False):
+        return {}
+    from ..baselines.scoring import reprojection
+
+    X, Z = np.asarray(board["X"], dtype=float), np.asarray(board["Z"], dtype=float)
+    return {int(o["view"]): reprojection(problem, X, Z, [int(o["view"])])["rms"]
+            for o in board.get("robot_pose_outliers") or []}
+
+
+def _outlier_caption(outliers: list, prob) -> str:
+    if not outliers:
+        return "No view was left out as a robot-pose outlier."
+    return ("Red: views left out as robot-pose outliers, labelled with their estimated rotation / "
+            "translation error" + (", at their RMS through X and Z from the recorded robot pose"
+                                   if prob is not None else " (give --corr for their RMS)") + ".")
+
+
+def _board_section(res: dict, prob) -> list[str]:
+    """The "Calibration board" section of a result with a ``board`` block (the target-based
+    solve): its X beside the 2D-2D ones, reprojection, per-view RMS with the robot-pose
+    outliers, the estimated noise, the intrinsics decision, the relaxation certificate and its
+    1-sigma; nothing without a board block."""
+    board = res.get("board")
+    if not isinstance(board, dict) or board.get("X") is None:
+        return []
+    from . import figures as F
+    from .html import (board_rows, board_x_rows, esc, figure, intrinsics_rows, pose_outlier_rows,
+                       table, uncertainty_rows)
+
+    units = res.get("units")
+    u = esc(units or "robot units")
+    px = "px" if board.get("units") == "px" else "normalised"
+    parts = ["<h2>Calibration board</h2>",
+             '<p class="note">The reported X is the target-based answer (' + esc(
+                 board.get("method") or "board") + "). The 2D-2D errors of the summary are its "
+             "errors on the correspondences.</p>",
+             table(board_x_rows(res), head=["X", "quaternion (w, x, y, z)", f"translation [{u}]",
+                                            "max 2D-2D error °", "rotation from board X °",
+                                            f"translation from board X [{u}]"], raw=True)]
+    if not (res.get("refined") or {}).get("X"):
+        parts.append('<p class="note">This result.json does not record the 2D-2D refined X '
+                     "(in Python: <code>Solution.refinement.X</code>).</p>")
+    parts.append(table(board_rows(board, units), raw=True))
+    outliers = board.get("robot_pose_outliers") or []
+    parts.append(figure(F.png_data_uri(F.per_view_reprojection(
+        board.get("per_view_rms") or [], outliers, _outlier_view_rms(prob, board),
+        board.get("reprojection_rms_px"), px, units)),
+        "Reprojection RMS of each view's board points at the answer (with its fitted robot-pose "
+        "error); the dashed line is the RMS over all views. " + _outlier_caption(outliers, prob),
+        "board reprojection per view"))
+    if outliers:
+        parts.append("<h3>Views left out: robot-pose outliers</h3>")
+        parts.append(table(pose_outlier_rows(board), head=[
+            "view", "rotation error °", f"translation error [{u}]", "χ² statistic",
+            "image shift px"]))
+    parts.append("<h3>Intrinsics</h3>")
+    parts.append(table(intrinsics_rows(board, None if prob is None else prob.K), raw=True))
+    unc = board.get("uncertainty")
+    if isinstance(unc, dict):
+        parts.append("<h3>1-sigma of the board X</h3>")
+        parts.append(table(uncertainty_rows(unc, units), raw=True))
+        parts.append(f'<p class="note">Rotation about the {esc(unc.get("rotation_frame") or "camera axes")}'
+                     f'; translation along the {esc(unc.get("translation_frame") or "axes")}; '
+                     "marginalised over Z and the robot-pose errors.</p>")
+    return parts
 
 
 def _version() -> str:

@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = ["require_matplotlib", "png_bytes", "png_data_uri", "bounds", "error_histogram", "per_motion_box",
            "per_motion_bars", "image_residuals", "frames_3d", "uncertainty_bars",
-           "image_plane_residuals"]
+           "image_plane_residuals", "per_view_reprojection"]
 
 #: Colours: upper bound / errors, lower bound, outliers, threshold.
 C_U, C_L, C_OUT, C_THR = "#1f77b4", "#2ca02c", "#d62728", "#ff7f0e"
@@ -374,4 +374,61 @@ def uncertainty_bars(unc: dict, units: Optional[str] = None,
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
+    return fig
+
+
+# -- the calibration board -----------------------------------------------------------------------
+def per_view_reprojection(per_view_rms: Sequence[Sequence[Any]], pose_outliers: Sequence[dict] = (),
+                          outlier_rms: Optional[dict] = None, rms: Optional[float] = None,
+                          units: str = "px", robot_units: Optional[str] = None,
+                          size: Optional[tuple[float, float]] = None):
+    """Each view's reprojection RMS at the board answer (result.json ``board.per_view_rms``:
+    [view, RMS]) as a bar, the overall RMS dashed.  The views left out as robot-pose outliers
+    (``board.robot_pose_outliers``) in red, labelled with their rotation / translation error:
+    a bar at their RMS through the board's X and Z at the recorded robot pose where
+    ``outlier_rms`` ({view: RMS}) knows it, else a mark on the axis.  An outlier far above the
+    kept views is cut at the axis' top (its value in the label), so the kept views stay
+    readable."""
+    kept = {int(v): float(r) for v, r in per_view_rms}
+    out = {int(o["view"]): o for o in pose_outliers}
+    known = {int(v): float(r) for v, r in (outlier_rms or {}).items() if r is not None}
+    views = sorted(set(kept) | set(out))
+    n = len(views)
+    fig = _fig(*(size or (max(5.0, min(14.0, 0.32 * n + 2.0)), 3.2)))
+    ax = fig.add_subplot(111)
+    x = {v: k for k, v in enumerate(views)}
+    top = 1.6 * max(list(kept.values()) + [float(rms or 0.0)], default=0.0) or 1.0
+    ax.bar([x[v] for v in kept], list(kept.values()), 0.7, color=C_U,
+           label=f"views in the solve ({len(kept)})")
+    u = robot_units or "robot units"
+    for v, o in sorted(out.items()):
+        r = known.get(v)
+        lab = f"{float(o['rotation_deg']):.3g}°\n{float(o['translation']):.3g} {u}"
+        if r is None:
+            ax.plot([x[v]], [0.0], "x", color=C_OUT, ms=9, mew=2, clip_on=False)
+            y = 0.04 * top
+        else:
+            ax.bar([x[v]], [min(r, top)], 0.7, color=C_OUT, hatch="//" if r > top else None)
+            lab = f"{r:.3g} {units}\n" + lab if r > top else lab
+            y = min(r, top)
+        ax.text(x[v], y, lab, ha="center", va="bottom", fontsize=7, color=C_OUT)
+    handles = []
+    if out:
+        from matplotlib.patches import Patch
+
+        handles.append(Patch(color=C_OUT, label=f"left out: robot-pose outlier ({len(out)};\n"
+                                                "its rotation / translation error)"))
+    if rms is not None:
+        ax.axhline(float(rms), color="k", ls="--", lw=0.9, label=f"overall RMS {float(rms):.3g} "
+                                                                f"{units}")
+    ax.set_ylim(0, 1.25 * top if out else top)
+    ax.set_xticks(range(n))
+    ax.set_xticklabels([str(v) for v in views], fontsize=7 if n <= 30 else 6,
+                       rotation=0 if n <= 30 else 90)
+    ax.set_xlabel("view")
+    ax.set_ylabel(f"reprojection RMS [{units}]")
+    ax.grid(alpha=0.3, axis="y")
+    h, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=h + handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title("Board reprojection per view")
     return fig

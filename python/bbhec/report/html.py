@@ -7,12 +7,14 @@ import math
 from typing import Any, Iterable, Optional, Sequence
 
 __all__ = ["esc", "fmt", "table", "figure", "summary_rows", "uncertainty_rows", "compare_table",
-           "page", "STYLE"]
+           "page", "STYLE", "x_difference", "board_x_rows", "board_rows", "intrinsics_rows",
+           "pose_outlier_rows"]
 
 STYLE = """
 body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 1.5em auto;
        max-width: 1100px; color: #222; padding: 0 1em; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.15em; margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+h3 { font-size: 1em; margin: 1em 0 0.3em; }
 table.bbhec { border-collapse: collapse; font-size: 0.9em; margin: 0.4em 0; }
 table.bbhec th, table.bbhec td { border: 1px solid #ddd; padding: 2px 8px; text-align: left; }
 table.bbhec th { background: #f4f4f4; } table.bbhec td.num { text-align: right;
@@ -156,6 +158,141 @@ def uncertainty_rows(unc: dict, units: Optional[str]) -> list[list[Any]]:
     if unc.get("method"):
         rows.append(["method", esc(unc["method"])])
     return rows
+
+
+# -- the calibration board -----------------------------------------------------------------------
+def x_difference(A: Any, B: Any) -> tuple[float, float]:
+    """(angle of the rotation between A and B in degrees, distance of their translations) of
+    two 4x4 transforms."""
+    import numpy as np
+
+    from ..geometry import rotation_angle
+
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    return (math.degrees(float(rotation_angle(A[:3, :3].T @ B[:3, :3]))),
+            float(np.linalg.norm(A[:3, 3] - B[:3, 3])))
+
+
+def _K_text(K: Any) -> str:
+    return (f"fx {float(K[0][0]):.2f}, fy {float(K[1][1]):.2f}, cx {float(K[0][2]):.2f}, "
+            f"cy {float(K[1][2]):.2f}")
+
+
+def board_x_rows(result: dict) -> list[list[Any]]:
+    """Rows (name, quaternion, translation, max 2D-2D error, rotation and translation from the
+    board X) of the board X, the 2D-2D refined X (where result.json's ``refined`` has one) and
+    the certified L∞ X (``linf``)."""
+    import numpy as np
+
+    from ..geometry import quat_wxyz_from_R
+
+    board = result["board"]
+    cands = [("board (reported X)", board.get("X"), result.get("error_deg")),
+             ("2D-2D refined", (result.get("refined") or {}).get("X"), None),
+             ("certified L∞ (2D-2D)", (result.get("linf") or {}).get("X"),
+              (result.get("linf") or {}).get("error_deg"))]
+    rows = []
+    for name, X, err in cands:
+        if X is None:
+            continue
+        T = np.asarray(X, dtype=float)
+        rot, dist = x_difference(board["X"], T)
+        rows.append([name, esc(", ".join(f"{v:.6f}" for v in quat_wxyz_from_R(T[:3, :3]))),
+                     esc(", ".join(f"{v:.6g}" for v in T[:3, 3])), fmt(err, 5),
+                     fmt(rot, 3), fmt(dist, 3)])
+    return rows
+
+
+def board_rows(board: dict, units: Optional[str]) -> list[list[Any]]:
+    """Key-value rows of the board block: views and points, reprojection RMS / max, the
+    estimated noise, the relaxation certificate, the bundle adjustment."""
+    u = units or "robot units"
+    px = "px" if board.get("units") == "px" else "(normalised)"
+    noise = board.get("noise") or {}
+    rel = board.get("relaxation") or {}
+    failed = (board.get("pnp") or {}).get("failed") or []
+    views = f"{len(board.get('views') or [])} views in the solve, {board.get('points')} points"
+    if failed:
+        views += "; no PnP pose in " + ", ".join(f"view {v} ({why})" for v, why in failed)
+    sigma = f"pixels {fmt(noise.get('pixel'), 3)} {px}"
+    if noise.get("robot_rotation_deg") is None:
+        sigma += "; robot poses taken as exact"
+    else:
+        sigma += (f"; robot rotation {fmt(noise.get('robot_rotation_deg'), 3)}°, robot "
+                  f"translation {fmt(noise.get('robot_translation'), 3)} {u}")
+    gap, ratio = rel.get("relative_gap"), rel.get("eigenvalue_ratio")
+    tight = gap is not None and ratio is not None and gap < 1e-6 and ratio < 1e-4
+    cert = (f"relative gap {_sci(gap)}, eigenvalue ratio {_sci(ratio)} ("
+            + ("tight: the start is the global optimum of the algebraic cost" if tight
+               else "not tight") + ")")
+    return [
+        ["views / points", esc(views)],
+        ["reprojection RMS / max", f"{fmt(board.get('reprojection_rms_px'), 3)} / "
+                                   f"{fmt(board.get('reprojection_max_px'), 3)} {px}"],
+        ["estimated noise (1-sigma)", esc(sigma) + f' <span class="note">'
+                                                   f"({esc(noise.get('method') or '')})</span>"],
+        ["relaxation certificate", esc(cert)],
+        ["bundle adjustment", esc(f"{board.get('loss')} loss (scale {fmt(board.get('f_scale'))}), "
+                                  f"{board.get('nfev')} evaluations, {board.get('vce_rounds')} "
+                                  "variance-component rounds")],
+    ]
+
+
+def _sci(value: Any) -> str:
+    return "–" if value is None else f"{float(value):.1e}"
+
+
+def _pm(value: Any, se: Any, scale: float = 1.0, digits: int = 3) -> str:
+    """``value ± se`` (each times ``scale``), '–' for a missing value."""
+    if value is None:
+        return "–"
+    return f"{float(value) * scale:+.{digits}g} ± {fmt(None if se is None else float(se) * scale, 2)}"
+
+
+def intrinsics_rows(board: dict, K_given: Any = None) -> list[list[Any]]:
+    """Key-value rows of the intrinsics decision (``intrinsics``, ``intrinsics_test``): the
+    likelihood ratio against its threshold, the held-out views' cost and pixel-error changes of
+    a free K, whether K was freed, and the refined K (beside the given one) when it was."""
+    test = board.get("intrinsics_test")
+    freed = board.get("intrinsics") == "free"
+    if not isinstance(test, dict):
+        how = "refined (free by option)" if freed else ("fixed by option" if board.get("K")
+                                                         else "none (normalised input)")
+        rows: list[list[Any]] = [["intrinsics", esc(how)]]
+    else:
+        if test.get("freed"):
+            how = "refined: the data reject the given K and a free K predicts held-out views better"
+        elif float(test.get("likelihood_ratio") or 0.0) <= float(test.get("threshold") or 0.0):
+            how = "kept as given: the data do not reject them"
+        else:
+            how = "kept as given: a free K does not predict held-out views better"
+        rows = [["intrinsics", esc(how)],
+                ["likelihood ratio", f"{fmt(test.get('likelihood_ratio'), 4)} (threshold "
+                                     f"{fmt(test.get('threshold'), 4)})"]]
+        if "cv_cost_difference" in test:
+            n = test.get("cv_views")
+            rows += [[f"held-out views{'' if n is None else f' ({n})'}: predictive cost, "
+                      "free K − given K", _pm(test.get("cv_cost_difference"),
+                                             test.get("cv_cost_standard_error"))],
+                     ["held-out views: pixel error, free K relative to given K",
+                      _pm(test.get("cv_relative_difference"), test.get("cv_standard_error"),
+                          100.0) + " %"]]
+        elif test.get("cv_note"):
+            rows.append(["held-out views", esc(test["cv_note"])])
+        rows.append(["freed", "yes" if test.get("freed") else "no"])
+    if freed and board.get("K") is not None:
+        rows.append(["refined K", esc(_K_text(board["K"]))
+                     + ("" if K_given is None else
+                        f'<br><span class="note">given: {esc(_K_text(K_given))}</span>')])
+    return rows
+
+
+def pose_outlier_rows(board: dict) -> list[list[Any]]:
+    """Per view left out as a robot-pose outlier: view, rotation and translation error, χ²
+    statistic, image shift."""
+    return [[int(o.get("view")), o.get("rotation_deg"), o.get("translation"),
+             o.get("statistic"), o.get("image_shift_px")]
+            for o in board.get("robot_pose_outliers") or []]
 
 
 #: Columns of the compare table: (key, heading, digits).
