@@ -63,15 +63,9 @@ def report_page(tmp_path_factory, core):
     return write_report(load_inputs(d / "sample.result.json", corr=SAMPLE), d / "report.html")
 
 
-def test_report_renders_in_chromium(report_page, tmp_path):
-    from PIL import Image
-
-    browser = _browser()
-    page = Path(report_page)
+def _all_images_load(browser: str, page: Path, tmp_path: Path) -> None:
+    """Every figure of ``page`` loaded: the probe's verdict in the DOM after load."""
     n_img = len(re.findall(r"<img ", page.read_text(encoding="utf-8")))
-    assert n_img == 6
-
-    # Every figure loaded: the probe's verdict in the DOM after load.
     probed = tmp_path / "probed.html"
     probed.write_text(page.read_text(encoding="utf-8").replace("</body>", PROBE + "</body>"),
                       encoding="utf-8")
@@ -82,6 +76,15 @@ def test_report_renders_in_chromium(report_page, tmp_path):
     assert int(m.group(1)) == n_img and int(m.group(2)) == n_img, m.group(0)
     assert all(int(w) >= 200 and int(h) >= 150
                for w, h in (s.split("x") for s in m.group(3).split(",")))
+
+
+def test_report_renders_in_chromium(report_page, tmp_path):
+    from PIL import Image
+
+    browser = _browser()
+    page = Path(report_page)
+    assert len(re.findall(r"<img ", page.read_text(encoding="utf-8"))) == 6
+    _all_images_load(browser, page, tmp_path)
 
     # The screenshot is not blank: much of it is drawn, in many colours.
     shot = tmp_path / "shot.png"
@@ -95,3 +98,26 @@ def test_report_renders_in_chromium(report_page, tmp_path):
     assert len(np.unique(a, axis=0)) > 200, "the screenshot has too few colours to hold figures"
     # Colour: the figures' blue/green/red lines and bars, not only black text.
     assert int(np.sum(a.max(axis=1) - a.min(axis=1) > 60)) > 200
+
+
+def test_board_report_renders_in_chromium(tmp_path_factory, core, tmp_path):
+    """A result with a board block: its section and figure render and load too."""
+    from test_report_board import board_result
+
+    from bbhec.report import load_inputs, write_report
+
+    browser = _browser()
+    res, corr = board_result(tmp_path_factory)
+    page = write_report(load_inputs(res, corr=corr), tmp_path / "board.html")
+    text = page.read_text(encoding="utf-8")
+    assert len(re.findall(r"<img ", text)) == 7 and "<h2>Calibration board</h2>" in text
+    _all_images_load(browser, page, tmp_path)
+    shot = tmp_path / "shot.png"
+    res = _run(browser, "--window-size=1200,1800", f"--screenshot={shot}", page.as_uri())
+    assert shot.is_file(), f"no screenshot (rc {res.returncode}): {res.stderr[-800:]}"
+    # The section is near the top: the per-view bars are drawn, the left-out view's in red.
+    from PIL import Image
+
+    a = np.asarray(Image.open(shot).convert("RGB"), dtype=int).reshape(-1, 3)
+    assert int(np.sum(np.abs(a - [31, 119, 180]).max(axis=1) < 20)) > 5000  # the blue bars
+    assert int(np.sum(np.abs(a - [214, 39, 40]).max(axis=1) < 20)) > 500  # the outlier's bar
