@@ -28,10 +28,12 @@ user sees on a new view, but a wrong principal point is largely absorbed by X's 
 reported poses (a synthetic board with K off by 6 px / 1 %: (b) +12 ± 14 %, (a) −3.9 ± 0.9,
 and X 0.44° off with K fixed, 0.09° with K free).  Measured on the shared sets: CS_synthetic_1/2/3
 (rendered; the files' K is off by about a pixel) predict held-out views 41-84 % better by (b)
-with K free; kuka_1 (b) 0.3 % better, (a) 2.7 standard errors worse; koide_calib_a (b) 3.6 %
-worse, (a) within 0.3 standard errors, though their likelihood ratios are 10-100x the
-threshold.  Freeing K there made X of two halves of one set differ twice as much (koide: 0.75°
-/ 17 mm against 0.39° / 5.9 mm over three splits) as K fixed.  Unknowns: X (``R_X exp([ω_X]×)``, ``t_X + ρ_X``: rotation about the camera axes,
+with K free; koide_calib_a (b) 3.6 % worse, (a) within 0.3 standard errors, though its
+likelihood ratio is 213 (11x the threshold); kuka_1 (whose likelihood ratio, 0.96, keeps K
+anyway) (b) 0.3 % better, (a) 2.7 standard errors worse.  Freeing K on the likelihood ratio
+alone made X of two halves of one set differ twice as much as K fixed (mean over three splits:
+koide 0.75° / 17 mm against 0.39° / 5.9 mm; kuka_1, where it freed K in some halves, 0.099° /
+2.4 mm against 0.087° / 1.2 mm).  Unknowns: X (``R_X exp([ω_X]×)``, ``t_X + ρ_X``: rotation about the camera axes,
 translation along the gripper axes), Z likewise, and every δ_v.
 
 The cost is the negative log-likelihood, every residual divided by its sigma, under a robust
