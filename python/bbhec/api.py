@@ -27,7 +27,7 @@ ProblemLike = Union[Problem, str, "os.PathLike[str]"]
 #: The pose-noise model needs this many motions to estimate the robot's noise scale.
 POSE_NOISE_MIN_MOTIONS = 4
 #: Noise models of the refinement (Options.refine_model).
-REFINE_MODELS = ("auto", "view-noise", "pose-noise", "plain")
+REFINE_MODELS = ("auto", "tracks", "view-noise", "pose-noise", "plain")
 
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
 PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
@@ -107,7 +107,11 @@ class Options:
     presolve: bool = True
     #: The refinement's noise model.  ``"auto"`` (default): the plain fit or the view-noise
     #: model, whichever predicts held-out motions better in a 5-fold cross-validation over the
-    #: motions (:mod:`bbhec.refine.select`).  ``"view-noise"``: after the plain fit, each view's
+    #: motions; where the plain fit is kept and the observations form tracks, the tracks
+    #: model unless the same cross-validation rejects it (:mod:`bbhec.refine.select`).
+    #: ``"tracks"``: bundle
+    #: adjustment of X and the scene points over every view that sees them
+    #: (:mod:`bbhec.refine.tracks`).  ``"view-noise"``: after the plain fit, each view's
     #: robot pose gets a correction under a prior whose scales are estimated from the data
     #: (:mod:`bbhec.refine.viewnoise`).  ``"pose-noise"``: a correction per motion instead
     #: (:mod:`bbhec.refine.posenoise`).  ``"plain"``: the robot poses as exact.
@@ -448,6 +452,11 @@ def solve(
 
             refinement.model_choice = choose_model(problem, refinement.X, inliers, loss=loss)
             model = refinement.model_choice.chosen
+        if model == "tracks":
+            from .refine.tracks import refine_tracks
+
+            refinement.tracks = refine_tracks(problem, refinement.X, inliers)
+            refinement.X = refinement.tracks.X
         if model in ("pose-noise", "view-noise") and n_motions >= POSE_NOISE_MIN_MOTIONS:
             fit = refine_pose_noise if model == "pose-noise" else refine_view_noise
             refinement.pose_noise = fit(problem, refinement.X, inliers)

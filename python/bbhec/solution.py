@@ -373,6 +373,12 @@ class Solution:
                 sc = ", ".join(f"{k} {v:.3g}" for k, v in mc.scores.items())
                 lines.append(f"    noise model {mc.chosen} (motion-fold cross-validation"
                              + (f", held-out scores {sc})" if sc else f": {mc.note})"))
+            if r.tracks is not None:
+                tk = r.tracks
+                lines.append(f"    then over {tk.n_tracks} tracks ({tk.n_observations} observations, "
+                             f"median {tk.median_views:g} views each; bundle adjustment of X and "
+                             f"the scene points): reprojection sigma "
+                             f"{math.degrees(tk.sigma_rad):.3g} deg per axis")
             if r.pose_noise is not None:
                 pn = r.pose_noise
                 per = pn.per

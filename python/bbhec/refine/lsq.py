@@ -64,12 +64,17 @@ class Refinement:
     #: How ``refine_model="auto"`` chose the noise model
     #: (:class:`bbhec.refine.select.ModelChoice`), when it ran.
     model_choice: Any = None
+    #: The second stage over tracks (:class:`bbhec.refine.tracks.TracksRefinement`), when it
+    #: ran; X is then its X.
+    tracks: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         """The ``refined`` block of result.json (FORMAT.md)."""
         d = {
             "method": "robust least squares of the first-order angular error (scipy trf)"
-                      + (f", then {self.pose_noise.to_dict()['model']}" if self.pose_noise else ""),
+                      + (f", then {self.pose_noise.to_dict()['model']}" if self.pose_noise else "")
+                      + (f", then {self.tracks.to_dict()['model']}" if self.tracks else ""),
+            "X": np.asarray(self.X, dtype=float).tolist(),
             "loss": self.loss,
             "f_scale_deg": float(np.degrees(self.f_scale_rad)),
             "sigma_start_deg": float(np.degrees(self.sigma_start_rad)),
@@ -88,6 +93,8 @@ class Refinement:
             d["pose_noise"] = self.pose_noise.to_dict()
         if self.model_choice is not None:
             d["model_choice"] = self.model_choice.to_dict()
+        if self.tracks is not None:
+            d["tracks"] = self.tracks.to_dict()
         return d
 
 

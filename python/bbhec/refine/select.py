@@ -7,13 +7,26 @@ data barely constrain, and X's translation loses the information the exact poses
 Measured: on a rendered ROS bag with 0.0002° image noise the per-view model put X 6.5 mm off
 the truth where the plain fit was within 2 mm; on kuka_1 and koide_calib_a it predicts held-out
 motions better (README, "Refinement").  Real robots' poses do carry errors, so the per-view
-model is the default, and the data may reject it:
+model is the default among the pairwise models, and the data may reject it:
 
     for each of K folds of the motions (every K-th motion held out):
         fit plain and view-noise on the other motions (both from the same start),
         score both on the held-out motions' correspondences
     reject view-noise when its score is worse by more than MARGIN on average over the folds
     and by more than Z_REJECT standard errors of that average (a one-sided test)
+
+When the observations form tracks (the same feature seen in more than two views,
+:mod:`bbhec.refine.tracks`), the track bundle adjustment is fitted in the same folds too.  It
+takes the robot's poses as exact, so it replaces only the plain fit: where the test keeps the
+plain fit, the tracks model is used unless the same test rejects it against the plain fit.
+Where the per-view model is kept the robot's poses are noisy and the tracks model is not used,
+though it may score better held out: measured, its held-out RMS beats the per-view model's on
+koide_calib_a (0.246° against 0.297°; X_reference 0.254°) and kuka_1 (0.0284° against
+0.0288°), yet X of two halves of koide_calib_a's motions differ 5.0° / 1.8° (two splits) with
+it against 0.35° / 0.53° with the per-view model, and on synthetic chains with robot noise
+0.05° / 0.5 mm it is 0.51° / 5.6 mm from the truth against 0.17° / 1.6 mm (without robot
+noise 0.029° / 0.34 mm against 0.047° / 0.48 mm).  A held-out angular residual at the
+recorded poses of a noisy robot measures those poses' noise more than X.
 
 The score is the robust (Cauchy, scale ``loss_scale`` × the plain fit's residual sigma) mean of
 the held-out first-order angular residuals (:mod:`bbhec.refine.residuals`) at the robot's
@@ -30,6 +43,7 @@ import numpy as np
 
 from .lsq import refine, robust_cost
 from .residuals import residuals_for
+from .tracks import has_tracks, refine_tracks
 from .viewnoise import refine_view_noise
 
 __all__ = ["ModelChoice", "choose_model", "MIN_MOTIONS"]
@@ -47,7 +61,7 @@ Z_REJECT = 2.0
 class ModelChoice:
     """The outcome of :func:`choose_model`."""
 
-    #: "view-noise" or "plain".
+    #: "tracks", "view-noise" or "plain".
     chosen: str
     #: Pooled held-out score per model (mean robust cost per held-out correspondence).
     scores: dict = field(default_factory=dict)
@@ -58,13 +72,19 @@ class ModelChoice:
     #: error.
     relative_difference: float = float("nan")
     standard_error: float = float("nan")
+    #: With tracks: the same for (tracks − plain), else NaN.
+    tracks_relative_difference: float = float("nan")
+    tracks_standard_error: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {"chosen": self.chosen, "held_out_scores": dict(self.scores),
                 "folds": int(self.folds), "note": self.note,
                 "relative_difference": self.relative_difference,
                 "standard_error": self.standard_error,
-                "method": "motion-fold cross-validation of plain vs view-noise"}
+                "tracks_relative_difference": self.tracks_relative_difference,
+                "tracks_standard_error": self.tracks_standard_error,
+                "method": "motion-fold cross-validation of plain vs view-noise"
+                          + (" vs tracks" if "tracks" in self.scores else "")}
 
 
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
@@ -76,7 +96,8 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         return ModelChoice(chosen="plain", note=f"{motions.size} motions: too few to "
                            f"cross-validate (at least {MIN_MOTIONS}); plain fit")
     K = int(min(folds, motions.size))
-    per_fold = []  # (plain, view-noise) mean held-out score per fold
+    tracks = has_tracks(problem, mask)
+    per_fold = []  # (plain, view-noise[, tracks]) mean held-out score per fold
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
     for k in range(K):
@@ -87,20 +108,40 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
             continue
         plain = refine(problem, base.X, train, loss=loss)
         eiv = refine_view_noise(problem, plain.X, train)
+        fits = [plain.X, eiv.X]
+        if tracks:
+            fits.append(refine_tracks(problem, plain.X, train).X)
         row = []
-        for X in (plain.X, eiv.X):
+        for X in fits:
             res = residuals_for(problem, X, test)
             r, ok = res.at(res.R0, res.t0)
             row.append(robust_cost(r[ok], score_loss, f_scale) / max(int(ok.sum()), 1))
         per_fold.append(row)
     if len(per_fold) < 2:
-        return ModelChoice(chosen="view-noise", folds=len(per_fold),
-                           note="too few folds to test the robot-noise model; kept")
+        default = "tracks" if tracks else "view-noise"
+        return ModelChoice(chosen=default, folds=len(per_fold),
+                           note=f"too few folds to test the {default} model; kept")
     a = np.asarray(per_fold)
     scores = {"plain": float(a[:, 0].mean()), "view-noise": float(a[:, 1].mean())}
-    # Relative differences per fold (folds differ in scale), their mean and standard error.
-    d = (a[:, 1] - a[:, 0]) / np.maximum(a[:, 0], 1e-300)
-    mean, se = float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
+    mean, se = _worse_by(a[:, 1], a[:, 0])
     rejected = mean > MARGIN and mean > Z_REJECT * se
-    return ModelChoice(chosen="plain" if rejected else "view-noise", scores=scores,
-                       folds=len(per_fold), relative_difference=mean, standard_error=se)
+    chosen = "plain" if rejected else "view-noise"
+    out = ModelChoice(chosen=chosen, scores=scores, folds=len(per_fold),
+                      relative_difference=mean, standard_error=se)
+    if tracks:
+        scores["tracks"] = float(a[:, 2].mean())
+        tm, tse = _worse_by(a[:, 2], a[:, 0])
+        out.tracks_relative_difference, out.tracks_standard_error = tm, tse
+        if rejected and not (tm > MARGIN and tm > Z_REJECT * tse):
+            out.chosen = "tracks"
+        elif not rejected:
+            out.note = ("tracks not used: the robot's poses are noisy (the per-view model is "
+                        "kept) and the tracks model takes them as exact")
+    return out
+
+
+def _worse_by(candidate: np.ndarray, baseline: np.ndarray) -> tuple[float, float]:
+    """Mean over the folds of (candidate − baseline) / baseline (folds differ in scale) and its
+    standard error."""
+    d = (candidate - baseline) / np.maximum(baseline, 1e-300)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
