@@ -74,11 +74,11 @@ def test_solve_with_tracks_reports_them():
 
 def test_auto_does_not_use_tracks_on_a_noisy_robot():
     """Robot noise: the per-view model is kept, and the tracks model (robot poses exact) is
-    scored but not used, with a note that says why."""
+    not used (nor fitted), with a note that says why."""
     p = chain_problem(6, views=10, robot_deg=0.05, robot_m=0.0005)
     sol = bbhec.solve(p, bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off"))
     mc = sol.refinement.model_choice
-    assert mc.chosen == "view-noise" and "tracks" in mc.scores, mc
+    assert mc.chosen == "view-noise" and "tracks" not in mc.scores, mc
     assert "tracks not used" in mc.note and sol.refinement.tracks is None
 
 

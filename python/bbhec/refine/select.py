@@ -97,9 +97,16 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
                            f"cross-validate (at least {MIN_MOTIONS}); plain fit")
     K = int(min(folds, motions.size))
     tracks = has_tracks(problem, mask)
-    per_fold = []  # (plain, view-noise[, tracks]) mean held-out score per fold
+    per_fold = []  # (plain, view-noise) mean held-out score per fold
+    kept = []      # (train, test, plain X) of each scored fold, for the tracks model
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
+
+    def score(X, test):
+        res = residuals_for(problem, X, test)
+        r, ok = res.at(res.R0, res.t0)
+        return robust_cost(r[ok], score_loss, f_scale) / max(int(ok.sum()), 1)
+
     for k in range(K):
         held = motions[k::K]
         test = mask & np.isin(problem.pair_index, held)
@@ -108,35 +115,27 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
             continue
         plain = refine(problem, base.X, train, loss=loss)
         eiv = refine_view_noise(problem, plain.X, train)
-        fits = [plain.X, eiv.X]
-        if tracks:
-            fits.append(refine_tracks(problem, plain.X, train).X)
-        row = []
-        for X in fits:
-            res = residuals_for(problem, X, test)
-            r, ok = res.at(res.R0, res.t0)
-            row.append(robust_cost(r[ok], score_loss, f_scale) / max(int(ok.sum()), 1))
-        per_fold.append(row)
+        per_fold.append([score(plain.X, test), score(eiv.X, test)])
+        kept.append((train, test, plain.X))
     if len(per_fold) < 2:
-        default = "tracks" if tracks else "view-noise"
-        return ModelChoice(chosen=default, folds=len(per_fold),
-                           note=f"too few folds to test the {default} model; kept")
+        return ModelChoice(chosen="view-noise", folds=len(per_fold),
+                           note="too few folds to test the robot-noise model; kept")
     a = np.asarray(per_fold)
     scores = {"plain": float(a[:, 0].mean()), "view-noise": float(a[:, 1].mean())}
     mean, se = _worse_by(a[:, 1], a[:, 0])
     rejected = mean > MARGIN and mean > Z_REJECT * se
-    chosen = "plain" if rejected else "view-noise"
-    out = ModelChoice(chosen=chosen, scores=scores, folds=len(per_fold),
-                      relative_difference=mean, standard_error=se)
-    if tracks:
-        scores["tracks"] = float(a[:, 2].mean())
-        tm, tse = _worse_by(a[:, 2], a[:, 0])
+    out = ModelChoice(chosen="plain" if rejected else "view-noise", scores=scores,
+                      folds=len(per_fold), relative_difference=mean, standard_error=se)
+    if tracks and not rejected:
+        out.note = ("tracks not used: the robot's poses are noisy (the per-view model is kept) "
+                    "and the tracks model takes them as exact")
+    elif tracks:
+        b = np.array([score(refine_tracks(problem, X, train).X, test) for train, test, X in kept])
+        scores["tracks"] = float(b.mean())
+        tm, tse = _worse_by(b, a[:, 0])
         out.tracks_relative_difference, out.tracks_standard_error = tm, tse
-        if rejected and not (tm > MARGIN and tm > Z_REJECT * tse):
+        if not (tm > MARGIN and tm > Z_REJECT * tse):
             out.chosen = "tracks"
-        elif not rejected:
-            out.note = ("tracks not used: the robot's poses are noisy (the per-view model is "
-                        "kept) and the tracks model takes them as exact")
     return out
 
 
