@@ -52,14 +52,13 @@ def test_solve_beats_X_reference(shared_data, name):
     assert abs(evaluate(p, linf.X).max_rad - linf.error_rad) < 1e-12
     # The reported (refined) X: its error is the exact error there.  A plain refinement's RMS
     # error over all correspondences is below the reference's and the L∞ optimum's.  The
-    # robot-noise and the tracks models (chosen by refine_model "auto" on these sets) do not
-    # minimise that RMS at the recorded poses (the first lets them move, the second minimises
-    # the reprojection over tracks); on the rendered sets they are nearer X_true than the L∞
-    # optimum instead (measured: CS_synthetic_1 0.013° / 7 mm against the plain fit's
-    # 0.026° / 15 mm), on the real ones their RMS is below the L∞ optimum's.
+    # robot-noise model (chosen by refine_model "auto" on these sets) does not minimise that
+    # RMS at the recorded poses, it lets them move; on the rendered sets it is nearer X_true
+    # than the L∞ optimum instead (measured: CS_synthetic_1 0.013° / 7 mm against the plain
+    # fit's 0.026° / 15 mm).
     assert abs(evaluate(p, sol).max_rad - sol.error_rad) < 1e-12
     rms = lambda X: float(np.sqrt(np.mean(evaluate(p, X).errors_rad ** 2)))  # noqa: E731
-    if sol.refinement.pose_noise is None and sol.refinement.tracks is None:
+    if sol.refinement.pose_noise is None:
         assert rms(sol.X) < min(rms(p.extras["X_reference"]), rms(linf.X)), name
     elif p.X_true is not None:
         from bbhec.baselines.scoring import truth_errors

@@ -1,6 +1,6 @@
 """The track refinement (bbhec.refine.tracks): observations shared by the motions of a view are
-linked into tracks, X and the scene points are bundle-adjusted over every view that sees them;
-refine_model "auto" uses it where there are tracks unless a cross-validation rejects it."""
+linked into tracks, X and the scene points are bundle-adjusted over every view that sees them
+(refine_model "tracks"; "auto" never picks it)."""
 from __future__ import annotations
 
 import json
@@ -72,45 +72,13 @@ def test_solve_with_tracks_reports_them():
     assert rot < 0.1 and tr < 0.005, (rot, tr)
 
 
-def test_auto_does_not_use_tracks_on_a_noisy_robot():
-    """Robot noise: the per-view model is kept, and the tracks model (robot poses exact) is
-    not used (nor fitted), with a note that says why."""
+def test_auto_never_picks_tracks():
+    """The tracks model takes the robot's poses as exact; auto chooses between the pairwise
+    models only, even where there are tracks."""
     p = chain_problem(6, views=10, robot_deg=0.05, robot_m=0.0005)
     sol = bbhec.solve(p, bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off"))
     mc = sol.refinement.model_choice
-    assert mc.chosen == "view-noise" and "tracks" not in mc.scores, mc
-    assert "tracks not used" in mc.note and sol.refinement.tracks is None
-
-
-def test_auto_uses_tracks_where_the_plain_fit_is_kept(monkeypatch):
-    """Where the cross-validation rejects the per-view model (here forced: it returns an X 1°
-    off), the tracks model replaces the plain fit unless it too is rejected."""
-    import bbhec.refine.select as select
-    from bbhec.geometry import R_from_rotvec
-
-    real = select.refine_view_noise
-
-    def bad(problem, X0, mask=None, **kw):
-        out = real(problem, X0, mask, **kw)
-        out.X = out.X.copy()
-        out.X[:3, :3] = out.X[:3, :3] @ R_from_rotvec(np.radians([1.0, 0.0, 0.0]))
-        return out
-
-    monkeypatch.setattr(select, "refine_view_noise", bad)
-    p = chain_problem(5, views=10)
-    mask = np.ones(p.n_corr, dtype=bool)
-    mc = select.choose_model(p, p.X_true, mask, loss="cauchy")
-    assert mc.chosen == "tracks", mc
-    assert mc.relative_difference > 0.01 and mc.tracks_relative_difference < 0.01, mc
-
-
-def test_auto_without_tracks_keeps_the_pairwise_models():
-    s = make_arrays(seed=2, motions=7, points=30, noise_px=0.3)
-    q = bbhec.Problem.from_arrays(s["T_base_gripper"], s["pairs"], s["x1"], s["x2"],
-                                  s["pair_index"])
-    sol = bbhec.solve(q, bbhec.Options(rel_tol=0.3, time_limit_s=5))
-    mc = sol.refinement.model_choice
-    assert mc.chosen in ("plain", "view-noise") and "tracks" not in mc.scores
+    assert mc.chosen in ("plain", "view-noise") and set(mc.scores) == {"plain", "view-noise"}
     assert sol.refinement.tracks is None
 
 

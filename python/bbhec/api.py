@@ -107,11 +107,10 @@ class Options:
     presolve: bool = True
     #: The refinement's noise model.  ``"auto"`` (default): the plain fit or the view-noise
     #: model, whichever predicts held-out motions better in a 5-fold cross-validation over the
-    #: motions; where the plain fit is kept and the observations form tracks, the tracks
-    #: model unless the same cross-validation rejects it (:mod:`bbhec.refine.select`).
-    #: ``"tracks"``: bundle
-    #: adjustment of X and the scene points over every view that sees them
-    #: (:mod:`bbhec.refine.tracks`).  ``"view-noise"``: after the plain fit, each view's
+    #: motions (:mod:`bbhec.refine.select`).  ``"tracks"``: bundle adjustment of X and the
+    #: scene points over every view that sees them, robot poses exact
+    #: (:mod:`bbhec.refine.tracks`: the more accurate X where the poses are exact, not on a
+    #: noisy robot; never chosen by auto).  ``"view-noise"``: after the plain fit, each view's
     #: robot pose gets a correction under a prior whose scales are estimated from the data
     #: (:mod:`bbhec.refine.viewnoise`).  ``"pose-noise"``: a correction per motion instead
     #: (:mod:`bbhec.refine.posenoise`).  ``"plain"``: the robot poses as exact.

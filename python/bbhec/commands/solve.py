@@ -60,10 +60,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "cauchy otherwise)")
     p.add_argument("--refine-model", default=None, choices=REFINE_MODELS,
                    help="noise model of the refinement: 'auto' (default) picks plain or "
-                        "view-noise by a cross-validation over the motions, and where it keeps "
-                        "plain and features are seen in more than two views, tracks unless that "
-                        "cross-validation rejects it; 'tracks' bundle-adjusts X and the scene "
-                        "points over every view that sees them, robot poses exact; "
+                        "view-noise by a cross-validation over the motions; 'tracks' "
+                        "bundle-adjusts X and the scene points over every view that sees them, "
+                        "robot poses exact (for exact robots; never chosen by auto); "
                         "'view-noise' also "
                         "corrects each view's robot pose under a prior whose scales are estimated "
                         "from the data, 'pose-noise' each motion's instead, 'plain' takes the "

@@ -15,18 +15,11 @@ model is the default among the pairwise models, and the data may reject it:
     reject view-noise when its score is worse by more than MARGIN on average over the folds
     and by more than Z_REJECT standard errors of that average (a one-sided test)
 
-When the observations form tracks (the same feature seen in more than two views,
-:mod:`bbhec.refine.tracks`), the track bundle adjustment is fitted in the same folds too.  It
-takes the robot's poses as exact, so it replaces only the plain fit: where the test keeps the
-plain fit, the tracks model is used unless the same test rejects it against the plain fit.
-Where the per-view model is kept the robot's poses are noisy and the tracks model is not used,
-though it may score better held out: measured, its held-out RMS beats the per-view model's on
-koide_calib_a (0.246° against 0.297°; X_reference 0.254°) and kuka_1 (0.0284° against
-0.0288°), yet X of two halves of koide_calib_a's motions differ 5.0° / 1.8° (two splits) with
-it against 0.35° / 0.53° with the per-view model, and on synthetic chains with robot noise
-0.05° / 0.5 mm it is 0.51° / 5.6 mm from the truth against 0.17° / 1.6 mm (without robot
-noise 0.029° / 0.34 mm against 0.047° / 0.48 mm).  A held-out angular residual at the
-recorded poses of a noisy robot measures those poses' noise more than X.
+The tracks model (:mod:`bbhec.refine.tracks`, ``refine_model="tracks"``) is not among the
+candidates: it takes the robot's poses as exact, and though it scores better held out on the
+real sets, it is not the more accurate X there or on most rendered sets (measured in that
+module's doc), and a held-out angular residual at the recorded poses of a noisy robot measures
+those poses' noise more than X.
 
 The score is the robust (Cauchy, scale ``loss_scale`` × the plain fit's residual sigma) mean of
 the held-out first-order angular residuals (:mod:`bbhec.refine.residuals`) at the robot's
@@ -43,7 +36,6 @@ import numpy as np
 
 from .lsq import refine, robust_cost
 from .residuals import residuals_for
-from .tracks import has_tracks, refine_tracks
 from .viewnoise import refine_view_noise
 
 __all__ = ["ModelChoice", "choose_model", "MIN_MOTIONS"]
@@ -61,7 +53,7 @@ Z_REJECT = 2.0
 class ModelChoice:
     """The outcome of :func:`choose_model`."""
 
-    #: "tracks", "view-noise" or "plain".
+    #: "view-noise" or "plain".
     chosen: str
     #: Pooled held-out score per model (mean robust cost per held-out correspondence).
     scores: dict = field(default_factory=dict)
@@ -72,19 +64,13 @@ class ModelChoice:
     #: error.
     relative_difference: float = float("nan")
     standard_error: float = float("nan")
-    #: With tracks: the same for (tracks − plain), else NaN.
-    tracks_relative_difference: float = float("nan")
-    tracks_standard_error: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return {"chosen": self.chosen, "held_out_scores": dict(self.scores),
                 "folds": int(self.folds), "note": self.note,
                 "relative_difference": self.relative_difference,
                 "standard_error": self.standard_error,
-                "tracks_relative_difference": self.tracks_relative_difference,
-                "tracks_standard_error": self.tracks_standard_error,
-                "method": "motion-fold cross-validation of plain vs view-noise"
-                          + (" vs tracks" if "tracks" in self.scores else "")}
+                "method": "motion-fold cross-validation of plain vs view-noise"}
 
 
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
@@ -96,9 +82,7 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         return ModelChoice(chosen="plain", note=f"{motions.size} motions: too few to "
                            f"cross-validate (at least {MIN_MOTIONS}); plain fit")
     K = int(min(folds, motions.size))
-    tracks = has_tracks(problem, mask)
     per_fold = []  # (plain, view-noise) mean held-out score per fold
-    kept = []      # (train, test, plain X) of each scored fold, for the tracks model
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
 
@@ -116,7 +100,6 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         plain = refine(problem, base.X, train, loss=loss)
         eiv = refine_view_noise(problem, plain.X, train)
         per_fold.append([score(plain.X, test), score(eiv.X, test)])
-        kept.append((train, test, plain.X))
     if len(per_fold) < 2:
         return ModelChoice(chosen="view-noise", folds=len(per_fold),
                            note="too few folds to test the robot-noise model; kept")
@@ -124,19 +107,8 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     scores = {"plain": float(a[:, 0].mean()), "view-noise": float(a[:, 1].mean())}
     mean, se = _worse_by(a[:, 1], a[:, 0])
     rejected = mean > MARGIN and mean > Z_REJECT * se
-    out = ModelChoice(chosen="plain" if rejected else "view-noise", scores=scores,
-                      folds=len(per_fold), relative_difference=mean, standard_error=se)
-    if tracks and not rejected:
-        out.note = ("tracks not used: the robot's poses are noisy (the per-view model is kept) "
-                    "and the tracks model takes them as exact")
-    elif tracks:
-        b = np.array([score(refine_tracks(problem, X, train).X, test) for train, test, X in kept])
-        scores["tracks"] = float(b.mean())
-        tm, tse = _worse_by(b, a[:, 0])
-        out.tracks_relative_difference, out.tracks_standard_error = tm, tse
-        if not (tm > MARGIN and tm > Z_REJECT * tse):
-            out.chosen = "tracks"
-    return out
+    return ModelChoice(chosen="plain" if rejected else "view-noise", scores=scores,
+                       folds=len(per_fold), relative_difference=mean, standard_error=se)
 
 
 def _worse_by(candidate: np.ndarray, baseline: np.ndarray) -> tuple[float, float]:

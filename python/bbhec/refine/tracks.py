@@ -23,11 +23,25 @@ taken as exact (their scale fixes the scene's); the points start at the midpoint
 at X0.  Observations are linked when a view's rays are bitwise equal after rounding to 1e-12
 (:func:`build_tracks`); correspondences outside ``mask`` link nothing.
 
-Measured (5-fold motion cross-validation, pooled held-out RMS of the exact error, the same
-folds and L∞ starts): koide_calib_a 0.246° (the per-view robot-noise model 0.297°, plain 0.369°,
-X_reference 0.254°; 99 tracks of 22 views); kuka_1 0.0284° (0.0288°, 0.0327°, 0.0293°; 476
-tracks of 30 views).  The Jacobian is scipy's finite difference over the sparsity pattern
-(each observation depends on X and its own point): 1-5 s a fit on those sets.
+Measured, and why ``refine_model="auto"`` does not pick it (it must be asked for):
+
+* held out (5-fold motion cross-validation, pooled RMS of the exact error, the same folds and
+  L∞ starts) it is the best model on the real sets: koide_calib_a 0.246° (the per-view
+  robot-noise model 0.297°, plain 0.369°, X_reference 0.254°; 99 tracks of 22 views), kuka_1
+  0.0284° (0.0288°, 0.0327°, 0.0293°; 476 tracks of 30 views);
+* but it takes the robot's poses as exact, and on a noisy robot it is not the more accurate
+  X: X of two halves of koide_calib_a's motions differ 5.0° / 1.8° (two splits) with it
+  against 0.35° / 0.53° with the per-view model; on synthetic chains (12 views of 48 points,
+  0.3 px) with robot noise 0.05° / 0.5 mm it is 0.51° / 5.6 mm from the truth against the
+  per-view model's 0.17° / 1.6 mm;
+* with exact poses it is the more accurate: the same chains without robot noise 0.029° /
+  0.34 mm against plain 0.049° / 0.51 mm; on the rendered CS_synthetic_1 0.0059° / 4.8 mm
+  against plain 0.026° / 15 mm, but on CS_synthetic_2/3 no better than plain in rotation
+  (0.0229° against 0.0227°, 0.0114° against 0.0093°; translation 3.0 / 1.1 mm against 2.8 /
+  1.3 mm).
+
+The Jacobian is scipy's finite difference over the sparsity pattern (each observation depends
+on X and its own point): 1-5 s a fit on those sets.
 """
 from __future__ import annotations
 
