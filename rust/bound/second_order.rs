@@ -170,34 +170,49 @@ pub fn corner_rows(
     sin_eps: f64,
     rho: f64,
 ) -> Vec<(Vector3<f64>, Matrix3<f64>)> {
-    let mut out = Vec::new();
+    let (rows, n) = corner_rows_fixed(p, q, rbt, sin_eps, rho);
+    rows[..n].to_vec()
+}
+
+/// [`corner_rows`] without allocating: the rows and how many of them are valid (the search
+/// builds them for every correspondence of every second-order test).
+fn corner_rows_fixed(
+    p: &Vector3<f64>,
+    q: &Vector3<f64>,
+    rbt: &Matrix3<f64>,
+    sin_eps: f64,
+    rho: f64,
+) -> ([(Vector3<f64>, Matrix3<f64>); 2], usize) {
+    let mut out = [(Vector3::zeros(), Matrix3::zeros()); 2];
+    let mut n = 0;
     // First the corners at ε itself, only for their ‖At‖ (they have no slack).
     let mut s = sin_eps;
     for pass in 0..3 {
         if s >= 1.0 {
-            return Vec::new();
+            return (out, 0);
         }
         let Some(corners) = Lens::new(p, q, s.asin()).and_then(|l| l.corners) else {
-            return Vec::new();
+            return (out, 0);
         };
-        out.clear();
+        n = 0;
         let mut a_max = 0.0f64;
         for c in corners {
             let n0 = c.normalize();
             let Some(at) = corner_at(&n0, p, q, rbt) else {
-                return Vec::new();
+                return (out, 0);
             };
             a_max = a_max.max(frobenius(&at));
             if pass > 0 && valid(&n0, &at, p, q, rbt, sin_eps, rho) {
-                out.push((n0, at));
+                out[n] = (n0, at);
+                n += 1;
             }
         }
-        if out.len() == 2 {
+        if n == 2 {
             break;
         }
         s = corner_sin(sin_eps, a_max * 1.02, rho).max(s * (1.0 + 1e-9));
     }
-    out
+    (out, n)
 }
 
 /// A valid translation box: every `t` of a rotation of the cube with error at most `ε` lies in
@@ -234,7 +249,7 @@ impl TranslationBox {
 
 /// One precomputed row: (4) `a_t · t + a_w · ω ≤ b + β`, and (5)
 /// `a_t · t + a_w · ω + Σ_ij c_ij z_ij ≤ b` with `z_ij` for `ω_i (t − t_ref)_j` (robot units).
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 struct Row {
     a_t: Vector3<f64>,
     a_w: Vector3<f64>,
@@ -244,13 +259,14 @@ struct Row {
 }
 
 /// Per-correspondence data of one test.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 struct Corr {
     p: Vector3<f64>,
     q: Vector3<f64>,
     motion: usize,
-    /// The corner rows (4), built once per test.
-    corners: Vec<Row>,
+    /// The corner rows (4), built once per test: the first `n_corners` of them.
+    corners: [Row; 2],
+    n_corners: usize,
 }
 
 /// Reusable buffers of [`SecondOrder::test`].
@@ -263,7 +279,25 @@ pub struct Scratch {
     violated: Vec<(f64, usize, Row)>,
     buf: active_set::Buffers,
     tau_ref: Vec<Vector3<f64>>,
+    taus: Vec<Vector3<f64>>,
+    scored: Vec<(f64, usize)>,
+    /// What `corrs` holds the rays of (see [`SecondOrder::rays`]).
+    rays_key: Option<RaysKey>,
 }
+
+/// The rays of one test: the tests' instance ([`SecondOrder::id`]), centre rotation, lens
+/// angle, witness and subset size, bit for bit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct RaysKey {
+    id: u64,
+    rotation: [u64; 9],
+    alpha: u64,
+    witness: [u64; 3],
+    keep: usize,
+}
+
+/// The next [`SecondOrder::id`].
+static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// Counters of the second-order tests.
 #[derive(Clone, Copy, Debug, Default)]
@@ -301,6 +335,9 @@ pub struct SecondOrder<'a> {
     pub max_correspondences: usize,
     /// Whether a test first tightens its translation box over its own rows (4).
     pub tighten: bool,
+    /// Unique per instance: a [`Scratch`] reuses rays of the same instance only (whose
+    /// problem does not change).
+    id: u64,
 }
 
 impl<'a> SecondOrder<'a> {
@@ -326,6 +363,7 @@ impl<'a> SecondOrder<'a> {
             lifted: false,
             max_correspondences: usize::MAX,
             tighten: false,
+            id: NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         }
     }
 
@@ -335,6 +373,18 @@ impl<'a> SecondOrder<'a> {
     /// decide the test). Leaving correspondences out only drops constraints, so every test on
     /// the subset is still valid.
     fn rays(&self, rotation: &Matrix3<f64>, alpha: f64, witness: &[f64; 3], s: &mut Scratch) {
+        // The translation box and the test of a cube ask for the same rays: computed once.
+        let key = RaysKey {
+            id: self.id,
+            rotation: std::array::from_fn(|i| rotation[i].to_bits()),
+            alpha: alpha.to_bits(),
+            witness: witness.map(f64::to_bits),
+            keep: self.max_correspondences,
+        };
+        if s.rays_key == Some(key) {
+            return;
+        }
+        s.rays_key = Some(key);
         s.corrs.clear();
         for c in &self.problem.correspondences {
             let m = &self.problem.motions[c.motion];
@@ -342,7 +392,8 @@ impl<'a> SecondOrder<'a> {
                 p: rotation * c.ray_i,
                 q: (m.rotation * (rotation * c.ray_j)).normalize(),
                 motion: c.motion,
-                corners: Vec::new(),
+                corners: [Row::default(); 2],
+                n_corners: 0,
             });
         }
         let keep = self.max_correspondences;
@@ -351,28 +402,30 @@ impl<'a> SecondOrder<'a> {
         }
         let angle = LensAngle::new(alpha);
         let t = Vector3::from(*witness);
-        let taus: Vec<Vector3<f64>> = self
-            .motions
-            .m
-            .iter()
-            .zip(&self.motions.tb)
-            .map(|(m, tb)| m * t + tb)
-            .collect();
-        let mut scored: Vec<(f64, usize)> = s
-            .corrs
-            .iter()
-            .enumerate()
-            .map(|(k, c)| {
-                let v = Lens::with_angle(&c.p, &c.q, &angle)
-                    .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
-                (v, k)
-            })
-            .collect();
+        s.taus.clear();
+        s.taus.extend(
+            self.motions
+                .m
+                .iter()
+                .zip(&self.motions.tb)
+                .map(|(m, tb)| m * t + tb),
+        );
+        s.scored.clear();
+        let taus = &s.taus;
+        s.scored.extend(s.corrs.iter().enumerate().map(|(k, c)| {
+            let v = Lens::with_angle(&c.p, &c.q, &angle)
+                .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
+            (v, k)
+        }));
+        let scored = &mut s.scored;
         scored.select_nth_unstable_by(keep, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         scored.truncate(keep);
         scored.sort_unstable_by_key(|&(_, k)| k);
-        let all = std::mem::take(&mut s.corrs);
-        s.corrs.extend(scored.iter().map(|&(_, k)| all[k].clone()));
+        for (i, &(_, k)) in scored.iter().enumerate() {
+            // k ≥ i (ascending indices, one each), so the move never overwrites a ray still due.
+            s.corrs[i] = s.corrs[k];
+        }
+        s.corrs.truncate(keep);
     }
 
     /// A valid translation box for the cube with centre `rotation` at `alpha = ε + δ`: the
@@ -702,10 +755,11 @@ impl<'a> SecondOrder<'a> {
             let m = &self.motions.m[c.motion];
             let tb = &self.motions.tb[c.motion];
             let tr = &s.tau_ref[c.motion];
-            c.corners = corner_rows(&c.p, &c.q, rbt, sin_eps, rho)
-                .into_iter()
-                .map(|(n0, at)| make_row(&n0, &at, m, tb, tr, w, rho))
-                .collect();
+            let (rows, n) = corner_rows_fixed(&c.p, &c.q, rbt, sin_eps, rho);
+            for (k, (n0, at)) in rows[..n].iter().enumerate() {
+                c.corners[k] = make_row(n0, at, m, tb, tr, w, rho);
+            }
+            c.n_corners = n;
         }
     }
 
@@ -725,8 +779,7 @@ impl<'a> SecondOrder<'a> {
     ) {
         s.violated.clear();
         for (k, c) in s.corrs.iter().enumerate() {
-            let best = c
-                .corners
+            let best = c.corners[..c.n_corners]
                 .iter()
                 .map(|r| (r.value(t, om, z, lifted), *r))
                 .filter(|(v, _)| *v > self.margin)
