@@ -80,6 +80,12 @@ const BOUND_STAGE: f64 = 1.25;
 /// rel_tol 0.1, +1.8% instructions for every other level, +2.8% for every level, which doubles
 /// how often `L` rises).
 const BOUND_LAG: f64 = 1.5;
+/// The first level of the second-order staged test, a fraction of the threshold
+/// ([`Search::second_order_level`]).
+const SECOND_STAGE: f64 = 0.9;
+/// No second-order staged test where the bound is within this fraction of the threshold (the
+/// search's own pruning closes that gap).
+const SECOND_STAGE_GAP: f64 = 0.02;
 /// Most cutting-plane rounds of a staged test (one that needs more proves nothing: it only
 /// raises a bound).
 const BOUND_ROUNDS: usize = 8;
@@ -591,12 +597,14 @@ impl<'a> Search<'a> {
                         Some(c) => s.hints().map(|i| Some(c.full_of[i as usize])),
                         None => s.hints(),
                     };
+                    // The translation box of a second-order test that kept the cube.
+                    let mut kept_box = None;
                     if node.cube.half_side <= self.options.second_order_half_side {
-                        let pruned =
-                            self.second_order_prunes(&rotation, delta, eps, &t, &mut second);
+                        let kept = self.second_order_prunes(&rotation, delta, eps, &t, &mut second);
                         times[1] = clock.elapsed().as_secs_f64() - times[0];
-                        if pruned {
-                            return Tested::Pruned;
+                        match kept {
+                            None => return Tested::Pruned,
+                            Some(tbox) => kept_box = Some(tbox),
                         }
                     }
                     let (mut lb, mut better) = (node.lb, None);
@@ -628,6 +636,24 @@ impl<'a> Search<'a> {
                         }
                         times[2] = clock.elapsed().as_secs_f64() - before;
                     }
+                    // The second-order test proves bounds long before the first-order one can
+                    // (its slack is second order in the cube's size): a kept cube it applies
+                    // to is also tested at its second-order stage.
+                    let level2 = match (self.options.target_error, kept_box) {
+                        (None, Some(tbox)) => Self::second_order_level(eps, lb).map(|l| (l, tbox)),
+                        _ => None,
+                    };
+                    if let Some((level, tbox)) = level2 {
+                        staged = true;
+                        let before = clock.elapsed().as_secs_f64();
+                        let mut c = SecondOrderCounts::default();
+                        if self.second_order_infeasible(&rotation, delta, level, &tbox, &t, &mut c)
+                        {
+                            lb = level;
+                        }
+                        second.lps += c.lps;
+                        times[2] += clock.elapsed().as_secs_f64() - before;
+                    }
                     Tested::Feasible {
                         t,
                         residual,
@@ -649,7 +675,9 @@ impl<'a> Search<'a> {
 
     /// The second-order test ([`crate::second_order`]) of a cube whose first-order test at
     /// `eps` was feasible with witness `t`: its translation box from the rows of §3 at
-    /// `eps + delta`, then the test at `eps`; `true` where it proves the cube infeasible.
+    /// `eps + delta`, then the test at `eps`. `None` where it proves the cube infeasible, else
+    /// the box (every `t` of a rotation of the cube with error at most `eps` lies in it, so it
+    /// holds for any level below `eps` too).
     fn second_order_prunes(
         &self,
         rotation: &Matrix3<f64>,
@@ -657,30 +685,56 @@ impl<'a> Search<'a> {
         eps: f64,
         t: &[f64; 3],
         counts: &mut SecondOrderCounts,
+    ) -> Option<second_order::TranslationBox> {
+        // On a large problem, the box of the test over the `second_order_prefilter`
+        // correspondences nearest to cutting the witness (a subset: valid, weaker).
+        let tbox = SECOND.with(|s| {
+            let s = &mut s.borrow_mut();
+            self.second_pre
+                .as_ref()
+                .unwrap_or(&self.second)
+                .translation_box(rotation, eps + delta, t, s, counts)
+        });
+        let pruned = self.second_order_infeasible(rotation, delta, eps, &tbox, t, counts);
+        counts.tests += 1;
+        counts.pruned += pruned as u64;
+        (!pruned).then_some(tbox)
+    }
+
+    /// Whether the second-order test at `eps` in the valid translation box `tbox` proves the
+    /// cube infeasible: on a large problem first the test over the `second_order_prefilter`
+    /// correspondences nearest to cutting the witness `t` (a subset: valid, weaker), the full
+    /// test only where that keeps the cube (any valid box is valid for it: both hold every
+    /// feasible `t`).
+    fn second_order_infeasible(
+        &self,
+        rotation: &Matrix3<f64>,
+        delta: f64,
+        eps: f64,
+        tbox: &second_order::TranslationBox,
+        t: &[f64; 3],
+        counts: &mut SecondOrderCounts,
     ) -> bool {
         SECOND.with(|s| {
             let s = &mut s.borrow_mut();
-            // On a large problem, first the test over the `second_order_prefilter`
-            // correspondences nearest to cutting the witness (a subset: valid, weaker); where it
-            // keeps the cube, the full test, in the prefilter's translation box (any valid box
-            // is valid for it: both hold every feasible `t`).
-            let pruned = match &self.second_pre {
-                Some(pre) => {
-                    let tbox = pre.translation_box(rotation, eps + delta, t, s, counts);
-                    pre.test(rotation, delta, eps, &tbox, t, s, counts)
-                        || self.second.test(rotation, delta, eps, &tbox, t, s, counts)
-                }
-                None => {
-                    let tbox = self
-                        .second
-                        .translation_box(rotation, eps + delta, t, s, counts);
-                    self.second.test(rotation, delta, eps, &tbox, t, s, counts)
-                }
-            };
-            counts.tests += 1;
-            counts.pruned += pruned as u64;
-            pruned
+            self.second_pre
+                .as_ref()
+                .is_some_and(|pre| pre.test(rotation, delta, eps, tbox, t, s, counts))
+                || self.second.test(rotation, delta, eps, tbox, t, s, counts)
         })
+    }
+
+    /// The level at which a cube kept at threshold `eps` with bound `lb` gets the second-order
+    /// staged test, or `None` where its bound is within `SECOND_STAGE_GAP · eps` of `eps`:
+    /// first `SECOND_STAGE · eps` (where `L ≥ 0.9 E` is reached first), then halfway from its
+    /// bound to the threshold (bisection, one step per level).
+    fn second_order_level(eps: f64, lb: f64) -> Option<f64> {
+        let first = SECOND_STAGE * eps;
+        if lb < first {
+            Some(first)
+        } else {
+            (eps - lb > SECOND_STAGE_GAP * eps).then_some(0.5 * (lb + eps))
+        }
     }
 
     /// Lower bounds of the cubes in `nodes` (in parallel), each below `hi`; cubes not reached
