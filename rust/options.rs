@@ -228,6 +228,11 @@ impl Options {
                 "option second_order_max_correspondences = 0: must be >= 1".into(),
             ));
         }
+        if self.second_order_prefilter == 0 {
+            return Err(OptionsError(
+                "option second_order_prefilter = 0: must be >= 1".into(),
+            ));
+        }
         if !(self.coarse_half_side.is_finite() && self.coarse_half_side >= 0.0) {
             return bad("coarse_half_side", self.coarse_half_side, "finite and >= 0");
         }
@@ -285,5 +290,37 @@ mod tests {
             ..Default::default()
         };
         assert!(o.check().unwrap_err().0.contains("time_limit_s"));
+        for (o, name) in [
+            (
+                Options {
+                    second_order_prefilter: 0,
+                    ..Default::default()
+                },
+                "second_order_prefilter",
+            ),
+            (
+                Options {
+                    max_open_cubes: 0,
+                    ..Default::default()
+                },
+                "max_open_cubes",
+            ),
+            (
+                Options {
+                    coarse_half_side: -1.0,
+                    ..Default::default()
+                },
+                "coarse_half_side",
+            ),
+            (
+                Options {
+                    coarse_max_correspondences: 0,
+                    ..Default::default()
+                },
+                "coarse_max_correspondences",
+            ),
+        ] {
+            assert!(o.check().unwrap_err().0.contains(name), "{name}");
+        }
     }
 }
