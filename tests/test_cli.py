@@ -46,7 +46,11 @@ def test_usage_errors_exit_2(cli, tmp_path):
     ("--tol", "-1", "rel_tol"), ("--abs-tol", "-0.1", "abs_tol"), ("--threads", "-2", "threads"),
     ("--time-limit", "0", "time_limit_s"), ("--node-limit", "0", "node_limit"),
     ("--max-translation", "-3", "max_translation"), ("--seed", "-1", "seed"),
-    ("--abs-tol", "nan", "abs_tol"),
+    ("--abs-tol", "nan", "abs_tol"), ("--max-open-cubes", "0", "max_open_cubes"),
+    ("--second-order-half-side", "-1", "second_order_half_side"),
+    ("--second-order-prefilter", "0", "second_order_prefilter"),
+    ("--coarse-half-side", "inf", "coarse_half_side"),
+    ("--coarse-max-corr", "0", "coarse_max_correspondences"),
 ])
 def test_bad_option_values_exit_2_nothing_written(cli, tmp_path, flag, value, name):
     corr = write(tmp_path / "c.npz", make_arrays(seed=1, motions=3, points=4))

@@ -132,6 +132,52 @@ def test_options_check():
     assert "time_limit_s" not in core_opts  # None = core default
 
 
+#: The search-tuning options of Options, a value each that check() rejects, and the core's
+#: default that Options documents for it (None there).
+TUNING = {
+    "max_cut_rounds": (0, 50), "second_order_max_correspondences": (0, 16384),
+    "second_order_prefilter": (0, 2048), "coarse_max_correspondences": (-1, 2048),
+    "max_open_cubes": (0, 1 << 20), "second_order_half_side": (-0.01, 0.03),
+    "coarse_half_side": (float("nan"), 0.03), "second_order_lifted": ("yes", False),
+    "second_order_tighten": (1, False),
+}
+
+
+def test_tuning_options_checked_by_name_and_passed_to_the_core():
+    for name, (bad_value, _) in TUNING.items():
+        assert getattr(Options(), name) is None  # the core's default
+        with pytest.raises(bbhec.InputError) as ei:
+            Options(**{name: bad_value}).check()
+        assert ei.value.key == name and f"'{name}'" in str(ei.value)
+    for name in ("max_open_cubes", "second_order_prefilter"):
+        with pytest.raises(bbhec.InputError) as ei:
+            Options(**{name: 2.5}).check()
+        assert ei.value.key == name and "integer" in str(ei.value)
+    o = Options(max_open_cubes=np.int64(4096), coarse_half_side=np.float32(0.05),
+                second_order_tighten=np.bool_(True), second_order_half_side=0).check()
+    core_opts = o.to_core()
+    assert core_opts["max_open_cubes"] == 4096 and type(core_opts["max_open_cubes"]) is int
+    assert type(core_opts["coarse_half_side"]) is float
+    assert core_opts["second_order_tighten"] is True and core_opts["second_order_half_side"] == 0.0
+    assert not any(k in Options().to_core() for k in TUNING)
+
+
+def test_tuning_options_reach_the_core(core):
+    """The core resolves each documented default, and takes each option given."""
+    problem = make_problem(seed=3, motions=3, points=5)
+    fast = dict(rel_tol=0.05, refine=False, inlier_threshold_deg=None, threads=1, node_limit=64,
+                presolve=False)
+    sol = bbhec.solve(problem, Options(**fast))
+    for name, (_, default) in TUNING.items():
+        assert sol.options[name] == default, name
+    given = dict(max_open_cubes=77, second_order_half_side=0.01, second_order_prefilter=9,
+                 coarse_half_side=0.2, coarse_max_correspondences=11, second_order_tighten=True,
+                 max_cut_rounds=40, second_order_lifted=True, second_order_max_correspondences=13)
+    sol = bbhec.solve(problem, Options(**fast, **given))
+    for name, value in given.items():
+        assert sol.options[name] == value, name
+
+
 def test_as_transform():
     X = np.eye(4)
     assert np.array_equal(as_transform(X[:3]), X)

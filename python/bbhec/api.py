@@ -32,6 +32,12 @@ REFINE_MODELS = ("auto", "view-noise", "pose-noise", "plain")
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
 PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
                "board", "board_robot_noise", "board_intrinsics")
+#: The search's tuning options (None: the core's default), by kind: counts (integers >= 1),
+#: half-sides of rotation cubes (radians >= 0) and switches.
+CORE_COUNTS = ("max_cut_rounds", "second_order_max_correspondences", "second_order_prefilter",
+               "coarse_max_correspondences", "max_open_cubes")
+CORE_HALF_SIDES = ("second_order_half_side", "coarse_half_side")
+CORE_FLAGS = ("second_order_lifted", "second_order_tighten")
 #: How the uncertainty of a target-based X is estimated (result.json uncertainty.method).
 BOARD_UNCERTAINTY = ("board bundle adjustment: Gauss-Newton covariance at the estimated noise "
                      "(pixels, robot poses, intrinsics), marginalised over Z and the pose errors")
@@ -92,6 +98,39 @@ class Options:
     #: Without a prior, estimate relative camera rotations from the rays to seed the upper
     #: bound (ALGORITHM.md §5).  Default True.
     sfm_seed: bool = True
+    #: Most cutting-plane rounds per feasibility test before a cube is kept as feasible (an
+    #: integer >= 1).  None (default): the core's, 50.
+    max_cut_rounds: Optional[int] = None
+    #: Kept cubes of at most this half-side, radians, also get the second-order cube test
+    #: (README "Performance"); 0 turns it off (the plain search of ALGORITHM.md §3-§4).
+    #: None (default): the core's, 0.03 rad.
+    second_order_half_side: Optional[float] = None
+    #: Where the second-order test keeps a cube, test it again with the products of rotation
+    #: and translation as shared LP unknowns (fewer cubes, more time per cube).  None
+    #: (default): the core's, False.
+    second_order_lifted: Optional[bool] = None
+    #: Most correspondences (a count >= 1) one second-order test uses: on larger problems those
+    #: nearest to cutting the cube's witness.  None (default): the core's, 16384.
+    second_order_max_correspondences: Optional[int] = None
+    #: On problems of more correspondences than this (a count >= 1), a second-order test first
+    #: runs over this many, and the full test only where that keeps the cube.  None
+    #: (default): the core's, 2048.
+    second_order_prefilter: Optional[int] = None
+    #: Tighten the second-order test's translation box over its own rows first (six small
+    #: LPs: a few fewer cubes, about 3x the time on the README sample).  None (default): the
+    #: core's, False.
+    second_order_tighten: Optional[bool] = None
+    #: Cubes of more than this half-side, radians, get the first-order test over a fixed
+    #: subset of at most ``coarse_max_correspondences`` correspondences on large problems.
+    #: None (default): the core's, 0.03 rad.
+    coarse_half_side: Optional[float] = None
+    #: Most correspondences (a count >= 1) of that coarse test; problems with no more are
+    #: tested in full at every level.  None (default): the core's, 2048.
+    coarse_max_correspondences: Optional[int] = None
+    #: Most open cubes (a count >= 1) before the search takes the newest children first
+    #: (depth-first), which bounds its memory (about 216 bytes per open cube, at most twice
+    #: that with spare capacity).  None (default): the core's, 1048576 (under 0.5 GB).
+    max_open_cubes: Optional[int] = None
     #: Inlier threshold on the exact angular error, **degrees** (:mod:`bbhec.robust`):
     #: correspondences are removed, in rounds each proven to remove an outlier, until the rest
     #: fit within it; the certified L∞ optimum is then over those.  ``"file"`` (default): the
@@ -195,6 +234,18 @@ class Options:
         for name in ("polish", "sfm_seed", "refine", "presolve", "board_robot_noise"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise bad(name, "must be True or False")
+        for name in CORE_COUNTS:
+            v = integer(name, allow_none=True)
+            if v is not None and not (1 <= v < 2**63):
+                raise bad(name, "must be an integer >= 1")
+        for name in CORE_HALF_SIDES:
+            v = real(name, allow_none=True)
+            if v is not None and v < 0:
+                raise bad(name, "must be >= 0 (radians)")
+        for name in CORE_FLAGS:
+            v = getattr(self, name)
+            if v is not None and not isinstance(v, (bool, np.bool_)):
+                raise bad(name, "must be True, False or None")
         thr = self.inlier_threshold_deg
         if isinstance(thr, str):
             if thr not in ("file", "none"):
@@ -236,11 +287,11 @@ class Options:
             if isinstance(v, np.generic):
                 v = v.item()
             if k in ("rel_tol", "abs_tol", "max_translation", "time_limit_s", "min_half_side",
-                     "lp_margin"):
+                     "lp_margin") + CORE_HALF_SIDES:
                 v = float(v)
-            elif k in ("node_limit", "threads", "seed"):
+            elif k in ("node_limit", "threads", "seed") + CORE_COUNTS:
                 v = int(v)
-            elif k in ("polish", "sfm_seed"):
+            elif k in ("polish", "sfm_seed") + CORE_FLAGS:
                 v = bool(v)
             out[k] = v
         return out

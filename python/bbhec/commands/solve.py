@@ -80,6 +80,24 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "al. 2011); no search over rotations, lower bound 0")
     p.add_argument("--no-convention-check", action="store_true",
                    help="skip the check that the poses are not fed the wrong way round")
+    g = p.add_argument_group("search tuning (defaults: the core's; README \"Performance\")")
+    g.add_argument("--max-open-cubes", type=int, metavar="N", default=None,
+                   help="open cubes before the search goes depth-first, bounding its memory "
+                        "(default 1048576: under 0.5 GB)")
+    g.add_argument("--second-order-half-side", type=float, metavar="DEG", default=None,
+                   help="cubes of at most this half-side also get the second-order test "
+                        "(default 1.72 deg = 0.03 rad; 0 = off)")
+    g.add_argument("--second-order-tighten", action="store_true",
+                   help="tighten the second-order test's translation box first (fewer cubes, "
+                        "more time per cube)")
+    g.add_argument("--second-order-prefilter", type=int, metavar="N", default=None,
+                   help="on larger problems a second-order test first uses the N "
+                        "correspondences nearest to cutting the witness (default 2048)")
+    g.add_argument("--coarse-half-side", type=float, metavar="DEG", default=None,
+                   help="cubes larger than this get the first-order test over a subset of the "
+                        "correspondences on large problems (default 1.72 deg = 0.03 rad)")
+    g.add_argument("--coarse-max-corr", type=int, metavar="N", default=None,
+                   help="most correspondences of that coarse test (default 2048)")
     add_verbosity(p)
     return p
 
@@ -124,7 +142,22 @@ def options_from_args(args) -> "Options":
         o.board_intrinsics = args.board_intrinsics
     if getattr(args, "no_board_robot_noise", False):
         o.board_robot_noise = False
-    flag = {"rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
+    for key in ("max_open_cubes", "second_order_prefilter"):
+        if getattr(args, key, None) is not None:
+            setattr(o, key, getattr(args, key))
+    if getattr(args, "coarse_max_corr", None) is not None:
+        o.coarse_max_correspondences = args.coarse_max_corr
+    for key in ("second_order_half_side", "coarse_half_side"):
+        if getattr(args, key, None) is not None:
+            setattr(o, key, math.radians(getattr(args, key)))
+    if getattr(args, "second_order_tighten", False):
+        o.second_order_tighten = True
+    flag = {"max_open_cubes": "--max-open-cubes",
+            "second_order_half_side": "--second-order-half-side",
+            "second_order_prefilter": "--second-order-prefilter",
+            "coarse_half_side": "--coarse-half-side",
+            "coarse_max_correspondences": "--coarse-max-corr",
+            "rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
             "time_limit_s": "--time-limit", "node_limit": "--node-limit",
             "max_translation": "--max-translation", "seed": "--seed",
             "inlier_threshold_deg": "--inlier-threshold", "refine_loss": "--refine-loss"}
