@@ -37,6 +37,14 @@
 //!   rotation is in a discarded or an open cube. The pruning test alone proves nothing about the
 //!   cubes it keeps, so a kept cube is also tested at a staged level below the threshold, see
 //!   [`Search::bound_level`]; the progress calls and every stop report the largest `L` so far.
+//!   A first-order test cannot prove any positive bound for a cube whose uncertainty angle
+//!   exceeds its error (on kuka_1, `E` = 0.0012 rad: until depth ~11), so a cube that the
+//!   second-order test keeps is also tested by it at a staged level,
+//!   [`Search::second_order_level`] (in the translation box of its pruning test, which holds
+//!   every `t` of error at most the threshold, hence at any lower level).
+//! * The candidates for `U` chosen from one batch are probed while the next batch is tested
+//!   (they read only the `U` of when they were chosen), not in a serial section between the
+//!   two; the answer stays independent of the number of threads.
 //!   A search stopped by a limit then bisects the cubes that hold `L` down, lowest first,
 //!   within a budget of a tenth of the time limit (at most 5 s; none after a cancel).
 
@@ -89,6 +97,14 @@ const SECOND_STAGE_GAP: f64 = 0.02;
 /// Most cutting-plane rounds of a staged test (one that needs more proves nothing: it only
 /// raises a bound).
 const BOUND_ROUNDS: usize = 8;
+
+/// A candidate for `U` from a feasible cube: its centre rotation, the test's witness and the
+/// step of the polish.
+struct Pending {
+    rotation: Matrix3<f64>,
+    warm: Option<[f64; 3]>,
+    step: f64,
+}
 
 #[derive(Clone, Copy, Debug)]
 struct Node {
@@ -383,25 +399,29 @@ impl<'a> Search<'a> {
         }
     }
 
-    /// The best translation at `rotation` below the current `U`, then a local polish.
-    fn improve_from(&mut self, rotation: &Matrix3<f64>, warm: Option<[f64; 3]>, step: f64) {
-        let u = self.best.error;
+    /// The best translation at `rotation` below `u`, or `None` (the probe of a candidate; it
+    /// reads nothing that changes during a batch, so it runs beside one).
+    fn probe_candidate(&self, c: &Pending, u: f64) -> (Option<Candidate>, TestCounts) {
         let rel = self.options.rel_tol.max(1e-6);
         let mut counts = TestCounts::default();
         let target = u * (1.0 - rel / 2.0);
         let cand = with_scratch(|s| {
             probe(
                 &self.tester,
-                rotation,
+                &c.rotation,
                 target,
                 rel / 4.0,
-                warm,
+                c.warm,
                 self.options.seed,
                 s,
                 &mut counts,
             )
         });
-        self.counts += counts;
+        (cand, counts)
+    }
+
+    /// Offers a probed candidate for `U`, and polishes it locally where it is the new best.
+    fn accept(&mut self, cand: Option<Candidate>, step: f64) {
         if let Some(c) = cand {
             if self.offer(c) && self.options.polish {
                 let c = polish(
@@ -415,6 +435,37 @@ impl<'a> Search<'a> {
                 self.offer(c);
             }
         }
+    }
+
+    /// Tests `batch` at `eps` and, beside it, probes the candidates `pending` below `u` (the
+    /// `U` when they were chosen); offers those, then returns the batch's results. The probes
+    /// of one batch's candidates run during the next batch instead of between the two, where
+    /// they were a serial section (two probes per 256 cubes): every schedule probes the same
+    /// candidates at the same `u`, so the answer still does not depend on the thread count.
+    fn test_batch_probing(
+        &mut self,
+        batch: &[Node],
+        eps: f64,
+        pending: &[Pending],
+        u: f64,
+    ) -> Vec<(Tested, Work)> {
+        let (results, probed) = {
+            let this = &*self;
+            rayon::join(
+                || this.test_batch(batch, eps),
+                || {
+                    pending
+                        .par_iter()
+                        .map(|c| this.probe_candidate(c, u))
+                        .collect::<Vec<_>>()
+                },
+            )
+        };
+        for (c, (cand, counts)) in pending.iter().zip(probed) {
+            self.counts += counts;
+            self.accept(cand, c.step);
+        }
+        results
     }
 
     fn seed_upper_bound(&mut self) {
@@ -784,6 +835,9 @@ impl<'a> Search<'a> {
         let mut min_size: Vec<Node> = Vec::new();
         let mut depth = 0u32;
         let mut stopped: Option<Status> = None;
+        // The candidates for `U` chosen from the last batch, and the `U` they are probed below.
+        let mut pending: Vec<Pending> = Vec::new();
+        let mut pending_u = self.best.error;
         loop {
             if frontier.is_empty() {
                 if next.is_empty() {
@@ -840,7 +894,7 @@ impl<'a> Search<'a> {
                 .into_iter()
                 .rev()
                 .collect();
-            let results = self.test_batch(&batch, eps);
+            let results = self.test_batch_probing(&batch, eps, &pending, pending_u);
             // (key, index, witness): the cubes whose centres are candidates for `U`.
             let mut feasible: Vec<(f64, usize, [f64; 3])> = Vec::new();
             for (i, (tested, work)) in results.into_iter().enumerate() {
@@ -899,15 +953,20 @@ impl<'a> Search<'a> {
                 }
             }
             // Candidates: the centres of the most deeply feasible cubes.
+            // (Probed during the next batch, below the `U` of now.)
             feasible.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            for &(_, i, t) in feasible.iter().take(CANDIDATES_PER_BATCH) {
-                let node = batch[i];
-                self.improve_from(
-                    &node.cube.centre_rotation(),
-                    Some(t),
-                    node.cube.half_side.min(0.05),
-                );
-            }
+            pending.clear();
+            pending.extend(
+                feasible
+                    .iter()
+                    .take(CANDIDATES_PER_BATCH)
+                    .map(|&(_, i, t)| Pending {
+                        rotation: batch[i].cube.centre_rotation(),
+                        warm: Some(t),
+                        step: batch[i].cube.half_side.min(0.05),
+                    }),
+            );
+            pending_u = self.best.error;
             // (`next_min` is the least bound of every child pushed this level, also of those
             // already taken depth-first: a lower bound of those left, so still certified.)
             let open = frontier
@@ -916,6 +975,14 @@ impl<'a> Search<'a> {
                 .map_or(f64::INFINITY, |i| frontier_min[i]);
             self.raise_lower(open.min(next_min).min(min_size_min));
             self.report(frontier.len() + next.len(), depth);
+        }
+        // The last batch's candidates (unless cancelled: that returns at once).
+        if !matches!(stopped, Some(Status::Cancelled)) {
+            for c in std::mem::take(&mut pending) {
+                let (cand, counts) = self.probe_candidate(&c, pending_u);
+                self.counts += counts;
+                self.accept(cand, c.step);
+            }
         }
         let u = self.best.error;
         let tol = tolerance(self.options, u);
