@@ -174,6 +174,9 @@ pub fn corner_rows(
     rows[..n].to_vec()
 }
 
+/// A corner row's `(n₀, At)`.
+type CornerRow = (Vector3<f64>, Matrix3<f64>);
+
 /// [`corner_rows`] without allocating: the rows and how many of them are valid (the search
 /// builds them for every correspondence of every second-order test).
 fn corner_rows_fixed(
@@ -182,7 +185,7 @@ fn corner_rows_fixed(
     rbt: &Matrix3<f64>,
     sin_eps: f64,
     rho: f64,
-) -> ([(Vector3<f64>, Matrix3<f64>); 2], usize) {
+) -> ([CornerRow; 2], usize) {
     let mut out = [(Vector3::zeros(), Matrix3::zeros()); 2];
     let mut n = 0;
     // First the corners at ε itself, only for their ‖At‖ (they have no slack).
