@@ -1,0 +1,28 @@
+"""examples/split_halves.py: the same-rig repeatability stand-in runs on a board file and
+reports bbhec's and OpenCV's halves."""
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bbhec.board import from_views, synthetic_views
+
+pytest.importorskip("cv2", reason="the split needs OpenCV for PnP")
+SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "split_halves.py"
+
+
+def test_split_halves_reports_every_method(tmp_path, capsys):
+    path = tmp_path / "board.npz"
+    np.savez(path, **from_views(synthetic_views(seed=3, views=12, noise_px=0.2,
+                                                pose_noise_deg=0.02, pose_noise_m=0.0002)))
+    ns = runpy.run_path(str(SCRIPT))
+    ns["main"]([str(path)])
+    out = capsys.readouterr().out
+    lines = {ln.split()[0]: ln for ln in out.splitlines()[1:]}
+    assert {"bbhec", "opencv_daniilidis", "opencv_park"} <= set(lines), out
+    # Two halves of a good synthetic rig agree within a few hundredths of a degree.
+    mean_rot = float(lines["bbhec"].split("mean")[1].split("/")[0])
+    assert 0 < mean_rot < 0.1, lines["bbhec"]
