@@ -1,6 +1,7 @@
 """The track refinement (bbhec.refine.tracks): observations shared by the motions of a view are
 linked into tracks, X and the scene points are bundle-adjusted over every view that sees them
-(refine_model "tracks"; "auto" never picks it)."""
+(refine_model "tracks", robot poses exact; "tracks-view-noise" with each view's pose error, the
+robot-noise model "auto" tests where there are tracks)."""
 from __future__ import annotations
 
 import json
@@ -72,14 +73,42 @@ def test_solve_with_tracks_reports_them():
     assert rot < 0.1 and tr < 0.005, (rot, tr)
 
 
-def test_auto_never_picks_tracks():
-    """The tracks model takes the robot's poses as exact; auto chooses between the pairwise
-    models only, even where there are tracks."""
+def test_auto_picks_tracks_with_view_noise_on_a_noisy_robot():
+    """Tracks and robot noise: auto's robot-noise candidate is the tracks model with per-view
+    pose errors; it is kept, estimates the robot's noise, and is nearer the truth than the
+    pairwise per-view model and the tracks model that takes the poses as exact."""
+    from bbhec.refine import refine_view_noise
+    from bbhec.refine.tracksnoise import refine_tracks_view_noise
+
     p = chain_problem(6, views=10, robot_deg=0.05, robot_m=0.0005)
     sol = bbhec.solve(p, bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off"))
     mc = sol.refinement.model_choice
-    assert mc.chosen in ("plain", "view-noise") and set(mc.scores) == {"plain", "view-noise"}
-    assert sol.refinement.tracks is None
+    assert mc.chosen == "tracks-view-noise" and set(mc.scores) == {"plain", "tracks-view-noise"}
+    pn = sol.refinement.pose_noise
+    assert pn is not None and pn.per == "view, over tracks" and np.array_equal(sol.X, pn.X)
+    assert 0.025 < np.degrees(pn.sigma_rot_rad) < 0.1 and 0.00025 < pn.sigma_trans < 0.001, pn
+    assert "over tracks" in json.dumps(sol.to_dict()["refined"])
+    errs = {"tvn": [], "vn": [], "tracks": []}
+    for seed in range(3):
+        q = chain_problem(seed, views=12, robot_deg=0.05, robot_m=0.0005)
+        r0 = refine(q, q.X_true, loss="cauchy")
+        errs["tvn"].append(truth_errors(refine_tracks_view_noise(q, r0.X).X, q.X_true))
+        errs["vn"].append(truth_errors(refine_view_noise(q, r0.X).X, q.X_true))
+        errs["tracks"].append(truth_errors(refine_tracks(q, r0.X).X, q.X_true))
+    rms = {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in errs.items()}
+    for other in ("vn", "tracks"):
+        assert rms["tvn"][0] < 0.7 * rms[other][0] and rms["tvn"][1] < rms[other][1], rms
+
+
+def test_tracks_with_view_noise_finds_no_robot_noise_on_exact_poses():
+    from bbhec.refine.tracksnoise import refine_tracks_view_noise
+
+    p = chain_problem(2, views=12)
+    r0 = refine(p, p.X_true, loss="cauchy")
+    a, b = refine_tracks(p, r0.X), refine_tracks_view_noise(p, r0.X)
+    assert np.degrees(b.sigma_rot_rad) < 0.005, b.sigma_rot_rad
+    ea, eb = truth_errors(a.X, p.X_true), truth_errors(b.X, p.X_true)
+    assert eb[0] < 1.25 * ea[0] + 1e-3 and eb[1] < 1.25 * ea[1] + 1e-4, (ea, eb)
 
 
 def test_cli_accepts_the_tracks_model(cli, tmp_path):

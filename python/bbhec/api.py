@@ -27,7 +27,7 @@ ProblemLike = Union[Problem, str, "os.PathLike[str]"]
 #: The pose-noise model needs this many motions to estimate the robot's noise scale.
 POSE_NOISE_MIN_MOTIONS = 4
 #: Noise models of the refinement (Options.refine_model).
-REFINE_MODELS = ("auto", "tracks", "view-noise", "pose-noise", "plain")
+REFINE_MODELS = ("auto", "tracks-view-noise", "tracks", "view-noise", "pose-noise", "plain")
 
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
 PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
@@ -146,7 +146,10 @@ class Options:
     presolve: bool = True
     #: The refinement's noise model.  ``"auto"`` (default): the plain fit or the view-noise
     #: model, whichever predicts held-out motions better in a 5-fold cross-validation over the
-    #: motions (:mod:`bbhec.refine.select`).  ``"tracks"``: bundle adjustment of X and the
+    #: motions, where the observations form tracks the tracks-view-noise model in place of the
+    #: view-noise one (:mod:`bbhec.refine.select`).  ``"tracks-view-noise"``: bundle adjustment
+    #: of X, the scene points and each view's robot-pose error under estimated priors
+    #: (:mod:`bbhec.refine.tracksnoise`).  ``"tracks"``: bundle adjustment of X and the
     #: scene points over every view that sees them, robot poses exact
     #: (:mod:`bbhec.refine.tracks`: the more accurate X where the poses are exact, not on a
     #: noisy robot; never chosen by auto).  ``"view-noise"``: after the plain fit, each view's
@@ -507,8 +510,12 @@ def solve(
 
             refinement.tracks = refine_tracks(problem, refinement.X, inliers)
             refinement.X = refinement.tracks.X
-        if model in ("pose-noise", "view-noise") and n_motions >= POSE_NOISE_MIN_MOTIONS:
-            fit = refine_pose_noise if model == "pose-noise" else refine_view_noise
+        if (model in ("pose-noise", "view-noise", "tracks-view-noise")
+                and n_motions >= POSE_NOISE_MIN_MOTIONS):
+            from .refine.tracksnoise import refine_tracks_view_noise
+
+            fit = {"pose-noise": refine_pose_noise, "view-noise": refine_view_noise,
+                   "tracks-view-noise": refine_tracks_view_noise}[model]
             refinement.pose_noise = fit(problem, refinement.X, inliers)
             refinement.X = refinement.pose_noise.X
         X = refinement.X

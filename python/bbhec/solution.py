@@ -384,7 +384,7 @@ class Solution:
                 per = pn.per
                 lines.append(f"    with the robot's pose errors modelled per {per}: estimated "
                              f"1-sigma {math.degrees(pn.sigma_rot_rad):.3g}° / "
-                             f"{pn.sigma_trans:.3g} {unit} per {per}, images "
+                             f"{pn.sigma_trans:.3g} {unit} per {per.split(',')[0]}, images "
                              f"{math.degrees(pn.sigma_r_rad):.3g}°")
         lines.append(f"  max angular error:        {self.error_deg:.6g} deg{over}")
         if self.linf is not None:

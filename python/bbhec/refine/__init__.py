@@ -7,7 +7,8 @@
 * :mod:`.viewnoise`: the same with a correction of every view's robot pose (a motion is made
   of two of them), the prior scales estimated likewise;
 * :mod:`.tracks`: bundle adjustment of X and the scene points over every view that sees them,
-  where the observations form tracks;
+  where the observations form tracks; :mod:`.tracksnoise`: the same with each view's robot-pose
+  error;
 * :mod:`.select`: which of these models the data support (cross-validation over motions);
 * :mod:`.uncertainty`: 1-sigma of X, the weakest direction and the next motion to take.
 """
@@ -15,8 +16,10 @@ from .lsq import LOSSES, Refinement, refine
 from .posenoise import PoseNoiseRefinement, refine_pose_noise
 from .residuals import Residuals
 from .tracks import TracksRefinement, refine_tracks
+from .tracksnoise import refine_tracks_view_noise
 from .viewnoise import refine_view_noise
 from .uncertainty import Uncertainty, uncertainty
 
 __all__ = ["LOSSES", "Refinement", "refine", "PoseNoiseRefinement", "refine_pose_noise",
-           "refine_view_noise", "refine_tracks", "TracksRefinement", "Residuals", "Uncertainty", "uncertainty"]
+           "refine_view_noise", "refine_tracks", "TracksRefinement",
+           "refine_tracks_view_noise", "Residuals", "Uncertainty", "uncertainty"]

@@ -15,11 +15,16 @@ model is the default among the pairwise models, and the data may reject it:
     reject view-noise when its score is worse by more than MARGIN on average over the folds
     and by more than Z_REJECT standard errors of that average (a one-sided test)
 
-The tracks model (:mod:`bbhec.refine.tracks`, ``refine_model="tracks"``) is not among the
-candidates: it takes the robot's poses as exact, and though it scores better held out on the
-real sets, it is not the more accurate X there or on most rendered sets (measured in that
-module's doc), and a held-out angular residual at the recorded poses of a noisy robot measures
-those poses' noise more than X.
+Where the observations form tracks (the same feature in more than two views,
+:func:`bbhec.refine.tracks.has_tracks`), the robot-noise candidate is the tracks model with
+per-view pose errors (:mod:`bbhec.refine.tracksnoise`, ``"tracks-view-noise"``) instead of
+the pairwise one, tested against the plain fit the same way: it uses each point's agreement
+across all its views and corrects the robot's poses.  Measured: 5-fold held-out RMS
+koide_calib_a 0.247° (pairwise view-noise 0.297°, X_reference 0.254°), kuka_1 0.0278°
+(0.0288°, 0.0293°); on synthetic chains with robot noise 0.05° / 0.5 mm 0.071° / 0.83 mm from
+the truth (pairwise view-noise 0.178° / 1.46 mm), without robot noise 0.020° / 0.32 mm (0.045° /
+0.33 mm).  The tracks model alone (poses exact, ``"tracks"``) is not a candidate: on a noisy
+robot it is far from the truth (0.61° on those chains) though it scores well held out.
 
 The score is the robust (Cauchy, scale ``loss_scale`` × the plain fit's residual sigma) mean of
 the held-out first-order angular residuals (:mod:`bbhec.refine.residuals`) at the robot's
@@ -36,6 +41,8 @@ import numpy as np
 
 from .lsq import refine, robust_cost
 from .residuals import residuals_for
+from .tracks import has_tracks
+from .tracksnoise import refine_tracks_view_noise
 from .viewnoise import refine_view_noise
 
 __all__ = ["ModelChoice", "choose_model", "MIN_MOTIONS"]
@@ -53,15 +60,15 @@ Z_REJECT = 2.0
 class ModelChoice:
     """The outcome of :func:`choose_model`."""
 
-    #: "view-noise" or "plain".
+    #: "view-noise", "tracks-view-noise" (where there are tracks) or "plain".
     chosen: str
     #: Pooled held-out score per model (mean robust cost per held-out correspondence).
     scores: dict = field(default_factory=dict)
     folds: int = 0
     #: Why no cross-validation ran (too few motions), else None.
     note: Optional[str] = None
-    #: Mean over the folds of (view-noise − plain) / plain held-out score, and its standard
-    #: error.
+    #: Mean over the folds of (robot-noise model − plain) / plain held-out score, and its
+    #: standard error.
     relative_difference: float = float("nan")
     standard_error: float = float("nan")
 
@@ -70,7 +77,8 @@ class ModelChoice:
                 "folds": int(self.folds), "note": self.note,
                 "relative_difference": self.relative_difference,
                 "standard_error": self.standard_error,
-                "method": "motion-fold cross-validation of plain vs view-noise"}
+                "method": "motion-fold cross-validation of plain vs " + (
+                    "tracks-view-noise" if "tracks-view-noise" in self.scores else "view-noise")}
 
 
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
@@ -82,7 +90,9 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         return ModelChoice(chosen="plain", note=f"{motions.size} motions: too few to "
                            f"cross-validate (at least {MIN_MOTIONS}); plain fit")
     K = int(min(folds, motions.size))
-    per_fold = []  # (plain, view-noise) mean held-out score per fold
+    eiv_name = "tracks-view-noise" if has_tracks(problem, mask) else "view-noise"
+    eiv_fit = refine_tracks_view_noise if eiv_name == "tracks-view-noise" else refine_view_noise
+    per_fold = []  # (plain, robot-noise model) mean held-out score per fold
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
 
@@ -98,16 +108,16 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         if not test.any() or np.unique(problem.pair_index[train]).size < 4:
             continue
         plain = refine(problem, base.X, train, loss=loss)
-        eiv = refine_view_noise(problem, plain.X, train)
+        eiv = eiv_fit(problem, plain.X, train)
         per_fold.append([score(plain.X, test), score(eiv.X, test)])
     if len(per_fold) < 2:
-        return ModelChoice(chosen="view-noise", folds=len(per_fold),
+        return ModelChoice(chosen=eiv_name, folds=len(per_fold),
                            note="too few folds to test the robot-noise model; kept")
     a = np.asarray(per_fold)
-    scores = {"plain": float(a[:, 0].mean()), "view-noise": float(a[:, 1].mean())}
+    scores = {"plain": float(a[:, 0].mean()), eiv_name: float(a[:, 1].mean())}
     mean, se = _worse_by(a[:, 1], a[:, 0])
     rejected = mean > MARGIN and mean > Z_REJECT * se
-    return ModelChoice(chosen="plain" if rejected else "view-noise", scores=scores,
+    return ModelChoice(chosen="plain" if rejected else eiv_name, scores=scores,
                        folds=len(per_fold), relative_difference=mean, standard_error=se)
 
 

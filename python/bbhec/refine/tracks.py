@@ -23,7 +23,9 @@ taken as exact (their scale fixes the scene's); the points start at the midpoint
 at X0.  Observations are linked when a view's rays are bitwise equal after rounding to 1e-12
 (:func:`build_tracks`); correspondences outside ``mask`` link nothing.
 
-Measured, and why ``refine_model="auto"`` does not pick it (it must be asked for):
+With each view's robot-pose error added (:mod:`bbhec.refine.tracksnoise`,
+``"tracks-view-noise"``) the model is the one ``refine_model="auto"`` tests where there are
+tracks.  This one alone, measured, and why auto does not pick it (it must be asked for):
 
 * held out (5-fold motion cross-validation, pooled RMS of the exact error, the same folds and
   L∞ starts) it is the best model on the real sets: koide_calib_a 0.246° (the per-view

@@ -1,0 +1,232 @@
+"""Refinement over tracks with each view's robot-pose error (the tracks model of
+:mod:`bbhec.refine.tracks` with the errors in variables of :mod:`bbhec.refine.viewnoise`).
+
+Model, for every track τ (scene point P_τ in the world frame) and observation o = (view v, ray
+u_o), with ``E(δ) = [exp([φ]×), β]`` the correction of view v's solver pose W_v::
+
+    p_o = inv(W_v E(δ_v) X) P_τ,   r_o = (e1_o · p̂_o, e2_o · p̂_o)    (≈ angle to u_o, rad)
+    δ_v = (φ_v, β_v) ~ N(0, diag(σ_φ² I, σ_β² I))
+
+    minimise  Σ_o σ_r² ρ(|r_o|² / σ_r²)/σ_r² + Σ_v |φ_v|²/σ_φ² + |β_v|²/σ_β²
+              over X, every δ_v and every P_τ
+
+with ``ρ`` soft_l1 at 2 σ_r, and σ_r, σ_φ, σ_β estimated as variance components (Förstner;
+each group's weighted squares over its redundancy, as in :mod:`.viewnoise`), iterated to a
+fixed point.  This is the board bundle adjustment (:mod:`bbhec.target.bundle`) with unknown
+points in place of a known board: the point depths must agree across every view that sees them
+(what the pairwise models never ask) while a wrong robot pose is corrected under the prior
+instead of bending X (what the tracks model alone cannot do).
+
+Levenberg–Marquardt on the normal equations with the points eliminated (Schur complement: each
+point's 3x3 block is inverted, the reduced system over X and the corrections is dense, 6 + 6V
+unknowns); the Jacobian is a central difference by column groups (X's 6, every view's k-th
+correction at once, every point's k-th coordinate at once: 30 residual evaluations), since a
+residual depends on X, its own view's correction and its own point only.  The variance
+components use the camera block of the inverse, which is the inverse of the reduced system.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Optional
+
+import numpy as np
+
+from ..geometry import R_from_rotvecs, make_T
+from .lsq import _rho
+from .posenoise import PoseNoiseRefinement
+from .tracks import _tangent_basis, _triangulate, build_tracks
+from .uncertainty import _weights
+
+__all__ = ["refine_tracks_view_noise"]
+
+#: Robust loss and its scale in σ_r.
+LOSS = "soft_l1"
+LOSS_SCALE = 2.0
+
+
+class _Model:
+    def __init__(self, problem, mask):
+        self.tr = build_tracks(problem, mask)
+        self.W = np.asarray(problem.solver_poses, dtype=float)
+        self.e1, self.e2 = _tangent_basis(self.tr.ray)
+        self.V, self.T, self.n = self.W.shape[0], self.tr.n_tracks, self.tr.view.size
+
+    def residuals(self, X, d, pts):
+        """(n, 2) tangent-plane residuals for corrections d (V, 6) and points (T, 3)."""
+        tr = self.tr
+        E = np.zeros((self.V, 4, 4))
+        E[:, :3, :3] = R_from_rotvecs(d[:, :3])
+        E[:, :3, 3] = d[:, 3:]
+        E[:, 3, 3] = 1.0
+        Wc = self.W @ E @ X[None]
+        pc = np.einsum("nji,nj->ni", Wc[tr.view, :3, :3], pts[tr.track] - Wc[tr.view, :3, 3])
+        pc /= np.maximum(np.linalg.norm(pc, axis=1, keepdims=True), 1e-300)
+        return np.column_stack([np.sum(self.e1 * pc, axis=1), np.sum(self.e2 * pc, axis=1)])
+
+
+def _X_of(X0, px):
+    return make_T(X0[:3, :3] @ R_from_rotvecs(px[None, :3])[0], X0[:3, 3] + px[3:])
+
+
+def refine_tracks_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
+                             vce_rounds: int = 15, lm_iterations: int = 10
+                             ) -> PoseNoiseRefinement:
+    """Refine X from ``X0`` over the tracks of the correspondences in ``mask`` with a pose
+    correction per view (module doc); ``corrections`` are (V, 6), ``per`` is "view, over
+    tracks"."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _solve(problem, np.asarray(X0, dtype=float), mask, vce_rounds, lm_iterations)
+
+
+def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
+    from scipy import sparse
+
+    start = time.perf_counter()
+    m = _Model(problem, mask)
+    tr, V, T, n = m.tr, m.V, m.T, m.n
+    scale = max(float(np.max(np.linalg.norm(problem.t_B, axis=1))), 1e-9)
+    used = np.zeros(V, dtype=bool)
+    used[tr.view] = True
+    px = np.zeros(6)
+    d = np.zeros((V, 6))
+    pts = _triangulate(tr, m.W @ X0[None])
+    r = m.residuals(X0, d, pts).reshape(-1)
+    sig_r = max(1.4826 * float(np.median(np.abs(r))), 1e-12)
+    sig_phi, sig_b = max(10 * sig_r, 1e-6), max(1e-2 * scale, 1e-12)
+    n_cam = 6 + 6 * V
+    rows = np.arange(2 * n)
+    view_rows = np.repeat(tr.view, 2)
+    track_rows = np.repeat(tr.track, 2)
+    iters = 0
+    Sinv = np.eye(n_cam)
+
+    def jacobians(px_, d_, pts_):
+        """Dense (2n, 6) for X, (2n, 6) for the row's own view, (2n, 3) for its own point."""
+        Jx, Jd, Jp = np.empty((2 * n, 6)), np.empty((2 * n, 6)), np.empty((2 * n, 3))
+        for k in range(6):
+            h = 1e-6 if k < 3 else 1e-6 * scale
+            e = np.zeros(6)
+            e[k] = h
+            Jx[:, k] = (m.residuals(_X_of(X0, px_ + e), d_, pts_)
+                        - m.residuals(_X_of(X0, px_ - e), d_, pts_)).reshape(-1) / (2 * h)
+            D = np.zeros_like(d_)
+            D[:, k] = h
+            X = _X_of(X0, px_)
+            Jd[:, k] = (m.residuals(X, d_ + D, pts_)
+                        - m.residuals(X, d_ - D, pts_)).reshape(-1) / (2 * h)
+        X = _X_of(X0, px_)
+        for k in range(3):
+            h = 1e-6 * scale
+            Pp = np.zeros_like(pts_)
+            Pp[:, k] = h
+            Jp[:, k] = (m.residuals(X, d_, pts_ + Pp)
+                        - m.residuals(X, d_, pts_ - Pp)).reshape(-1) / (2 * h)
+        return Jx, Jd, Jp
+
+    for rnd in range(vce_rounds):
+        f_scale = LOSS_SCALE * sig_r
+        prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
+        prior = np.concatenate([np.zeros(6), prior_d])
+
+        def cost(px_, d_, pts_):
+            rr = m.residuals(_X_of(X0, px_), d_, pts_).reshape(-1)
+            return float(np.sum(f_scale ** 2 * _rho((rr / f_scale) ** 2, LOSS)) / sig_r ** 2
+                         + np.sum(d_[:, :3] ** 2) / sig_phi ** 2
+                         + np.sum(d_[:, 3:] ** 2) / sig_b ** 2)
+
+        c0 = cost(px, d, pts)
+        lam = 1e-3
+        for _ in range(lm_iterations if rnd == 0 else 3):
+            iters += 1
+            r = m.residuals(_X_of(X0, px), d, pts).reshape(-1)
+            w = _weights(r, LOSS, f_scale) / sig_r ** 2
+            Jx, Jd, Jp = jacobians(px, d, pts)
+            Jc = sparse.csr_matrix(
+                (np.concatenate([Jx, Jd], axis=1).ravel(),
+                 (np.repeat(rows, 12), np.concatenate(
+                     [np.tile(np.arange(6), (2 * n, 1)),
+                      6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel())),
+                shape=(2 * n, n_cam))
+            A = np.asarray((Jc.T @ sparse.diags(w) @ Jc).todense()) + np.diag(prior)
+            gc = Jc.T @ (w * r) + prior * np.concatenate([np.zeros(6), d.ravel()])
+            # Point blocks: C_τ = Σ Jpᵀ w Jp, B = Jcᵀ W Jp, g_p = Jpᵀ W r.
+            wJp = w[:, None] * Jp
+            C = np.zeros((T, 3, 3))
+            np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
+            gp = np.zeros((T, 3))
+            np.add.at(gp, track_rows, wJp * r[:, None])
+            Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3),
+                                    (3 * track_rows[:, None] + np.arange(3)[None]).ravel())),
+                                    shape=(2 * n, 3 * T))
+            B = (Jc.T @ sparse.diags(w) @ Jps).tocsr()
+            Dc = np.maximum(np.diag(A), 1e-300)
+            Dp = np.maximum(np.einsum("tii->ti", C), 1e-300)
+            improved = False
+            for _ in range(8):
+                Cl = C + lam * np.einsum("ti,ij->tij", Dp, np.eye(3))
+                try:
+                    Ci = np.linalg.inv(Cl)
+                    Cis = sparse.block_diag(list(Ci), format="csr")
+                    BCi = B @ Cis
+                    S = A + lam * np.diag(Dc) - np.asarray((BCi @ B.T).todense())
+                    rhs = -(gc - BCi @ gp.reshape(-1))
+                    dc = np.linalg.solve(S, rhs)
+                except np.linalg.LinAlgError:
+                    lam *= 10
+                    continue
+                dp = -np.einsum("tij,tj->ti", Ci, gp + (B.T @ dc).reshape(T, 3))
+                px_n, d_n, pts_n = px + dc[:6], d + dc[6:].reshape(V, 6), pts + dp
+                d_n[~used] = 0.0
+                c1 = cost(px_n, d_n, pts_n)
+                if np.isfinite(c1) and c1 < c0:
+                    px, d, pts, c0 = px_n, d_n, pts_n, c1
+                    lam = max(lam / 10, 1e-9)
+                    improved = True
+                    break
+                lam *= 10
+            if not improved or np.linalg.norm(dc[:3]) < 1e-12:
+                break
+        # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
+        r = m.residuals(_X_of(X0, px), d, pts).reshape(-1)
+        w0 = _weights(r, LOSS, f_scale)
+        w = w0 / sig_r ** 2
+        Jx, Jd, Jp = jacobians(px, d, pts)
+        Jc = sparse.csr_matrix(
+            (np.concatenate([Jx, Jd], axis=1).ravel(),
+             (np.repeat(rows, 12), np.concatenate(
+                 [np.tile(np.arange(6), (2 * n, 1)),
+                  6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel())),
+            shape=(2 * n, n_cam))
+        A = np.asarray((Jc.T @ sparse.diags(w) @ Jc).todense()) + np.diag(prior)
+        wJp = w[:, None] * Jp
+        C = np.zeros((T, 3, 3))
+        np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
+        Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3),
+                                (3 * track_rows[:, None] + np.arange(3)[None]).ravel())),
+                                shape=(2 * n, 3 * T))
+        B = (Jc.T @ sparse.diags(w) @ Jps).tocsr()
+        Ci = np.linalg.pinv(C + 1e-300 * np.eye(3)[None], hermitian=True)
+        S = A - np.asarray((B @ sparse.block_diag(list(Ci), format="csr") @ B.T).todense())
+        Sinv = np.linalg.pinv(S, hermitian=True)
+        n_par = n_cam + 3 * T
+        hat = n_par - float(np.sum(np.diag(Sinv) * prior))
+        new_r = math.sqrt(float(np.sum(w0 * r ** 2) / max(np.sum(w0) - hat, 1.0)))
+        post = np.diag(Sinv)[6:].reshape(V, 6)[used]
+        k = int(used.sum())
+        red_phi = max(3 * k - float(np.sum(post[:, :3])) / sig_phi ** 2, 1.0)
+        red_b = max(3 * k - float(np.sum(post[:, 3:])) / sig_b ** 2, 1.0)
+        new_phi = math.sqrt(float(np.sum(d[used, :3] ** 2)) / red_phi)
+        new_b = math.sqrt(float(np.sum(d[used, 3:] ** 2)) / red_b)
+        done = (abs(new_r / sig_r - 1) < 0.02 and abs(new_phi / sig_phi - 1) < 0.02
+                and abs(new_b / sig_b - 1) < 0.02)
+        sig_r, sig_phi, sig_b = max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)
+        if done:
+            break
+    return PoseNoiseRefinement(X=_X_of(X0, px), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
+                               sigma_trans=sig_b, corrections=d, iterations=iters,
+                               wall_time_s=time.perf_counter() - start,
+                               n_used=int(problem.n_corr if mask is None else np.sum(mask)),
+                               per="view, over tracks")
