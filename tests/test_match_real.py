@@ -6,7 +6,9 @@
   carries the documented inlier threshold, pair 7-8 (whose camera rotation is 2.5° off the
   robot's through the hand-eye rotation) is skipped and listed, and (with the extension built)
   few matches exceed the threshold at X_reference and match + solve (file threshold, default
-  refinement) gives an X within 1.2 deg and 12 mm of X_reference (measured 0.97 deg, 7.9 mm).
+  refinement) gives an X within 1.0 deg and 10 mm of X_reference (issue 9; measured 0.50 deg,
+  8.3 mm with the tracks-view-noise refinement that auto keeps there, 0.97 deg / 7.9 mm with
+  the plain one).
 
 Skipped with a reason when the data or OpenCV are absent; failures when CI=true.
 """
@@ -191,4 +193,5 @@ def test_natural_features_match_then_solve(koide, sift_corr, core):
     mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))
     print(f"koide natural features + solve: status {sol.status}, E {sol.error_deg:.4f} deg, "
           f"LB {sol.lower_bound_deg:.4f} deg; vs X_reference {rot:.3f} deg, {mm:.2f} mm")
-    assert rot < 1.2 and mm < 12.0, (rot, mm, sol.status)
+    assert rot < 1.0 and mm < 10.0, (rot, mm, sol.status)
+    assert sol.refinement.model_choice.chosen == "tracks-view-noise", sol.refinement.model_choice

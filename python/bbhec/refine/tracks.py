@@ -57,15 +57,16 @@ import numpy as np
 from ..geometry import R_from_rotvecs, make_T
 
 __all__ = ["Tracks", "TracksRefinement", "build_tracks", "refine_tracks", "has_tracks",
-           "LOSS", "LOSS_SCALE", "MIN_MEAN_VIEWS"]
+           "LOSS", "LOSS_SCALE", "MIN_LONG_FRACTION"]
 
 #: Robust loss of the track refinement (scipy least_squares name) and its scale, in robust
 #: sigmas of the starting residuals.
 LOSS = "soft_l1"
 LOSS_SCALE = 2.0
-#: Tracks are worth a model of their own when an observation's track has at least this many
-#: views on average (pairs alone give 2: the model is then the two-view reprojection fit).
-MIN_MEAN_VIEWS = 2.5
+#: Tracks are worth a model of their own when at least this fraction of the observations are
+#: in tracks of three or more views (pairs alone give none: the model is then a two-view
+#: reprojection fit).  Natural features on koide_calib_a (bbhec match, 150 a pair): 26 %.
+MIN_LONG_FRACTION = 0.1
 
 
 @dataclass
@@ -82,6 +83,12 @@ class Tracks:
     @property
     def views_per_track(self) -> np.ndarray:
         return np.bincount(self.track, minlength=self.n_tracks)
+
+    @property
+    def long_fraction(self) -> float:
+        """Fraction of the observations in tracks of three or more views."""
+        n = self.views_per_track
+        return float(np.sum(n[n >= 3]) / max(np.sum(n), 1))
 
     @property
     def mean_views(self) -> float:
@@ -159,8 +166,9 @@ def build_tracks(problem, mask: Optional[np.ndarray] = None) -> Tracks:
 
 
 def has_tracks(problem, mask: Optional[np.ndarray] = None) -> bool:
-    """True when the observations form tracks longer than pairs (:data:`MIN_MEAN_VIEWS`)."""
-    return build_tracks(problem, mask).mean_views >= MIN_MEAN_VIEWS
+    """True when enough observations are in tracks longer than pairs
+    (:data:`MIN_LONG_FRACTION`)."""
+    return build_tracks(problem, mask).long_fraction >= MIN_LONG_FRACTION
 
 
 def _tangent_basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
