@@ -26,7 +26,6 @@ components use the camera block of the inverse, which is the inverse of the redu
 """
 from __future__ import annotations
 
-import math
 import time
 from typing import Optional
 
@@ -37,6 +36,7 @@ from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
 from .tracks import _tangent_basis, _triangulate, build_tracks
 from .uncertainty import _weights
+from .viewnoise import variance_components
 
 __all__ = ["refine_tracks_view_noise"]
 
@@ -101,7 +101,6 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     view_rows = np.repeat(tr.view, 2)
     track_rows = np.repeat(tr.track, 2)
     iters = 0
-    Sinv = np.eye(n_cam)
 
     def jacobians(px_, d_, pts_):
         """Dense (2n, 6) for X, (2n, 6) for the row's own view, (2n, 3) for its own point."""
@@ -126,6 +125,27 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                         - m.residuals(X, d_, pts_ - Pp)).reshape(-1) / (2 * h)
         return Jx, Jd, Jp
 
+    cam_cols = np.concatenate([np.tile(np.arange(6), (2 * n, 1)),
+                               6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel()
+    pt_cols = (3 * track_rows[:, None] + np.arange(3)[None]).ravel()
+
+    def blocks(Jx, Jd, Jp, w, r):
+        """The normal equations' blocks at weights ``w``: A = JcᵀWJc over X and the
+        corrections (dense, no prior), C (T, 3, 3) each point's JpᵀWJp, B = JcᵀWJp (sparse), and
+        the gradients JcᵀWr, (T, 3) JpᵀWr."""
+        Jc = sparse.csr_matrix((np.concatenate([Jx, Jd], axis=1).ravel(),
+                                (np.repeat(rows, 12), cam_cols)), shape=(2 * n, n_cam))
+        Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3), pt_cols)),
+                                shape=(2 * n, 3 * T))
+        WJc = (sparse.diags(w) @ Jc).tocsr()
+        A = np.asarray((Jc.T @ WJc).todense())
+        wJp = w[:, None] * Jp
+        C = np.zeros((T, 3, 3))
+        np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
+        gp = np.zeros((T, 3))
+        np.add.at(gp, track_rows, wJp * r[:, None])
+        return A, C, (WJc.T @ Jps).tocsr(), Jc.T @ (w * r), gp
+
     for rnd in range(vce_rounds):
         f_scale = LOSS_SCALE * sig_r
         prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
@@ -143,25 +163,9 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
             iters += 1
             r = m.residuals(_X_of(X0, px), d, pts).reshape(-1)
             w = _weights(r, LOSS, f_scale) / sig_r ** 2
-            Jx, Jd, Jp = jacobians(px, d, pts)
-            Jc = sparse.csr_matrix(
-                (np.concatenate([Jx, Jd], axis=1).ravel(),
-                 (np.repeat(rows, 12), np.concatenate(
-                     [np.tile(np.arange(6), (2 * n, 1)),
-                      6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel())),
-                shape=(2 * n, n_cam))
-            A = np.asarray((Jc.T @ sparse.diags(w) @ Jc).todense()) + np.diag(prior)
-            gc = Jc.T @ (w * r) + prior * np.concatenate([np.zeros(6), d.ravel()])
-            # Point blocks: C_τ = Σ Jpᵀ w Jp, B = Jcᵀ W Jp, g_p = Jpᵀ W r.
-            wJp = w[:, None] * Jp
-            C = np.zeros((T, 3, 3))
-            np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
-            gp = np.zeros((T, 3))
-            np.add.at(gp, track_rows, wJp * r[:, None])
-            Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3),
-                                    (3 * track_rows[:, None] + np.arange(3)[None]).ravel())),
-                                    shape=(2 * n, 3 * T))
-            B = (Jc.T @ sparse.diags(w) @ Jps).tocsr()
+            A, C, B, gc, gp = blocks(*jacobians(px, d, pts), w, r)
+            A += np.diag(prior)
+            gc += prior * np.concatenate([np.zeros(6), d.ravel()])
             Dc = np.maximum(np.diag(A), 1e-300)
             Dp = np.maximum(np.einsum("tii->ti", C), 1e-300)
             improved = False
@@ -193,36 +197,13 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         r = m.residuals(_X_of(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)
         w = w0 / sig_r ** 2
-        Jx, Jd, Jp = jacobians(px, d, pts)
-        Jc = sparse.csr_matrix(
-            (np.concatenate([Jx, Jd], axis=1).ravel(),
-             (np.repeat(rows, 12), np.concatenate(
-                 [np.tile(np.arange(6), (2 * n, 1)),
-                  6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel())),
-            shape=(2 * n, n_cam))
-        A = np.asarray((Jc.T @ sparse.diags(w) @ Jc).todense()) + np.diag(prior)
-        wJp = w[:, None] * Jp
-        C = np.zeros((T, 3, 3))
-        np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
-        Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3),
-                                (3 * track_rows[:, None] + np.arange(3)[None]).ravel())),
-                                shape=(2 * n, 3 * T))
-        B = (Jc.T @ sparse.diags(w) @ Jps).tocsr()
-        Ci = np.linalg.pinv(C + 1e-300 * np.eye(3)[None], hermitian=True)
+        A, C, B, _, _ = blocks(*jacobians(px, d, pts), w, r)
+        A += np.diag(prior)
+        Ci = np.linalg.pinv(C, hermitian=True)
         S = A - np.asarray((B @ sparse.block_diag(list(Ci), format="csr") @ B.T).todense())
         Sinv = np.linalg.pinv(S, hermitian=True)
-        n_par = n_cam + 3 * T
-        hat = n_par - float(np.sum(np.diag(Sinv) * prior))
-        new_r = math.sqrt(float(np.sum(w0 * r ** 2) / max(np.sum(w0) - hat, 1.0)))
-        post = np.diag(Sinv)[6:].reshape(V, 6)[used]
-        k = int(used.sum())
-        red_phi = max(3 * k - float(np.sum(post[:, :3])) / sig_phi ** 2, 1.0)
-        red_b = max(3 * k - float(np.sum(post[:, 3:])) / sig_b ** 2, 1.0)
-        new_phi = math.sqrt(float(np.sum(d[used, :3] ** 2)) / red_phi)
-        new_b = math.sqrt(float(np.sum(d[used, 3:] ** 2)) / red_b)
-        done = (abs(new_r / sig_r - 1) < 0.02 and abs(new_phi / sig_phi - 1) < 0.02
-                and abs(new_b / sig_b - 1) < 0.02)
-        sig_r, sig_phi, sig_b = max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)
+        (sig_r, sig_phi, sig_b), done = variance_components(
+            r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
     return PoseNoiseRefinement(X=_X_of(X0, px), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,

@@ -35,7 +35,7 @@ from .posenoise import PoseNoiseRefinement
 from .residuals import residuals_for
 from .uncertainty import _weights
 
-__all__ = ["refine_view_noise"]
+__all__ = ["refine_view_noise", "variance_components"]
 
 
 class _Model:
@@ -95,6 +95,35 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
     from scipy import sparse
 
     return np.asarray((J.T @ (sparse.diags(w) @ J)).todense())
+
+
+def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prior: np.ndarray,
+                        n_par: int, d: np.ndarray, used: np.ndarray, sigmas: tuple,
+                        scale: float) -> tuple[tuple, bool]:
+    """One update of (σ_r, σ_φ, σ_β) (Förstner's variance components) and whether it settled
+    (every scale within 2 %).
+
+    ``r``, ``w``: the image residuals and their robust weights ρ'; ``post_var``: the diagonal of
+    H⁻¹ over the unknowns whose first 6 are X's and the next 6V the corrections (then any
+    others); ``prior``: the prior's diagonal over the same first 6 + 6V (0 for X); ``n_par``:
+    all unknowns; ``d`` (V, 6) the corrections, ``used`` the views that have any residual.
+    Image: σ_r² ← Σ w r² / (Σ w − (n_par − tr(H⁻¹ P))).  Prior groups: σ² ← Σδ² / r_g with
+    r_g = n_g − tr(H⁻¹ P_g) their redundancy (the same fixed point as EM's (Σδ² + tr H⁻¹_g) /
+    n_g, reached in far fewer rounds when the true scale is small)."""
+    sig_r, sig_phi, sig_b = sigmas
+    V = d.shape[0]
+    k = prior.size
+    hat = n_par - float(np.sum(post_var[:k] * prior))      # tr(H⁻¹ JᵀWJ)
+    new_r = math.sqrt(float(np.sum(w * r ** 2) / max(np.sum(w) - hat, 1.0)))
+    post = post_var[6:6 + 6 * V].reshape(V, 6)[used]
+    m = int(used.sum())
+    red_phi = max(3 * m - float(np.sum(post[:, :3])) / sig_phi ** 2, 1.0)
+    red_b = max(3 * m - float(np.sum(post[:, 3:])) / sig_b ** 2, 1.0)
+    new_phi = math.sqrt(float(np.sum(d[used, :3] ** 2)) / red_phi)
+    new_b = math.sqrt(float(np.sum(d[used, 3:] ** 2)) / red_b)
+    done = (abs(new_r / sig_r - 1) < 0.02 and abs(new_phi / sig_phi - 1) < 0.02
+            and abs(new_b / sig_b - 1) < 0.02)
+    return (max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)), done
 
 
 def refine_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
@@ -174,20 +203,8 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
         J = model.jacobian(px, d, scale)
         H = _normal(J, w / sig_r ** 2) + np.diag(prior)
         Hinv = np.linalg.pinv(H, hermitian=True)
-        hat = n_par - float(np.sum(np.diag(Hinv) * prior))      # tr(H⁻¹ JᵀWJ)
-        new_r = math.sqrt(float(np.sum(w * r ** 2) / max(np.sum(w) - hat, 1.0)))
-        # Prior groups: σ² ← Σδ² / r, r = n_g − tr(H⁻¹ P_g) its redundancy (Förstner's
-        # variance components; the same fixed point as EM's (Σδ² + tr H⁻¹_g) / n_g, reached in
-        # far fewer rounds when the true scale is small).
-        post = np.diag(Hinv)[6:].reshape(V, 6)[used]
-        m = int(used.sum())
-        red_phi = max(3 * m - float(np.sum(post[:, :3])) / sig_phi ** 2, 1.0)
-        red_b = max(3 * m - float(np.sum(post[:, 3:])) / sig_b ** 2, 1.0)
-        new_phi = math.sqrt(float(np.sum(d[used, :3] ** 2)) / red_phi)
-        new_b = math.sqrt(float(np.sum(d[used, 3:] ** 2)) / red_b)
-        done = (abs(new_r / sig_r - 1) < 0.02 and abs(new_phi / sig_phi - 1) < 0.02
-                and abs(new_b / sig_b - 1) < 0.02)
-        sig_r, sig_phi, sig_b = max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)
+        (sig_r, sig_phi, sig_b), done = variance_components(
+            r, w, np.diag(Hinv), prior, n_par, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
     R, t = res.transform(px)
