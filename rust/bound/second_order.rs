@@ -128,7 +128,22 @@ pub fn valid(
     sin_eps: f64,
     rho: f64,
 ) -> bool {
-    let a = frobenius(at);
+    valid_norm(n0, at, frobenius(at), p, q, rbt, sin_eps, rho)
+}
+
+/// [`valid`] with `a = ‖At‖_F` already computed.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn valid_norm(
+    n0: &Vector3<f64>,
+    at: &Matrix3<f64>,
+    a: f64,
+    p: &Vector3<f64>,
+    q: &Vector3<f64>,
+    rbt: &Matrix3<f64>,
+    sin_eps: f64,
+    rho: f64,
+) -> bool {
     let g1 = n0.cross(p) - at * p;
     let g2 = rbt * q.cross(n0) + at * q;
     let norm = (1.0 + 2.0 * rho * (at * n0).norm() + a * a * rho * rho).sqrt();
@@ -139,17 +154,80 @@ pub fn valid(
 
 /// The corner construction: `At` with `At p = n₀ × p`, `At q = R_Bᵀ (n₀ × q)`, `At n₀ = 0`, or
 /// `None` where `p`, `q`, `n₀` are (nearly) dependent.
+///
+/// In closed form: with `d = p · (q × n₀)` the rows of `[p q n₀]⁻¹` are `(q × n₀)/d`,
+/// `(n₀ × p)/d` and `(p × q)/d`, so `At = (u₁ v₁ᵀ + u₂ v₂ᵀ)/d` with `u₁ = n₀ × p`,
+/// `v₁ = q × n₀`, `u₂ = R_Bᵀ (n₀ × q)`, `v₂ = n₀ × p` (two outer products; the third column
+/// of `Y` is zero).
 pub fn corner_at(
     n0: &Vector3<f64>,
     p: &Vector3<f64>,
     q: &Vector3<f64>,
     rbt: &Matrix3<f64>,
 ) -> Option<Matrix3<f64>> {
-    let x = Matrix3::from_columns(&[*p, *q, *n0]);
-    let y = Matrix3::from_columns(&[n0.cross(p), rbt * n0.cross(q), Vector3::zeros()]);
-    let inv = x.try_inverse()?;
-    let at = y * inv;
+    let (u1, v1, u2, d) = corner_factors(n0, p, q, rbt)?;
+    let at = (u1 * v1.transpose() + u2 * u1.transpose()) / d;
     at.iter().all(|v| v.is_finite()).then_some(at)
+}
+
+/// `(u₁, v₁, u₂, d)` of [`corner_at`].
+type CornerFactors = (Vector3<f64>, Vector3<f64>, Vector3<f64>, f64);
+
+/// The factors of [`corner_at`]: `(u₁, v₁, u₂, d)` (`v₂ = u₁`), or `None` where `d = 0`.
+#[inline]
+fn corner_factors(
+    n0: &Vector3<f64>,
+    p: &Vector3<f64>,
+    q: &Vector3<f64>,
+    rbt: &Matrix3<f64>,
+) -> Option<CornerFactors> {
+    let v1 = q.cross(n0);
+    let d = p.dot(&v1);
+    if d == 0.0 || !d.is_finite() {
+        return None;
+    }
+    let u1 = n0.cross(p);
+    let u2 = rbt * n0.cross(q);
+    Some((u1, v1, u2, d))
+}
+
+/// `‖At‖_F` of [`corner_at`] without forming it:
+/// `‖u₁ v₁ᵀ + u₂ u₁ᵀ‖²_F = |u₁|² |v₁|² + |u₂|² |u₁|² + 2 (u₁ · u₂)(v₁ · u₁)`, over `d²`.
+/// Only an estimate for choosing `α₂` ([`valid`] decides with the matrix itself).
+fn corner_norm(
+    n0: &Vector3<f64>,
+    p: &Vector3<f64>,
+    q: &Vector3<f64>,
+    rbt: &Matrix3<f64>,
+) -> Option<f64> {
+    let (u1, v1, u2, d) = corner_factors(n0, p, q, rbt)?;
+    let uu = u1.norm_squared();
+    let f2 = uu * (v1.norm_squared() + u2.norm_squared()) + 2.0 * u1.dot(&u2) * v1.dot(&u1);
+    let a = f2.max(0.0).sqrt() / d.abs();
+    a.is_finite().then_some(a)
+}
+
+/// The two corners of the lens `Λ(p, q, θ)` from `sin θ` alone (unit up to rounding; the
+/// formulas of [`Lens::with_angle`] without its trigonometry), or `None` where the lens has
+/// no corners (`2 sin θ ≥ |p − q|`, i.e. `γ ≤ 2θ`, or `p`, `q` (anti)parallel).
+#[inline]
+fn lens_corners(p: &Vector3<f64>, q: &Vector3<f64>, sin_theta: f64) -> Option<[Vector3<f64>; 2]> {
+    let cross = p.cross(q);
+    let cross_norm = cross.norm();
+    // (Written so that NaN gives None.)
+    if cross_norm.is_nan() || cross_norm <= 1e-12 || sin_theta.is_nan() || sin_theta >= 1.0 {
+        return None;
+    }
+    let diff = p - q;
+    let d2 = diff.norm_squared();
+    let cy = -2.0 * sin_theta / d2;
+    let z2 = 1.0 - cy * cy * d2;
+    if z2.is_nan() || z2 <= 0.0 {
+        return None;
+    }
+    let cz = z2.sqrt() / cross_norm;
+    let (a, b) = (diff * cy, cross * cz);
+    Some([a + b, a - b])
 }
 
 /// `sin α₂` of the corner rows for a corner whose `‖At‖_F` is `a` (module comment).
@@ -187,14 +265,22 @@ fn corner_rows_fixed(
     rho: f64,
 ) -> ([CornerRow; 2], usize) {
     let mut out = [(Vector3::zeros(), Matrix3::zeros()); 2];
-    let mut n = 0;
-    // First the corners at ε itself, only for their ‖At‖ (they have no slack).
-    let mut s = sin_eps;
-    for pass in 0..3 {
-        if s >= 1.0 {
+    // First the corners at ε itself, only for their ‖At‖ (they have no slack): the norm in
+    // closed form, no matrix.
+    let Some(corners) = lens_corners(p, q, sin_eps) else {
+        return (out, 0);
+    };
+    let mut a_max = 0.0f64;
+    for c in corners {
+        let Some(a) = corner_norm(&c.normalize(), p, q, rbt) else {
             return (out, 0);
-        }
-        let Some(corners) = Lens::new(p, q, s.asin()).and_then(|l| l.corners) else {
+        };
+        a_max = a_max.max(a);
+    }
+    let mut s = corner_sin(sin_eps, a_max * 1.02, rho).max(sin_eps * (1.0 + 1e-9));
+    let mut n = 0;
+    for _pass in 1..3 {
+        let Some(corners) = lens_corners(p, q, s) else {
             return (out, 0);
         };
         n = 0;
@@ -204,8 +290,9 @@ fn corner_rows_fixed(
             let Some(at) = corner_at(&n0, p, q, rbt) else {
                 return (out, 0);
             };
-            a_max = a_max.max(frobenius(&at));
-            if pass > 0 && valid(&n0, &at, p, q, rbt, sin_eps, rho) {
+            let a = frobenius(&at);
+            a_max = a_max.max(a);
+            if valid_norm(&n0, &at, a, p, q, rbt, sin_eps, rho) {
                 out[n] = (n0, at);
                 n += 1;
             }
@@ -943,6 +1030,49 @@ mod tests {
         }
         eprintln!("{rows} rows checked ({corner} corner, {arc} arc support)");
         assert!(corner > 50000 && arc > 20000, "{corner} corner, {arc} arc");
+    }
+
+    /// The closed forms of the corner construction: `At` maps `p`, `q`, `n₀` as stated,
+    /// `‖At‖_F` matches the matrix, and the corners from `sin θ` are those of [`Lens`].
+    #[test]
+    fn corner_closed_forms_match_their_definitions() {
+        let mut rng = Rng::new(93);
+        let mut checked = 0;
+        for _ in 0..20000 {
+            let rb = rng.rotation(0.0, 2.0);
+            let rbt = rb.transpose();
+            let p = rng.unit_vector();
+            let q = rng.unit_vector();
+            let theta = rng.uniform(0.0, 0.3);
+            let Some(lens) = Lens::new(&p, &q, theta) else {
+                assert!(lens_corners(&p, &q, theta.sin()).is_none() || angle_gap(&p, &q, theta));
+                continue;
+            };
+            let (Some(k), Some(c)) = (lens.corners, lens_corners(&p, &q, theta.sin())) else {
+                continue;
+            };
+            for i in 0..2 {
+                assert!((k[i] - c[i]).norm() <= 1e-12, "{:?} vs {:?}", k[i], c[i]);
+                let n0 = c[i].normalize();
+                let Some(at) = corner_at(&n0, &p, &q, &rbt) else {
+                    continue;
+                };
+                let a = frobenius(&at);
+                let tol = 1e-9 * (1.0 + a);
+                assert!((at * p - n0.cross(&p)).norm() <= tol);
+                assert!((at * q - rbt * n0.cross(&q)).norm() <= tol);
+                assert!((at * n0).norm() <= tol);
+                let an = corner_norm(&n0, &p, &q, &rbt).unwrap();
+                assert!((an - a).abs() <= tol, "{an} vs {a}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 20000, "{checked}");
+    }
+
+    /// Whether the lens of `p`, `q` at `theta` is at its emptiness limit (to rounding).
+    fn angle_gap(p: &Vector3<f64>, q: &Vector3<f64>, theta: f64) -> bool {
+        (crate::lens::angle_between(p, q) - 2.0 * theta).abs() < 1e-9
     }
 
     /// A small problem whose correspondences all have error at most `e` at `(rot, t)`.
