@@ -120,3 +120,33 @@ def test_cli_accepts_the_tracks_model(cli, tmp_path):
                        "--time-limit", "5", "--out", out, "-q")
     assert code in (0, 4), err          # 4: the 5 s limit stopped the search, result written
     assert json.loads(out.read_text())["refined"]["tracks"]["tracks"] == 48
+
+
+def test_tracks_with_view_noise_reports_its_own_calibrated_uncertainty():
+    """The model's covariance of X (marginalised over the corrections and the points) is what
+    bbhec reports for it; over seeds its error-over-sigma RMS is near 1 per axis, where the
+    pairwise covariance at the same X is several times too large."""
+    from bbhec.geometry import rotvec_from_R
+    from bbhec.refine.tracksnoise import refine_tracks_view_noise
+    from bbhec.refine.uncertainty import MODEL_COVARIANCE_METHOD, uncertainty
+
+    z, zp = [], []
+    for seed in range(8):
+        p = chain_problem(seed, views=12, robot_deg=0.05, robot_m=0.0005)
+        r0 = refine(p, p.X_true, loss="cauchy")
+        t = refine_tracks_view_noise(p, r0.X)
+        err = np.concatenate([rotvec_from_R(p.X_true[:3, :3].T @ t.X[:3, :3]),
+                              t.X[:3, 3] - p.X_true[:3, 3]])
+        z.append(err / np.sqrt(np.diag(t.covariance_X)))
+        u = uncertainty(p, t.X, loss="cauchy", f_scale=r0.f_scale_rad)
+        zp.append(err / np.concatenate([np.radians(u.rotation_deg), u.translation]))
+    rms, rms_p = np.sqrt(np.mean(np.square(z), axis=0)), np.sqrt(np.mean(np.square(zp), axis=0))
+    assert np.all((rms > 0.4) & (rms < 1.8)), rms
+    assert np.all(rms_p < 0.5 * rms), (rms, rms_p)
+    sol = bbhec.solve(chain_problem(6, views=10, robot_deg=0.05, robot_m=0.0005),
+                      bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off"))
+    assert sol.refinement.model_choice.chosen == "tracks-view-noise"
+    d = sol.to_dict()["uncertainty"]
+    assert d["method"] == MODEL_COVARIANCE_METHOD
+    C = sol.refinement.pose_noise.covariance_X
+    assert np.allclose(d["rotation_deg"], np.degrees(np.sqrt(np.diag(C)[:3])))

@@ -531,7 +531,10 @@ def solve(
                               units=problem.units, method=BOARD_UNCERTAINTY)
         unc.n_used, unc.n_motions = board.bundle.n_points, len(board.bundle.views)
     else:
-        unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale)
+        cov = None
+        if refinement is not None and refinement.pose_noise is not None:
+            cov = refinement.pose_noise.covariance_X      # the model's own, where it has one
+        unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale, covariance=cov)
     keep_linf = refinement is not None or removal is not None or board is not None
     sol = _solution(problem, raw, prior_label, X=X, errors=errors, inliers=inliers,
                     threshold=thr, removal=removal, linf=linf if keep_linf else None,

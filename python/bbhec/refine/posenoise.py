@@ -61,6 +61,10 @@ class PoseNoiseRefinement:
     #: What each correction belongs to: "motion" (this module) or "view"
     #: (:mod:`bbhec.refine.viewnoise`).
     per: str = "motion"
+    #: (6, 6) covariance of X's (ω about the camera axes [rad], δt along the gripper axes),
+    #: marginalised over the corrections (and the track points), where the model gives one
+    #: (:mod:`bbhec.refine.tracksnoise`), else None.
+    covariance_X: Optional[np.ndarray] = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"model": f"robot pose errors per {self.per} (errors in variables)",

@@ -101,6 +101,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     view_rows = np.repeat(tr.view, 2)
     track_rows = np.repeat(tr.track, 2)
     iters = 0
+    Sinv = np.full((n_cam, n_cam), np.nan)
 
     def jacobians(px_, d_, pts_):
         """Dense (2n, 6) for X, (2n, 6) for the row's own view, (2n, 3) for its own point."""
@@ -210,4 +211,4 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start,
                                n_used=int(problem.n_corr if mask is None else np.sum(mask)),
-                               per="view, over tracks")
+                               per="view, over tracks", covariance_X=Sinv[:6, :6].copy())

@@ -219,9 +219,22 @@ def _next_motion(res: Residuals, X: np.ndarray, info: np.ndarray, sigma: float, 
     return best
 
 
+#: result.json ``uncertainty.method`` when a refinement model's own covariance is reported.
+MODEL_COVARIANCE_METHOD = ("1-sigma: the refinement model's covariance of X, marginalised over "
+                           "its other unknowns, at its estimated noise levels")
+
+
 def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, loss: str = "linear",
-                f_scale: float = 1.0, suggest: bool = True) -> Uncertainty:
-    """1-sigma of X from the residuals of the correspondences in ``mask`` (see the module doc)."""
+                f_scale: float = 1.0, suggest: bool = True,
+                covariance: Optional[np.ndarray] = None) -> Uncertainty:
+    """1-sigma of X from the residuals of the correspondences in ``mask`` (see the module doc).
+
+    ``covariance``: a (6, 6) covariance of X (ω about the camera axes [rad], δt along the
+    gripper axes) from the refinement model that gave X (the tracks model with per-view robot
+    errors, :mod:`bbhec.refine.tracksnoise`); it is then reported instead of the pairwise one,
+    and the next motion is scored as the information it adds to it.  Measured on synthetic
+    chains with robot noise: that covariance's RMS of error over sigma is 0.6-1.1 per axis,
+    the pairwise one's at the same X 0.1-0.2 (five to ten times too large)."""
     res = residuals_for(problem, X, mask)
     r, ok = res.at(res.R0, res.t0)
     J = res.jacobian(np.zeros(6))[ok]
@@ -267,12 +280,22 @@ def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, lo
         for k in np.flatnonzero(singular):
             big = np.abs(V[:, k]) > 0.1
             var = np.where(big, np.inf, var)
-    u = from_covariance(C, var, scale=scale, units=problem.units, warnings=warnings)
+    info = H / sigma2
+    if covariance is not None and not singular.any():
+        C = np.asarray(covariance, dtype=float)
+        var = np.diag(C).copy()
+        try:
+            info = np.linalg.inv(C)
+        except np.linalg.LinAlgError:
+            info = H / sigma2
+    u = from_covariance(C, var, scale=scale, units=problem.units, warnings=warnings,
+                        method=MODEL_COVARIANCE_METHOD if covariance is not None
+                        and not singular.any() else None)
     wr, wt, kind = u.weakest_rotation_deg, u.weakest_translation, u.weakest
     warn_t = TRANSLATION_WARN_REL * scale
     nxt = None
     if suggest and not singular.any():
-        nxt = _next_motion(res, X, H / sigma2, sigma, kind, warn_t)
+        nxt = _next_motion(res, X, info, sigma, kind, warn_t)
         if nxt is not None:
             # The candidate's gain is computed in the Gauss–Newton form; apply its ratio to the
             # reported (conservative) sigma of the weakest direction.
