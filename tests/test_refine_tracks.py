@@ -150,3 +150,21 @@ def test_tracks_with_view_noise_reports_its_own_calibrated_uncertainty():
     assert d["method"] == MODEL_COVARIANCE_METHOD
     C = sol.refinement.pose_noise.covariance_X
     assert np.allclose(d["rotation_deg"], np.degrees(np.sqrt(np.diag(C)[:3])))
+
+
+def test_tracks_eye_to_hand():
+    """Eye-to-hand (a fixed camera watching points on the gripper): the tracks are static in the
+    gripper frame; both tracks models are nearer the truth than the pairwise fit (RMS, 3 seeds)."""
+    from test_target import _eye_to_hand_problem
+
+    from bbhec.refine.tracksnoise import refine_tracks_view_noise
+
+    pair, tvn = [], []
+    for seed in range(3):
+        prob, X, _ = _eye_to_hand_problem(np.random.default_rng(seed), views=12, noise_px=0.3)
+        assert prob.setup == "eye-to-hand" and build_tracks(prob).n_tracks == 35
+        r0 = refine(prob, X, loss="cauchy")
+        pair.append(truth_errors(r0.X, X))
+        tvn.append(truth_errors(refine_tracks_view_noise(prob, r0.X).X, X))
+    a, b = np.sqrt(np.mean(np.square(pair), axis=0)), np.sqrt(np.mean(np.square(tvn), axis=0))
+    assert b[0] < 0.8 * a[0] and b[1] < a[1], (a, b)
