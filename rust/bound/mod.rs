@@ -59,7 +59,11 @@ impl MotionRows {
 
     /// The baselines `tau = (R_B − I) t + t_B` of every motion at `t`.
     pub fn baselines(&self, t: &[f64; 3], out: &mut Vec<Vector3<f64>>) {
-        let t = Vector3::from(*t);
+        self.baselines_at(&Vector3::from(*t), out);
+    }
+
+    /// [`MotionRows::baselines`] at a vector `t`.
+    pub fn baselines_at(&self, t: &Vector3<f64>, out: &mut Vec<Vector3<f64>>) {
         out.clear();
         out.extend(self.m.iter().zip(&self.tb).map(|(m, tb)| m * t + tb));
     }

@@ -492,14 +492,7 @@ impl<'a> SecondOrder<'a> {
         }
         let angle = LensAngle::new(alpha);
         let t = Vector3::from(*witness);
-        s.taus.clear();
-        s.taus.extend(
-            self.motions
-                .m
-                .iter()
-                .zip(&self.motions.tb)
-                .map(|(m, tb)| m * t + tb),
-        );
+        self.motions.baselines_at(&t, &mut s.taus);
         s.scored.clear();
         let taus = &s.taus;
         s.scored.extend(s.corrs.iter().enumerate().map(|(k, c)| {
@@ -832,14 +825,7 @@ impl<'a> SecondOrder<'a> {
         t_ref: &Vector3<f64>,
         w: &Vector3<f64>,
     ) {
-        s.tau_ref.clear();
-        s.tau_ref.extend(
-            self.motions
-                .m
-                .iter()
-                .zip(&self.motions.tb)
-                .map(|(m, tb)| m * t_ref + tb),
-        );
+        self.motions.baselines_at(t_ref, &mut s.tau_ref);
         for c in s.corrs.iter_mut() {
             let rbt = &self.rbt[c.motion];
             let m = &self.motions.m[c.motion];
