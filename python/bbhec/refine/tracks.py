@@ -55,6 +55,7 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import R_from_rotvecs, make_T
+from .lsq import robust_cost
 
 __all__ = ["Tracks", "TracksRefinement", "build_tracks", "refine_tracks", "has_tracks",
            "LOSS", "LOSS_SCALE", "MIN_LONG_FRACTION"]
@@ -178,6 +179,23 @@ def _tangent_basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(u, e1)
 
 
+def track_residuals(tr: Tracks, e1: np.ndarray, e2: np.ndarray, W_cam: np.ndarray,
+                    pts: np.ndarray) -> np.ndarray:
+    """(n_obs, 2) residuals of the module doc: each observation's direction to its track's
+    point (``pts`` (T, 3), world frame) in the tangent basis ``e1``, ``e2`` of its ray, for the
+    world-from-camera poses ``W_cam`` (V, 4, 4)."""
+    R = W_cam[tr.view, :3, :3]
+    pc = np.einsum("nji,nj->ni", R, pts[tr.track] - W_cam[tr.view, :3, 3])
+    pc /= np.maximum(np.linalg.norm(pc, axis=1, keepdims=True), 1e-300)
+    return np.column_stack([np.sum(e1 * pc, axis=1), np.sum(e2 * pc, axis=1)])
+
+
+def X_step(X0: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """X0 moved by ``p[:3]`` (rotation vector about the camera axes, ``R0 exp([ω]×)``) and
+    ``p[3:6]`` (added to the translation): the parametrisation of both tracks models."""
+    return make_T(X0[:3, :3] @ R_from_rotvecs(p[None, :3])[0], X0[:3, 3] + p[3:6])
+
+
 def _triangulate(tr: Tracks, W_cam: np.ndarray) -> np.ndarray:
     """Midpoint triangulation of every track: the point nearest (least squares) all its rays
     in the world frame (``W_cam``: (V, 4, 4) world-from-camera poses)."""
@@ -208,17 +226,8 @@ def refine_tracks(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
     T, n_obs = tr.n_tracks, tr.view.size
     scale = max(float(np.max(np.linalg.norm(problem.t_B, axis=1))), 1e-9)
 
-    def unpack(p):
-        X = make_T(X0[:3, :3] @ R_from_rotvecs(p[None, :3])[0], X0[:3, 3] + p[3:6])
-        return X, p[6:].reshape(T, 3)
-
     def raw(p):
-        X, pts = unpack(p)
-        Wc = W @ X[None]                              # world from camera, per view
-        R = Wc[tr.view, :3, :3]
-        pc = np.einsum("nji,nj->ni", R, pts[tr.track] - Wc[tr.view, :3, 3])
-        pc /= np.maximum(np.linalg.norm(pc, axis=1, keepdims=True), 1e-300)
-        return np.column_stack([np.sum(e1 * pc, axis=1), np.sum(e2 * pc, axis=1)]).reshape(-1)
+        return track_residuals(tr, e1, e2, W @ X_step(X0, p)[None], p[6:].reshape(T, 3)).reshape(-1)
 
     p0 = np.concatenate([np.zeros(6), P0.reshape(-1)])
     r0 = raw(p0)
@@ -234,14 +243,9 @@ def refine_tracks(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
     out = least_squares(raw, p0, jac_sparsity=S, loss=LOSS, f_scale=f_scale, x_scale=x_scale,
                         method="trf", max_nfev=max_evaluations)
     p = out.x if np.all(np.isfinite(out.x)) else p0
-    X, _ = unpack(p)
+    X = X_step(X0, p)
     r1 = raw(p)
-
-    def cost(r):
-        z = (r / f_scale) ** 2
-        return float(0.5 * f_scale ** 2 * np.sum(2 * (np.sqrt(1 + z) - 1)))
-
-    c0, c1 = cost(r0), cost(r1)
+    c0, c1 = robust_cost(r0, LOSS, f_scale), robust_cost(r1, LOSS, f_scale)
     if c1 > c0:  # never worse than the start
         X, r1, c1 = make_T(X0[:3, :3], X0[:3, 3]), r0, c0
     return TracksRefinement(

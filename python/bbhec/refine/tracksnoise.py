@@ -31,10 +31,10 @@ from typing import Optional
 
 import numpy as np
 
-from ..geometry import R_from_rotvecs, make_T
+from ..geometry import R_from_rotvecs
 from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
-from .tracks import _tangent_basis, _triangulate, build_tracks
+from .tracks import X_step, _tangent_basis, _triangulate, build_tracks, track_residuals
 from .uncertainty import _weights
 from .viewnoise import variance_components
 
@@ -59,14 +59,7 @@ class _Model:
         E[:, :3, :3] = R_from_rotvecs(d[:, :3])
         E[:, :3, 3] = d[:, 3:]
         E[:, 3, 3] = 1.0
-        Wc = self.W @ E @ X[None]
-        pc = np.einsum("nji,nj->ni", Wc[tr.view, :3, :3], pts[tr.track] - Wc[tr.view, :3, 3])
-        pc /= np.maximum(np.linalg.norm(pc, axis=1, keepdims=True), 1e-300)
-        return np.column_stack([np.sum(self.e1 * pc, axis=1), np.sum(self.e2 * pc, axis=1)])
-
-
-def _X_of(X0, px):
-    return make_T(X0[:3, :3] @ R_from_rotvecs(px[None, :3])[0], X0[:3, 3] + px[3:])
+        return track_residuals(tr, self.e1, self.e2, self.W @ E @ X[None], pts)
 
 
 def refine_tracks_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
@@ -106,18 +99,17 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     def jacobians(px_, d_, pts_):
         """Dense (2n, 6) for X, (2n, 6) for the row's own view, (2n, 3) for its own point."""
         Jx, Jd, Jp = np.empty((2 * n, 6)), np.empty((2 * n, 6)), np.empty((2 * n, 3))
+        X = X_step(X0, px_)
         for k in range(6):
             h = 1e-6 if k < 3 else 1e-6 * scale
             e = np.zeros(6)
             e[k] = h
-            Jx[:, k] = (m.residuals(_X_of(X0, px_ + e), d_, pts_)
-                        - m.residuals(_X_of(X0, px_ - e), d_, pts_)).reshape(-1) / (2 * h)
+            Jx[:, k] = (m.residuals(X_step(X0, px_ + e), d_, pts_)
+                        - m.residuals(X_step(X0, px_ - e), d_, pts_)).reshape(-1) / (2 * h)
             D = np.zeros_like(d_)
             D[:, k] = h
-            X = _X_of(X0, px_)
             Jd[:, k] = (m.residuals(X, d_ + D, pts_)
                         - m.residuals(X, d_ - D, pts_)).reshape(-1) / (2 * h)
-        X = _X_of(X0, px_)
         for k in range(3):
             h = 1e-6 * scale
             Pp = np.zeros_like(pts_)
@@ -153,7 +145,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         prior = np.concatenate([np.zeros(6), prior_d])
 
         def cost(px_, d_, pts_):
-            rr = m.residuals(_X_of(X0, px_), d_, pts_).reshape(-1)
+            rr = m.residuals(X_step(X0, px_), d_, pts_).reshape(-1)
             return float(np.sum(f_scale ** 2 * _rho((rr / f_scale) ** 2, LOSS)) / sig_r ** 2
                          + np.sum(d_[:, :3] ** 2) / sig_phi ** 2
                          + np.sum(d_[:, 3:] ** 2) / sig_b ** 2)
@@ -162,7 +154,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         lam = 1e-3
         for _ in range(lm_iterations if rnd == 0 else 3):
             iters += 1
-            r = m.residuals(_X_of(X0, px), d, pts).reshape(-1)
+            r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
             w = _weights(r, LOSS, f_scale) / sig_r ** 2
             A, C, B, gc, gp = blocks(*jacobians(px, d, pts), w, r)
             A += np.diag(prior)
@@ -195,7 +187,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
             if not improved or np.linalg.norm(dc[:3]) < 1e-12:
                 break
         # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
-        r = m.residuals(_X_of(X0, px), d, pts).reshape(-1)
+        r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)
         w = w0 / sig_r ** 2
         A, C, B, _, _ = blocks(*jacobians(px, d, pts), w, r)
@@ -207,7 +199,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
             r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
-    return PoseNoiseRefinement(X=_X_of(X0, px), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
+    return PoseNoiseRefinement(X=X_step(X0, px), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start,
                                n_used=int(problem.n_corr if mask is None else np.sum(mask)),
