@@ -289,3 +289,29 @@ def test_gross_robot_pose_errors_are_found_and_left_out(tmp_path):
     assert rot < 0.1 and tr < 0.001, (rot, tr)
     assert "left out" in "\n".join(sol.summary_lines("m"))
     assert sol.to_dict()["robot_pose_outliers"][0]["view"] in (3, 7)
+
+
+def test_pose_outlier_threshold_holds_its_level_on_gaussian_robot_errors():
+    """The worst of n views' statistics exceeds the threshold in at most alpha of the sets
+    whose robot errors are all Gaussian (the noise estimated from the other views, the worst
+    view picked): the chi2(6) quantile it replaced fails that with few views."""
+    from scipy import stats
+
+    from bbhec.target import pose_outlier_threshold, pose_statistics
+
+    rng = np.random.default_rng(0)
+    alpha, sets = 0.05, 40000
+    for n in (8, 11, 21):
+        thr = pose_outlier_threshold(n, alpha)
+        assert thr > stats.chi2(6).isf(alpha / n)
+        d = rng.normal(size=(sets, n, 6)) * np.array([0.01] * 3 + [0.002] * 3)
+        worst = pose_statistics(d).max(axis=-1)
+        rate = float(np.mean(worst > thr))
+        # Bonferroni is conservative only by the overlap of the views' tails (small here);
+        # 40000 sets put the rate within about 0.0011 (one standard error).
+        assert 0.04 < rate <= alpha + 0.004, (n, rate)
+        # The per-view chi2(6) quantile at alpha / n, the F tails ignored, is too eager.
+        assert np.mean(worst > stats.chi2(6).isf(alpha / n)) > rate + 0.02, n
+    # The default family-wise level, as the solve uses it.
+    assert pose_outlier_threshold(11) == pytest.approx(38.2, abs=0.1)
+    assert pose_outlier_threshold(22) == pytest.approx(34.4, abs=0.1)

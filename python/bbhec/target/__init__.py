@@ -19,6 +19,7 @@ keys and reports the target-based X as ``X``, the certified 2D-2D optimum beside
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -29,6 +30,7 @@ from .bundle import INTRINSICS, LOSSES, BundleOptions, BundleResult, bundle_adju
 from .relaxation import RelaxationResult, solve_relaxation
 
 __all__ = ["TargetOptions", "TargetSolution", "solve_target", "TargetError", "INTRINSICS",
+           "pose_outlier_threshold", "pose_statistics",
            "LOSSES"]
 
 
@@ -74,7 +76,8 @@ class TargetSolution:
     #: Views that see the board but got no PnP pose: [(view, reason)].
     pnp_failed: list = field(default_factory=list)
     #: Views left out because their robot pose is grossly wrong: [{view, rotation_deg,
-    #: translation, statistic}] (the estimated pose error and its χ² statistic; see
+    #: translation, statistic, threshold}] (the estimated pose error, its statistic and the
+    #: threshold it exceeded; see
     #: :func:`solve_target`).
     robot_pose_outliers: list = field(default_factory=list)
     #: Options used.
@@ -113,7 +116,8 @@ class TargetSolution:
         """One line per view left out for a gross robot-pose error."""
         u = units or "robot units"
         return [f"view {o['view']}'s robot pose looks wrong by {o['rotation_deg']:.3g}° / "
-                f"{o['translation']:.3g} {u} (χ² {o['statistic']:.3g} against the robot noise "
+                f"{o['translation']:.3g} {u} (statistic {o['statistic']:.3g} over the threshold "
+                f"{o.get('threshold', float('nan')):.3g}, against the robot noise "
                 "estimated from the other views): left out of the target-based solve"
                 for o in self.robot_pose_outliers]
 
@@ -205,15 +209,58 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
                           robot_pose_outliers=outliers)
 
 
-#: χ²(6) 0.999 quantile: a view whose estimated robot-pose error, over the estimated robot
-#: noise, exceeds it is a gross robot-pose error.
-POSE_OUTLIER_CHI2 = 22.458
+#: Family-wise false-alarm rate of the pose-outlier test: the chance that a set whose robot
+#: errors are all Gaussian loses a view to it (see :func:`pose_outlier_threshold`).
+POSE_OUTLIER_ALPHA = 1e-3
 #: ... and whose error moves the board in the image by more than this many pixel sigmas, and
 #: by at least POSE_OUTLIER_FLOOR_PX pixels (1e-3 normalised units for normalised input): a
 #: pose error under a pixel is no gross error, whatever sigma the corners have (on rendered
 #: boards per-view corner biases of 0.1-0.3 px look like pose errors against 0.03 px noise).
 POSE_OUTLIER_MIN_PX = 10.0
 POSE_OUTLIER_FLOOR_PX = 1.0
+
+
+@functools.lru_cache(maxsize=None)
+def pose_outlier_threshold(n_views: int, alpha: float = POSE_OUTLIER_ALPHA) -> float:
+    """The statistic of :func:`_worst_pose` above which the worst of ``n_views`` views is a
+    gross robot-pose error, at family-wise level ``alpha``.
+
+    The statistic is ``3 F_ω + 3 F_ρ``, each term a view's squared rotation (translation)
+    error over the noise estimated from the *other* n − 1 views, so under Gaussian noise each
+    ``F`` is F(3, 3(n − 1))-distributed, not χ²(3)/3: with 10 other views the noise itself is
+    uncertain.  And the test is applied to the worst of n views, so each view is tested at
+    ``alpha / n`` (Bonferroni).  The threshold is the ``1 − alpha/n`` quantile of that sum,
+    by one-dimensional quadrature.  Measured: the χ²(6) 0.999 quantile (22.5) used before
+    left out a view of 3.4 sigma rotation error in 11-view halves of koide_calib_a, and X
+    moved 2.2° (0.87° in another half) from the full set's X; at 38.2 (n = 11) the view
+    stays and the halves are 0.24° and 0.15° from it.  A gross error (the shared koide set's
+    view 8: 1.8° / 20 mm, statistic 87 against 34.4 for its 22 views) is still left out."""
+    from scipy import integrate, optimize, stats
+
+    nu = 3 * max(int(n_views) - 1, 1)
+    level = alpha / max(int(n_views), 1)
+    F = stats.f(3, nu)
+
+    def tail(c: float) -> float:
+        # P(3 A + 3 B > c) for independent A, B ~ F(3, nu).
+        h = c / 3.0
+        inner, _ = integrate.quad(lambda a: F.pdf(a) * F.sf(h - a), 0.0, h, limit=200)
+        return inner + float(F.sf(h))
+
+    return float(optimize.brentq(lambda c: tail(c) - level, 1.0, 1e5))
+
+
+def pose_statistics(d: np.ndarray) -> np.ndarray:
+    """Per view of the (..., n, 6) pose errors ``d`` (rotation, translation): its squared
+    rotation and translation error over the per-axis variance of the *other* views' errors,
+    summed (``3 F_ω + 3 F_ρ`` of :func:`pose_outlier_threshold`); shape (..., n)."""
+    d = np.asarray(d, dtype=float)
+    w2 = np.sum(d[..., :3] ** 2, axis=-1)
+    r2 = np.sum(d[..., 3:] ** 2, axis=-1)
+    n = d.shape[-2]
+    sw2 = np.maximum((w2.sum(axis=-1, keepdims=True) - w2) / (3 * (n - 1)), 1e-60)
+    sr2 = np.maximum((r2.sum(axis=-1, keepdims=True) - r2) / (3 * (n - 1)), 1e-60)
+    return w2 / sw2 + r2 / sr2
 
 
 def max_pose_outliers(n_views: int) -> int:
@@ -223,7 +270,7 @@ def max_pose_outliers(n_views: int) -> int:
 
 def _worst_pose(ba: BundleResult, problem) -> Optional[dict]:
     """The view whose robot-pose error is largest against the estimated robot noise, when its
-    χ²(6) statistic exceeds :data:`POSE_OUTLIER_CHI2` and the error is resolvable by the images
+    statistic exceeds :func:`pose_outlier_threshold` and the error is resolvable by the images
     (it moves the board by more than :data:`POSE_OUTLIER_MIN_PX` pixel sigmas); else None.
 
     A gross pose error (a wrong joint reading, a pose from the wrong view) inflates the robot
@@ -239,10 +286,7 @@ def _worst_pose(ba: BundleResult, problem) -> Optional[dict]:
     w2 = np.sum(d[:, :3] ** 2, axis=1)
     r2 = np.sum(d[:, 3:] ** 2, axis=1)
     n = d.shape[0]
-    # Leave-one-out sigmas (per axis) from the other views' corrections.
-    sw = np.sqrt(np.maximum((w2.sum() - w2) / (3 * (n - 1)), 1e-30))
-    sr = np.sqrt(np.maximum((r2.sum() - r2) / (3 * (n - 1)), 1e-30))
-    stat = w2 / sw ** 2 + r2 / sr ** 2
+    stat = pose_statistics(d)
     f = float(problem.K[0, 0]) if problem.K is not None else 1.0
     T_cb = inv_T(ba.X)[None] @ (inv_T(ba.T_base_gripper) if problem.setup == "eye-in-hand"
                                 else ba.T_base_gripper) @ ba.Z[None]
@@ -251,8 +295,9 @@ def _worst_pose(ba: BundleResult, problem) -> Optional[dict]:
     floor = POSE_OUTLIER_FLOOR_PX if problem.K is not None else POSE_OUTLIER_FLOOR_PX / 1000.0
     stat = np.where(moved_px > max(POSE_OUTLIER_MIN_PX * ba.sigma_px, floor), stat, 0.0)
     k = int(np.argmax(stat))
-    if stat[k] <= POSE_OUTLIER_CHI2:
+    if stat[k] <= pose_outlier_threshold(n):
         return None
     return {"view": int(ba.views[k]), "rotation_deg": float(np.degrees(np.sqrt(w2[k]))),
             "translation": float(np.sqrt(r2[k])), "statistic": float(stat[k]),
+            "threshold": pose_outlier_threshold(n),
             "image_shift_px": float(moved_px[k])}
