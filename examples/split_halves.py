@@ -4,10 +4,15 @@ target-based solve and OpenCV's five calibrateHandEye methods on PnP board poses
 
 Two calibrations of one rig should give one X; how far the halves' answers differ is a stand-in
 for that, at half the data.  Splits: "alternate" (even / odd views), "halves" (first / second
-half in time), "mod3" (views 3k against the rest).  Each half is the input with the board
-blanked in the other half's views.
+half in time), "mod3" (views 3k against the rest); with ``--random N``, N random halves
+instead (seeded, so reruns agree).  Each half is the input with the board blanked in the other
+half's views.
 
-    python examples/split_halves.py BOARD.npz [BOARD.npz ...]
+    python examples/split_halves.py [--random N] BOARD.npz [BOARD.npz ...]
+
+Three splits give a mean with a large scatter; with ``--random N`` each method's line also says
+how much larger its halves' rotation and translation differences are than bbhec's on the same
+splits (mean and standard error of the paired difference), which tells a real gap from noise.
 
 BOARD.npz: a corr.npz with board keys (e.g. from ``bbhec board-import views.npz``).  Prints the
 difference per split and the mean per method; with X_true also each half's error to it.
@@ -45,24 +50,54 @@ def fits(problem: bbhec.Problem) -> dict:
     return out
 
 
-def main(paths: list[str]) -> None:
+def random_splits(n_views: int, n: int, seed: int = 0) -> dict:
+    """``n`` random halves of ``n_views`` views (a view mask each), seeded."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k in range(n):
+        keep = np.zeros(n_views, dtype=bool)
+        keep[rng.permutation(n_views)[:n_views // 2]] = True
+        out[f"random{k}"] = keep
+    return out
+
+
+def paired(d: np.ndarray, ref: np.ndarray) -> str:
+    """Mean ± standard error of (d - ref) per axis, over the splits."""
+    x = d - ref
+    se = x.std(axis=0, ddof=1) / np.sqrt(len(x)) if len(x) > 1 else np.full(2, np.nan)
+    return (f"vs bbhec {x[:, 0].mean():+.4f} ± {se[0]:.4f} / "
+            f"{x[:, 1].mean():+.4g} ± {se[1]:.2g}")
+
+
+def main(paths: list[str], random: int = 0) -> None:
     for path in paths:
         p = bbhec.load_corr(path)
         views = np.arange(p.board_uv.shape[0])
+        splits = (random_splits(views.size, random) if random
+                  else {name: rule(views) for name, rule in SPLITS.items()})
         rows: dict = {}
-        for name, rule in SPLITS.items():
-            a, b = fits(half(p, rule(views))), fits(half(p, ~rule(views)))
+        for name, keep in splits.items():
+            a, b = fits(half(p, keep)), fits(half(p, ~keep))
             for m in a.keys() & b.keys():
-                rows.setdefault(m, []).append(truth_errors(a[m], b[m]))
+                rows.setdefault(m, {})[name] = truth_errors(a[m], b[m])
+        # Keep only splits every method finished, so the paired differences are paired.
+        common = set.intersection(*(set(r) for r in rows.values()))
+        rows = {m: np.array([r[k] for k in splits if k in common]) for m, r in rows.items()}
+        names = f"{random} random splits" if random else "splits " + ", ".join(SPLITS)
         print(f"{path}: X of two halves differ (rotation deg / translation {p.units or 'units'};"
-              f" splits {', '.join(SPLITS)}; mean)")
-        for m, d in sorted(rows.items(), key=lambda kv: np.mean([x[0] for x in kv[1]])):
-            d = np.array(d)
-            per = "  ".join(f"{r:.4f}/{t:.4g}" for r, t in d)
-            print(f"  {m:18s} {per}   mean {d[:, 0].mean():.4f} / {d[:, 1].mean():.4g}")
+              f" {names}; mean)")
+        for m, d in sorted(rows.items(), key=lambda kv: kv[1][:, 0].mean()):
+            per = "" if random else "  ".join(f"{r:.4f}/{t:.4g}" for r, t in d) + "   "
+            extra = f"   {paired(d, rows['bbhec'])}" if random and m != "bbhec" and "bbhec" in rows else ""
+            print(f"  {m:18s} {per}mean {d[:, 0].mean():.4f} / {d[:, 1].mean():.4g}{extra}")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit(__doc__)
-    main(sys.argv[1:])
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--random", type=int, default=0, metavar="N",
+                    help="N random halves (seeded) instead of the three fixed splits")
+    ap.add_argument("paths", nargs="+", metavar="BOARD.npz")
+    args = ap.parse_args()
+    main(args.paths, args.random)

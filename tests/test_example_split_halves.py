@@ -26,3 +26,21 @@ def test_split_halves_reports_every_method(tmp_path, capsys):
     # Two halves of a good synthetic rig agree within a few hundredths of a degree.
     mean_rot = float(lines["bbhec"].split("mean")[1].split("/")[0])
     assert 0 < mean_rot < 0.1, lines["bbhec"]
+
+
+def test_random_splits_pair_every_method_with_bbhec(tmp_path, capsys):
+    path = tmp_path / "board.npz"
+    np.savez(path, **from_views(synthetic_views(seed=4, views=10, noise_px=0.2,
+                                                pose_noise_deg=0.02, pose_noise_m=0.0002)))
+    ns = runpy.run_path(str(SCRIPT))
+    splits = ns["random_splits"](10, 3)
+    assert len(splits) == 3 and all(k.sum() == 5 for k in splits.values())
+    # Seeded: the same halves on a rerun.
+    again = ns["random_splits"](10, 3)
+    assert all((splits[k] == again[k]).all() for k in splits)
+    ns["main"]([str(path)], random=3)
+    out = capsys.readouterr().out
+    assert "3 random splits" in out, out
+    lines = {ln.split()[0]: ln for ln in out.splitlines()[1:]}
+    assert "vs bbhec" not in lines["bbhec"]
+    assert "vs bbhec" in lines["opencv_daniilidis"], out
