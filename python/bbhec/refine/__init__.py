@@ -10,6 +10,8 @@
   where the observations form tracks; :mod:`.tracksnoise`: the same with each view's robot-pose
   error;
 * :mod:`.select`: which of these models the data support (cross-validation over motions);
+* :mod:`.lm`: the Levenberg–Marquardt damping loop the robot-noise models (and the board
+  bundle) share, each with its own step solver;
 * :mod:`.uncertainty`: 1-sigma of X, the weakest direction and the next motion to take.
 """
 from .lsq import LOSSES, Refinement, refine

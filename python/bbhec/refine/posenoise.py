@@ -35,6 +35,7 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import R_from_rotvec, make_T
+from .lm import levenberg_marquardt
 from .lsq import _rho, _robust_sigma
 from .uncertainty import _weights
 from .residuals import Residuals, residuals_for
@@ -138,20 +139,21 @@ def refine_pose_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None
         lam = 1e-3
         f_scale = 2.0 * sig_r
 
-        def cost(px_, pb_):
+        def cost(st):
+            px_, pb_ = st
             rr = model.residuals(px_, pb_)
             z = (rr / f_scale) ** 2
             return float(np.sum(f_scale ** 2 * _rho(z, loss)) / sig_r ** 2
                          + np.sum(pb_[:, :3] ** 2) / sig_phi ** 2
                          + np.sum(pb_[:, 3:] ** 2) / sig_b ** 2)
 
-        c0 = cost(px, pb)
         prior = np.array([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3)
-        for _ in range(gn_iterations):
-            iters += 1
-            r = model.residuals(px, pb)
+
+        def linearise(st):
+            px_, pb_ = st
+            r = model.residuals(px_, pb_)
             w = _weights(r, loss, f_scale) / sig_r ** 2
-            Jx, Jb = model.jacobians(px, pb, scale)
+            Jx, Jb = model.jacobians(px_, pb_, scale)
             Hxx = (Jx * w[:, None]).T @ Jx
             gx = Jx.T @ (w * r)
             Hxb = np.zeros((M, 6, 6))
@@ -161,30 +163,27 @@ def refine_pose_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None
             np.add.at(Hbb, motion, np.einsum("ni,nj->nij", Jb * w[:, None], Jb))
             np.add.at(gb, motion, Jb * (w * r)[:, None])
             Hbb += np.diag(prior)[None]
-            gb += pb * prior[None]
-            improved = False
-            for _ in range(8):
-                Hbb_d = Hbb + lam * np.diag(prior)[None]
-                Hbb_inv = _inv_blocks(Hbb_d)
+            gb += pb_ * prior[None]
+            blocks["Hbb"] = Hbb
+
+            def solve(lam):
+                Hbb_inv = _inv_blocks(Hbb + lam * np.diag(prior)[None])
                 S = Hxx + lam * np.diag(np.diag(Hxx) + 1e-300) - np.einsum(
                     "kij,kjl,kml->im", Hxb, Hbb_inv, Hxb)
                 rhs = gx - np.einsum("kij,kjl,kl->i", Hxb, Hbb_inv, gb)
                 try:
                     dx = -np.linalg.solve(S, rhs)
                 except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
+                    return None
                 db = -np.einsum("kij,kj->ki", Hbb_inv, gb + np.einsum("kji,j->ki", Hxb, dx))
                 db[~present] = 0.0
-                c1 = cost(px + dx, pb + db)
-                if c1 < c0:
-                    px, pb, c0 = px + dx, pb + db, c1
-                    lam = max(lam / 10, 1e-9)
-                    improved = True
-                    break
-                lam *= 10
-            if not improved or np.linalg.norm(dx[:3]) < 1e-12:
-                break
+                return (px_ + dx, pb_ + db), bool(np.linalg.norm(dx[:3]) < 1e-12)
+            return solve
+
+        blocks: dict = {}
+        out = levenberg_marquardt((px, pb), cost, linearise, max_iter=gn_iterations)
+        (px, pb), iters = out.state, iters + out.iterations
+        Hbb = blocks["Hbb"]
         # EM update of the three scales (posterior variances from the damped-free blocks).
         r = model.residuals(px, pb)
         w = _weights(r, loss, f_scale)

@@ -32,6 +32,7 @@ from typing import Optional
 import numpy as np
 
 from ..geometry import R_from_rotvecs
+from .lm import levenberg_marquardt
 from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
 from .tracks import X_step, _tangent_basis, _triangulate, build_tracks, track_residuals
@@ -144,48 +145,41 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
         prior = np.concatenate([np.zeros(6), prior_d])
 
-        def cost(px_, d_, pts_):
+        def cost(st):
+            px_, d_, pts_ = st
             rr = m.residuals(X_step(X0, px_), d_, pts_).reshape(-1)
             return float(np.sum(f_scale ** 2 * _rho((rr / f_scale) ** 2, LOSS)) / sig_r ** 2
                          + np.sum(d_[:, :3] ** 2) / sig_phi ** 2
                          + np.sum(d_[:, 3:] ** 2) / sig_b ** 2)
 
-        c0 = cost(px, d, pts)
-        lam = 1e-3
-        for _ in range(lm_iterations if rnd == 0 else 3):
-            iters += 1
-            r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
+        def linearise(st):
+            px_, d_, pts_ = st
+            r = m.residuals(X_step(X0, px_), d_, pts_).reshape(-1)
             w = _weights(r, LOSS, f_scale) / sig_r ** 2
-            A, C, B, gc, gp = blocks(*jacobians(px, d, pts), w, r)
+            A, C, B, gc, gp = blocks(*jacobians(px_, d_, pts_), w, r)
             A += np.diag(prior)
-            gc += prior * np.concatenate([np.zeros(6), d.ravel()])
+            gc += prior * np.concatenate([np.zeros(6), d_.ravel()])
             Dc = np.maximum(np.diag(A), 1e-300)
             Dp = np.maximum(np.einsum("tii->ti", C), 1e-300)
-            improved = False
-            for _ in range(8):
+
+            def solve(lam):
                 Cl = C + lam * np.einsum("ti,ij->tij", Dp, np.eye(3))
                 try:
                     Ci = np.linalg.inv(Cl)
-                    Cis = sparse.block_diag(list(Ci), format="csr")
-                    BCi = B @ Cis
+                    BCi = B @ sparse.block_diag(list(Ci), format="csr")
                     S = A + lam * np.diag(Dc) - np.asarray((BCi @ B.T).todense())
-                    rhs = -(gc - BCi @ gp.reshape(-1))
-                    dc = np.linalg.solve(S, rhs)
+                    dc = np.linalg.solve(S, -(gc - BCi @ gp.reshape(-1)))
                 except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
+                    return None
                 dp = -np.einsum("tij,tj->ti", Ci, gp + (B.T @ dc).reshape(T, 3))
-                px_n, d_n, pts_n = px + dc[:6], d + dc[6:].reshape(V, 6), pts + dp
+                d_n = d_ + dc[6:].reshape(V, 6)
                 d_n[~used] = 0.0
-                c1 = cost(px_n, d_n, pts_n)
-                if np.isfinite(c1) and c1 < c0:
-                    px, d, pts, c0 = px_n, d_n, pts_n, c1
-                    lam = max(lam / 10, 1e-9)
-                    improved = True
-                    break
-                lam *= 10
-            if not improved or np.linalg.norm(dc[:3]) < 1e-12:
-                break
+                return (px_ + dc[:6], d_n, pts_ + dp), bool(np.linalg.norm(dc[:3]) < 1e-12)
+            return solve
+
+        out = levenberg_marquardt((px, d, pts), cost, linearise,
+                                  max_iter=lm_iterations if rnd == 0 else 3)
+        (px, d, pts), iters = out.state, iters + out.iterations
         # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
         r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)

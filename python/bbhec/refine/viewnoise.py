@@ -30,6 +30,7 @@ from typing import Optional
 import numpy as np
 
 from ..geometry import R_from_rotvecs, make_T
+from .lm import levenberg_marquardt
 from .lsq import _rho, _robust_sigma
 from .posenoise import PoseNoiseRefinement
 from .residuals import residuals_for
@@ -161,42 +162,37 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
         f_scale = 2.0 * sig_r
         prior = np.concatenate([np.zeros(6), np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)])
 
-        def cost(px_, d_):
+        def cost(st):
+            px_, d_ = st
             rr = model.residuals(px_, d_)
             z = (rr / f_scale) ** 2
             return float(np.sum(f_scale ** 2 * _rho(z, loss)) / sig_r ** 2
                          + np.sum(d_[:, :3] ** 2) / sig_phi ** 2
                          + np.sum(d_[:, 3:] ** 2) / sig_b ** 2)
 
-        c0 = cost(px, d)
-        lam = 1e-3
-        # Warm-started after the first round: a few steps follow the new scales.
-        for _ in range(lm_iterations if rnd == 0 else 3):
-            iters += 1
-            r = model.residuals(px, d)
+        def linearise(st):
+            px_, d_ = st
+            r = model.residuals(px_, d_)
             w = _weights(r, loss, f_scale) / sig_r ** 2
-            J = model.jacobian(px, d, scale)
+            J = model.jacobian(px_, d_, scale)
             H = _normal(J, w) + np.diag(prior)
-            g = J.T @ (w * r) + prior * np.concatenate([px * 0, d.ravel()])
+            g = J.T @ (w * r) + prior * np.concatenate([px_ * 0, d_.ravel()])
             Dg = np.maximum(np.diag(H), 1e-300)
-            improved = False
-            for _ in range(8):
+
+            def solve(lam):
                 try:
                     step = -np.linalg.solve(H + lam * np.diag(Dg), g)
                 except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
-                p_new, d_new = px + step[:6], d + step[6:].reshape(V, 6)
+                    return None
+                d_new = d_ + step[6:].reshape(V, 6)
                 d_new[~used] = 0.0
-                c1 = cost(p_new, d_new)
-                if c1 < c0:
-                    px, d, c0 = p_new, d_new, c1
-                    lam = max(lam / 10, 1e-9)
-                    improved = True
-                    break
-                lam *= 10
-            if not improved or np.linalg.norm(step[:3]) < 1e-12:
-                break
+                return (px_ + step[:6], d_new), bool(np.linalg.norm(step[:3]) < 1e-12)
+            return solve
+
+        # Warm-started after the first round: a few steps follow the new scales.
+        out = levenberg_marquardt((px, d), cost, linearise,
+                                  max_iter=lm_iterations if rnd == 0 else 3)
+        (px, d), iters = out.state, iters + out.iterations
         # Re-estimate the three scales (image residuals, then the two prior groups below).
         r = model.residuals(px, d)
         w = _weights(r, loss, f_scale)

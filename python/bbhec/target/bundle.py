@@ -67,6 +67,7 @@ from scipy import sparse
 
 from ..camera import normalised_to_pixels
 from ..geometry import R_from_rotvecs
+from ..refine.lm import levenberg_marquardt
 from ..refine.uncertainty import _weights
 
 __all__ = ["BundleOptions", "BundleResult", "bundle_adjust", "F_SCALE", "LOSSES"]
@@ -375,46 +376,39 @@ def _levenberg_marquardt(model: "_Model", p: np.ndarray, loss: str, max_iter: in
     because its sparse (LSMR) steps took 20-60x longer on the real sets, measured.
     Returns (p, residuals, Jacobian, weights, residual evaluations).
     """
-    def cost(r):
-        return _robust_cost(r, loss)
+    scale = model.steps() * 1e3
+    last: dict = {}
 
-    r = model.residuals(p)
-    c = cost(r)
-    lam = 1e-4
-    nfev = 1
-    J = model.jacobian(p)
-    nfev += 2 * (12 + 6 + 4)
-    for _ in range(max_iter):
+    def linearise(st):
+        q, r = st
+        J = last["J"] = model.jacobian(q)
         w = _weights(r, loss, F_SCALE)
         H, _ = _information_only(J, w)
         g = J.T @ (w * r)
         d = np.maximum(np.diag(H), 1e-12 * max(float(np.max(np.diag(H))), 1e-300))
-        improved = False
-        for _ in range(12):
+
+        def solve(lam):
             try:
                 step = -np.linalg.solve(H + lam * np.diag(d), g)
             except np.linalg.LinAlgError:
-                lam *= 10
-                continue
-            p_new = p + step
-            r_new = model.residuals(p_new)
-            nfev += 1
-            c_new = cost(r_new)
-            if np.isfinite(c_new) and c_new <= c:
-                improved = True
-                break
-            lam *= 10
-        if not improved:
-            break
-        rel = (c - c_new) / max(c, 1e-300)
-        p, r, c = p_new, r_new, c_new
-        lam = max(lam / 10, 1e-10)
-        small_step = np.all(np.abs(step) <= 1e-10 * np.maximum(np.abs(p), model.steps() * 1e3))
-        if rel < 1e-12 or small_step:
-            break
+                return None
+            q_new = q + step
+            small = bool(np.all(np.abs(step) <= 1e-10 * np.maximum(np.abs(q_new), scale)))
+            return (q_new, model.residuals(q_new)), small
+        return solve
+
+    r = model.residuals(p)
+    out = levenberg_marquardt((p, r), lambda st: _robust_cost(st[1], loss), linearise,
+                              max_iter=max_iter, lam=1e-4, lam_min=1e-10, rel_tol=1e-12,
+                              tries=12)
+    p, r = out.state
+    w = _weights(r, loss, F_SCALE)
+    nfev = 1 + out.evaluations + out.iterations * 2 * (12 + 6 + 4)
+    J = last["J"]
+    if out.reason == "max_iter":
+        # Stopped mid-descent: the caller's variance components need the Jacobian here.
         J = model.jacobian(p)
         nfev += 2 * (12 + 6 + 4)
-    w = _weights(r, loss, F_SCALE)
     return p, r, J, w, nfev
 
 
