@@ -152,6 +152,33 @@ def test_tracks_with_view_noise_reports_its_own_calibrated_uncertainty():
     assert np.allclose(d["rotation_deg"], np.degrees(np.sqrt(np.diag(C)[:3])))
 
 
+def test_tracks_model_reports_its_own_calibrated_uncertainty():
+    """``--refine-model tracks`` (poses exact) reports its own covariance of X, the points
+    marginalised, not the pairwise one; on exact robot poses its error-over-sigma RMS is near 1
+    per axis over seeds."""
+    from bbhec.geometry import rotvec_from_R
+    from bbhec.refine.uncertainty import MODEL_COVARIANCE_METHOD
+
+    z = []
+    for seed in range(8):
+        p = chain_problem(seed, views=10)
+        r0 = refine(p, p.X_true, loss="cauchy")
+        t = refine_tracks(p, r0.X)
+        assert t.covariance_X is not None and t.covariance_X.shape == (6, 6)
+        err = np.concatenate([rotvec_from_R(p.X_true[:3, :3].T @ t.X[:3, :3]),
+                              t.X[:3, 3] - p.X_true[:3, 3]])
+        z.append(err / np.sqrt(np.diag(t.covariance_X)))
+    rms = np.sqrt(np.mean(np.square(z), axis=0))
+    assert np.all((rms > 0.4) & (rms < 1.8)), rms
+    sol = bbhec.solve(chain_problem(3, views=10),
+                      bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off",
+                                    refine_model="tracks"))
+    d = sol.to_dict()["uncertainty"]
+    assert d["method"] == MODEL_COVARIANCE_METHOD
+    C = sol.refinement.tracks.covariance_X
+    assert np.allclose(d["rotation_deg"], np.degrees(np.sqrt(np.diag(C)[:3])))
+
+
 def test_tracks_eye_to_hand():
     """Eye-to-hand (a fixed camera watching points on the gripper): the tracks are static in the
     gripper frame; both tracks models are nearer the truth than the pairwise fit (RMS, 3 seeds)."""

@@ -534,6 +534,8 @@ def solve(
         cov = None
         if refinement is not None and refinement.pose_noise is not None:
             cov = refinement.pose_noise.covariance_X      # the model's own, where it has one
+        elif refinement is not None and getattr(refinement, "tracks", None) is not None:
+            cov = refinement.tracks.covariance_X
         unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale, covariance=cov)
     keep_linf = refinement is not None or removal is not None or board is not None
     sol = _solution(problem, raw, prior_label, X=X, errors=errors, inliers=inliers,

@@ -118,6 +118,10 @@ class TracksRefinement:
     wall_time_s: float
     #: Kept for the interface of the robot-noise models (bbhec.solution reads ``per``).
     per: str = "track"
+    #: (6, 6) covariance of X (ω about the camera axes [rad], δt along the gripper axes) under
+    #: this model, the points marginalised (:func:`covariance_over_points`); None when the
+    #: fit did not move from its start.
+    covariance_X: Optional[np.ndarray] = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"model": "tracks (bundle adjustment of X and the scene points over every view "
@@ -246,11 +250,41 @@ def refine_tracks(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
     X = X_step(X0, p)
     r1 = raw(p)
     c0, c1 = robust_cost(r0, LOSS, f_scale), robust_cost(r1, LOSS, f_scale)
+    cov = None
     if c1 > c0:  # never worse than the start
         X, r1, c1 = make_T(X0[:3, :3], X0[:3, 3]), r0, c0
+    else:
+        sigma1 = 1.4826 * float(np.median(np.abs(r1)))
+        cov = covariance_over_points(sparse.csr_matrix(out.jac), T, sigma1)
     return TracksRefinement(
         X=X, n_tracks=T, n_observations=n_obs,
         median_views=float(np.median(tr.views_per_track)) if T else 0.0,
         sigma_start_rad=sigma0, sigma_rad=1.4826 * float(np.median(np.abs(r1))),
         cost_start=c0, cost=c1, evaluations=int(out.nfev),
-        wall_time_s=time.perf_counter() - start)
+        wall_time_s=time.perf_counter() - start, covariance_X=cov)
+
+
+def covariance_over_points(J, n_points: int, sigma: float) -> np.ndarray:
+    """X's (6, 6) covariance ``σ² S⁻¹`` from a Jacobian over (X's 6, then 3 per point), with
+    ``S = H_xx − H_xp H_pp⁻¹ H_px`` the Schur complement of the points in ``H = JᵀJ`` (each
+    point's 3x3 block inverted on its own).  ``J``: scipy's loss-weighted Jacobian at the
+    answer, so H is the Gauss–Newton Hessian of the robust cost; ``σ``: the residuals' robust
+    sigma (radians).  A point seen along a single direction has a singular block: its
+    pseudo-inverse is used."""
+    from scipy import sparse
+
+    J = sparse.csr_matrix(J)
+    Jx = np.asarray(J[:, :6].todense())
+    Jp = J[:, 6:].tocsc()
+    Hxx = Jx.T @ Jx
+    Hxp = np.asarray((Jp.T @ Jx).T)                       # (6, 3T)
+    Hpp = (Jp.T @ Jp).tocsr()
+    blocks = np.zeros((n_points, 3, 3))
+    for k in range(3):
+        for m in range(3):
+            blocks[:, k, m] = np.asarray(Hpp[np.arange(n_points) * 3 + k,
+                                             np.arange(n_points) * 3 + m]).reshape(-1)
+    inv = np.linalg.pinv(blocks, hermitian=True)
+    Hxp3 = Hxp.reshape(6, n_points, 3)
+    S = Hxx - np.einsum("itk,tkl,jtl->ij", Hxp3, inv, Hxp3)
+    return sigma ** 2 * np.linalg.pinv(0.5 * (S + S.T), hermitian=True)
