@@ -8,8 +8,9 @@
 * The shared koide_calib_a images reconstructed by pycolmap itself (extract, exhaustive match,
   incremental mapping: about 16 s on 2 idle cores), imported and solved (30 s limit): within the
   tolerance of test_match_real.py's match + solve (1.2° / 12 mm of X_reference; bbhec match +
-  solve measured 0.97° / 7.9 mm, this import 1.05-1.06° / 7.4-8.5 mm over runs: the
-  multi-threaded reconstruction is not bit-reproducible, 1079-1086 points, 16-17 motions).  It
+  solve measured 0.97° / 7.9 mm; this import, single-threaded so that every run reconstructs
+  the same model, 1082 points, 16 motions: 1.00° / 8.3 mm on two runs, about 70 s of
+  reconstruction).  It
   also needs the Rust extension; set BBHEC_SKIP_COLMAP_RECONSTRUCTION=1 to leave it out locally.
 
 Skipped with a reason when pycolmap (or OpenCV, or the data) is missing; failures when CI=true.
@@ -227,13 +228,20 @@ def test_koide_reconstruction_imports_and_solves(pycolmap, shared_data, cli, tmp
     reader.camera_model = "OPENCV"  # a prior from camera_info (COLMAP's pixel convention), refined by the BA
     reader.camera_params = ",".join(repr(float(x)) for x in
                                     [K.K[0, 0], K.K[1, 1], K.K[0, 2] + 0.5, K.K[1, 2] + 0.5, *K.dist[:4]])
+    # One thread everywhere: COLMAP's multi-threaded reconstruction is not reproducible, and on
+    # a loaded machine it registered a different model (15 motions instead of 17, X 17.7 mm off
+    # where an idle run gave 8.6 mm); single-threaded it is the same model on every run.
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.sift.max_num_features = 4000
+    extraction.num_threads = 1
     pycolmap.extract_features(db, str(d), image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = 1
+    pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
     mapping = pycolmap.IncrementalPipelineOptions()
     mapping.random_seed = 0
+    mapping.num_threads = 1
     recs = pycolmap.incremental_mapping(db, str(d), str(tmp_path / "sparse"), mapping)
     t_rec = time.time() - t0
     best = max(recs, key=lambda k: recs[k].num_reg_images())
