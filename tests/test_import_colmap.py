@@ -6,7 +6,7 @@
   unprojection for every supported model; an unsupported model, a model folder that is not a
   model, or poses paired the wrong way round are refused with exit 3 and nothing written.
 * The shared koide_calib_a images reconstructed by pycolmap itself (extract, exhaustive match,
-  incremental mapping: about 16 s on 2 idle cores), imported and solved (30 s limit): within the
+  incremental mapping, one thread), imported and solved (30 s limit): within the
   tolerance of test_match_real.py's match + solve (1.2° / 12 mm of X_reference; bbhec match +
   solve measured 0.97° / 7.9 mm; this import, single-threaded so that every run reconstructs
   the same model, 1082 points, 16 motions: 1.00° / 8.3 mm on two runs, about 70 s of
