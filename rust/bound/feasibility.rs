@@ -95,6 +95,16 @@ pub struct Scratch {
 }
 
 impl Scratch {
+    /// `(residual, correspondence)` of every non-empty lens of the last test at its last
+    /// witness: exact, or an upper bound within the margin (where the Lipschitz bound of the
+    /// separation skipped the lens); `+∞` for lenses not evaluated.
+    pub fn lens_values(&self) -> impl Iterator<Item = (f64, usize)> + '_ {
+        self.lenses
+            .iter()
+            .zip(&self.values)
+            .map(|(&(k, _), &v)| (v, k as usize))
+    }
+
     /// The correspondences whose lenses the last [`Tester::test_with_hints`] cut most recently
     /// (at most [`HINTS`]): hints for the tests of the cube's children.
     pub fn hints(&self) -> Hints {

@@ -85,7 +85,13 @@
 //! Lagrangian bound of the LP's multipliers ([`active_set::dual_bound`], valid for any
 //! non-negative multipliers) exceeds the margin; every other outcome keeps the cube. The
 //! translation box comes from the rows of §3 at `α = ε + δ` ([`SecondOrder::translation_box`]):
-//! the least and largest `t_j` over those rows, each certified by its dual bound.
+//! the least and largest `t_j` over those rows, each certified by its dual bound, found by
+//! cutting planes (each LP over the rows most violated so far: the dual bound of any subset
+//! of the rows bounds the LP over all of them, so every round is valid; once none is
+//! violated it is the optimum over all). The lifted LP is skipped where it provably cannot
+//! prune: each row (5) exceeds its row (4) by at most `2 ρ Σ_ij |c_ij| w_j` in the box of
+//! `z`, so where the optimum of rows (4) plus twice the largest such term is within the
+//! margin, so is the optimum of rows (5) ([`SecondOrder::test_lifted`]).
 
 use crate::active_set;
 use crate::bound::MotionRows;
@@ -107,6 +113,12 @@ const ORTHO: f64 = 4e-6;
 /// Weight of the slack in the bound-tightening LPs (scaled units): large, so that their
 /// optimum stays on the rows.
 const TIGHTEN_K: f64 = 1e3;
+/// Most cutting-plane rounds of one translation-box LP (then its last dual bound is used).
+const BOX_ROUNDS: usize = 12;
+/// Rows added per round of a translation-box LP.
+const BOX_CUTS: usize = 8;
+/// Violation (scaled units, `t = t_max u`) above which a row joins a translation-box LP.
+const BOX_VIOLATION: f64 = 1e-12;
 /// Most correspondences cut per round.
 const CUTS_PER_ROUND: usize = 6;
 
@@ -345,6 +357,8 @@ struct Row {
     a_w: Vector3<f64>,
     c: Matrix3<f64>,
     beta: f64,
+    /// `ρ Σ_ij |c_ij| w_j`: the most `Σ c_ij z_ij` reaches in the box of `z` (robot units).
+    beta_box: f64,
     b: f64,
 }
 
@@ -366,13 +380,27 @@ pub struct Scratch {
     rows7: Vec<([f64; 7], f64)>,
     rows16: Vec<([f64; 16], f64)>,
     box_rows: Vec<([f64; 3], f64)>,
-    violated: Vec<(f64, usize, Row)>,
+    /// Violated rows: (value, correspondence in `corrs`, corner).
+    violated: Vec<(f64, usize, usize)>,
     buf: active_set::Buffers,
     tau_ref: Vec<Vector3<f64>>,
     taus: Vec<Vector3<f64>>,
     scored: Vec<(f64, usize)>,
+    /// `R_B R_c` per motion.
+    rb_r: Vec<Matrix3<f64>>,
+    /// The rows of the working set of a translation-box LP (cutting planes).
+    box_work: Vec<([f64; 3], f64)>,
+    /// Twice the largest `beta_box` of the rows built (robot units): how far the optimum of
+    /// the LP of rows (5) can exceed that of rows (4).
+    lift_gap: f64,
+    /// Rows violated at a translation-box LP's optimum: (violation, row).
+    box_cut: Vec<(f64, usize)>,
     /// What `corrs` holds the rays of (see [`SecondOrder::rays`]).
     rays_key: Option<RaysKey>,
+    /// A subset chosen by [`SecondOrder::choose`] (correspondence indices, ascending) and the
+    /// tests ([`SecondOrder::id`]) and centre rotation (bits) it is for.
+    chosen: Vec<usize>,
+    chosen_for: Option<(u64, [u64; 9])>,
 }
 
 /// The rays of one test: the tests' instance ([`SecondOrder::id`]), centre rotation, lens
@@ -463,52 +491,111 @@ impl<'a> SecondOrder<'a> {
     /// decide the test). Leaving correspondences out only drops constraints, so every test on
     /// the subset is still valid.
     fn rays(&self, rotation: &Matrix3<f64>, alpha: f64, witness: &[f64; 3], s: &mut Scratch) {
+        let rotation_bits = std::array::from_fn(|i| rotation[i].to_bits());
+        let keep = self.max_correspondences;
+        // A subset chosen by the caller for these tests and this rotation
+        // ([`SecondOrder::choose`]): the same for every test of the cube, whatever its angle
+        // and start.
+        let preset = s.chosen_for == Some((self.id, rotation_bits));
         // The translation box and the test of a cube ask for the same rays: computed once.
         let key = RaysKey {
             id: self.id,
-            rotation: std::array::from_fn(|i| rotation[i].to_bits()),
-            alpha: alpha.to_bits(),
-            witness: witness.map(f64::to_bits),
-            keep: self.max_correspondences,
+            rotation: rotation_bits,
+            alpha: if preset { 0 } else { alpha.to_bits() },
+            witness: if preset { [0; 3] } else { witness.map(f64::to_bits) },
+            keep,
         };
         if s.rays_key == Some(key) {
             return;
         }
         s.rays_key = Some(key);
+        if preset {
+            s.rb_r.clear();
+            s.rb_r
+                .extend(self.problem.motions.iter().map(|m| m.rotation * rotation));
+            s.corrs.clear();
+            for &k in &s.chosen {
+                let c = &self.problem.correspondences[k];
+                s.corrs.push(Corr {
+                    p: rotation * c.ray_i,
+                    q: (s.rb_r[c.motion] * c.ray_j).normalize(),
+                    motion: c.motion,
+                    corners: [Row::default(); 2],
+                    n_corners: 0,
+                });
+            }
+            return;
+        }
         s.corrs.clear();
-        for c in &self.problem.correspondences {
-            let m = &self.problem.motions[c.motion];
-            s.corrs.push(Corr {
+        // q = R_B R x_j with R_B R formed once per motion.
+        s.rb_r.clear();
+        s.rb_r
+            .extend(self.problem.motions.iter().map(|m| m.rotation * rotation));
+        let corr = |k: usize, rb_r: &[Matrix3<f64>]| {
+            let c = &self.problem.correspondences[k];
+            Corr {
                 p: rotation * c.ray_i,
-                q: (m.rotation * (rotation * c.ray_j)).normalize(),
+                q: (rb_r[c.motion] * c.ray_j).normalize(),
                 motion: c.motion,
                 corners: [Row::default(); 2],
                 n_corners: 0,
-            });
-        }
+            }
+        };
+        let n = self.problem.correspondences.len();
         let keep = self.max_correspondences;
-        if s.corrs.len() <= keep || alpha >= std::f64::consts::FRAC_PI_2 {
+        if n <= keep || alpha >= std::f64::consts::FRAC_PI_2 {
+            s.corrs.extend((0..n).map(|k| corr(k, &s.rb_r)));
             return;
         }
+        // Scored first (the rays alone), the records built for the kept ones only.
         let angle = LensAngle::new(alpha);
         let t = Vector3::from(*witness);
         self.motions.baselines_at(&t, &mut s.taus);
         s.scored.clear();
-        let taus = &s.taus;
-        s.scored.extend(s.corrs.iter().enumerate().map(|(k, c)| {
-            let v = Lens::with_angle(&c.p, &c.q, &angle)
-                .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
-            (v, k)
-        }));
+        let (taus, rb_r) = (&s.taus, &s.rb_r);
+        s.scored
+            .extend(self.problem.correspondences.iter().enumerate().map(|(k, c)| {
+                let p = rotation * c.ray_i;
+                let q = (rb_r[c.motion] * c.ray_j).normalize();
+                let v = Lens::with_angle(&p, &q, &angle)
+                    .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
+                (v, k)
+            }));
         let scored = &mut s.scored;
         scored.select_nth_unstable_by(keep, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         scored.truncate(keep);
         scored.sort_unstable_by_key(|&(_, k)| k);
-        for (i, &(_, k)) in scored.iter().enumerate() {
-            // k ≥ i (ascending indices, one each), so the move never overwrites a ray still due.
-            s.corrs[i] = s.corrs[k];
+        let (scored, rb_r) = (&s.scored, &s.rb_r);
+        s.corrs.extend(scored.iter().map(|&(_, k)| corr(k, rb_r)));
+    }
+
+    /// Sets the subset of at most [`SecondOrder::max_correspondences`] correspondences that
+    /// these tests use for the cube of centre `rotation`: those of the largest scores of
+    /// `scored` (`(score, correspondence)`, e.g. the first-order lens residuals at the cube's
+    /// witness: the lenses nearest to cutting it). Any subset keeps every test valid (fewer
+    /// rows, a weaker relaxation); this one saves the tests their own scoring of every
+    /// correspondence (one support value each).
+    pub fn choose(
+        &self,
+        rotation: &Matrix3<f64>,
+        scored: impl Iterator<Item = (f64, usize)>,
+        s: &mut Scratch,
+    ) {
+        let keep = self.max_correspondences;
+        let n = self.problem.correspondences.len();
+        s.scored.clear();
+        s.scored.extend(scored.filter(|&(_, k)| k < n));
+        if s.scored.len() > keep {
+            s.scored
+                .select_nth_unstable_by(keep, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            s.scored.truncate(keep);
         }
-        s.corrs.truncate(keep);
+        s.chosen.clear();
+        s.chosen.extend(s.scored.iter().map(|&(_, k)| k));
+        s.chosen.sort_unstable();
+        s.chosen.dedup();
+        s.chosen_for = Some((self.id, std::array::from_fn(|i| rotation[i].to_bits())));
+        s.rays_key = None;
     }
 
     /// A valid translation box for the cube with centre `rotation` at `alpha = ε + δ`: the
@@ -552,28 +639,58 @@ impl<'a> SecondOrder<'a> {
         }
         let (lo, hi) = ([-1.0; 3], [1.0; 3]);
         let mut out = full;
+        // Cutting planes: each LP over a working set of the rows, the rows most violated at
+        // its optimum added until none is (then it is the optimum over all of them). The dual
+        // bound of any subset of the rows bounds the LP over all of them (fewer rows, a lower
+        // minimum), so every round's bound is valid. The working set is kept from one
+        // coordinate to the next.
+        s.box_work.clear();
         for j in 0..3 {
             for sign in [1.0, -1.0] {
                 let mut c = [0.0; 3];
                 c[j] = sign;
-                counts.lps += 1;
-                let Some(ans) =
-                    active_set::solve_with(&s.box_rows, &c, &lo, &hi, &start, &mut s.buf)
-                else {
-                    continue;
-                };
-                if !ans.optimal {
+                let mut bound = f64::NEG_INFINITY;
+                for _round in 0..BOX_ROUNDS {
+                    counts.lps += 1;
+                    let Some(ans) =
+                        active_set::solve_with(&s.box_work, &c, &lo, &hi, &start, &mut s.buf)
+                    else {
+                        break;
+                    };
+                    if !ans.optimal {
+                        break;
+                    }
+                    // min sign·u_j ≥ bound over the working set, hence over every row
+                    // (weak duality).
+                    bound = active_set::dual_bound(
+                        &s.box_work,
+                        &c,
+                        &lo,
+                        &hi,
+                        ans.active_rows(),
+                        ans.row_multipliers(),
+                    );
+                    let x = ans.x;
+                    s.box_cut.clear();
+                    s.box_cut.extend(s.box_rows.iter().enumerate().filter_map(|(k, (h, b))| {
+                        let v = h[0] * x[0] + h[1] * x[1] + h[2] * x[2] - b;
+                        (v > BOX_VIOLATION).then_some((v, k))
+                    }));
+                    if s.box_cut.is_empty() {
+                        break;
+                    }
+                    if s.box_cut.len() > BOX_CUTS {
+                        s.box_cut
+                            .select_nth_unstable_by(BOX_CUTS, |a, b| b.0.total_cmp(&a.0));
+                        s.box_cut.truncate(BOX_CUTS);
+                    }
+                    for &(_, k) in &s.box_cut {
+                        s.box_work.push(s.box_rows[k]);
+                    }
+                }
+                if bound == f64::NEG_INFINITY {
                     continue;
                 }
-                // min sign·u_j ≥ bound, for every u of the rows (weak duality).
-                let bound = active_set::dual_bound(
-                    &s.box_rows,
-                    &c,
-                    &lo,
-                    &hi,
-                    ans.active_rows(),
-                    ans.row_multipliers(),
-                );
                 let pad = 1e-9 + 1e-12 * bound.abs();
                 let v = (bound - pad) * tm;
                 if sign > 0.0 {
@@ -600,6 +717,23 @@ impl<'a> SecondOrder<'a> {
         eps: f64,
         tbox: &TranslationBox,
         start: &[f64; 3],
+        s: &mut Scratch,
+        counts: &mut SecondOrderCounts,
+    ) -> bool {
+        self.test_lifted(rotation, rho, eps, tbox, start, self.lifted, s, counts)
+    }
+
+    /// [`SecondOrder::test`] with the LP of rows (5) where `lifted` (instead of
+    /// [`SecondOrder::lifted`]): the search's staged tests of the anytime bound go without it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn test_lifted(
+        &self,
+        rotation: &Matrix3<f64>,
+        rho: f64,
+        eps: f64,
+        tbox: &TranslationBox,
+        start: &[f64; 3],
+        lifted: bool,
         s: &mut Scratch,
         counts: &mut SecondOrderCounts,
     ) -> bool {
@@ -660,10 +794,19 @@ impl<'a> SecondOrder<'a> {
             self.build_rows(s, sin_eps, rho, &t_ref, &w);
         }
         let mut rows = std::mem::take(&mut s.rows7);
-        let (pruned, _) = self.relax::<7>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
+        let (pruned, above) = self.relax::<7>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
         s.rows7 = rows;
-        if pruned || !self.lifted {
+        if pruned || !lifted {
             return pruned;
+        }
+        // The LP of rows (5) cannot prove what that of rows (4) missed by more than the
+        // products can add: each row (5) exceeds its row (4) by `Σ c_ij z_ij + β` at most,
+        // under `2 ρ Σ_ij |c_ij| w_j` in the box of `z` (`β` is at most its first term), so the
+        // lifted optimum is at most `above` + `s.lift_gap`; where that is within the margin it
+        // cannot discard the cube and is skipped (`above = −1`, from the round limit or a
+        // failed LP, never skips).
+        if above >= 0.0 && above + s.lift_gap <= self.margin {
+            return false;
         }
         let mut rows = std::mem::take(&mut s.rows16);
         let (pruned, _) = self.relax::<16>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
@@ -765,7 +908,12 @@ impl<'a> SecondOrder<'a> {
             self.separate(s, &t, &om, &z, lifted);
             if s.violated.is_empty() {
                 // A point that satisfies every row built: kept (the test), or the LP's optimum
-                // over every row (tightening).
+                // over every row (tightening). In the test, its largest row value, at most
+                // the LP's slack (the rows of the LP) or the margin (the others): an upper
+                // bound of the LP's optimum over every row, robot units.
+                if coord.is_none() {
+                    return (false, (x[sl] * scale).max(self.margin));
+                }
                 return (false, best);
             }
             if s.violated.len() > CUTS_PER_ROUND {
@@ -774,8 +922,8 @@ impl<'a> SecondOrder<'a> {
                 s.violated.truncate(CUTS_PER_ROUND);
             }
             for i in 0..s.violated.len() {
-                let r = s.violated[i].2;
-                rows.push(to_lp(&r));
+                let (_, k, j) = s.violated[i];
+                rows.push(to_lp(&s.corrs[k].corners[j]));
             }
             // A feasible start: the slack at the largest residual.
             let mut s0 = lo[sl];
@@ -826,6 +974,7 @@ impl<'a> SecondOrder<'a> {
         w: &Vector3<f64>,
     ) {
         self.motions.baselines_at(t_ref, &mut s.tau_ref);
+        let mut gap = 0.0f64;
         for c in s.corrs.iter_mut() {
             let rbt = &self.rbt[c.motion];
             let m = &self.motions.m[c.motion];
@@ -834,9 +983,11 @@ impl<'a> SecondOrder<'a> {
             let (rows, n) = corner_rows_fixed(&c.p, &c.q, rbt, sin_eps, rho);
             for (k, (n0, at)) in rows[..n].iter().enumerate() {
                 c.corners[k] = make_row(n0, at, m, tb, tr, w, rho);
+                gap = gap.max(c.corners[k].beta_box);
             }
             c.n_corners = n;
         }
+        s.lift_gap = 2.0 * gap;
     }
 
     fn motions_scale(&self) -> f64 {
@@ -855,13 +1006,16 @@ impl<'a> SecondOrder<'a> {
     ) {
         s.violated.clear();
         for (k, c) in s.corrs.iter().enumerate() {
-            let best = c.corners[..c.n_corners]
-                .iter()
-                .map(|r| (r.value(t, om, z, lifted), *r))
-                .filter(|(v, _)| *v > self.margin)
-                .max_by(|a, b| a.0.total_cmp(&b.0));
-            if let Some((v, r)) = best {
-                s.violated.push((v, k, r));
+            // (The last of equal values, as `max_by`; indices, not copies of the rows.)
+            let mut best = (f64::NEG_INFINITY, usize::MAX);
+            for (j, r) in c.corners[..c.n_corners].iter().enumerate() {
+                let v = r.value(t, om, z, lifted);
+                if v > self.margin && v >= best.0 {
+                    best = (v, j);
+                }
+            }
+            if best.1 != usize::MAX {
+                s.violated.push((best.0, k, best.1));
             }
         }
     }
@@ -888,6 +1042,7 @@ fn make_row(
         }
     }
     Row {
+        beta_box: rho * beta,
         a_t: m.transpose() * n0,
         a_w: at * tau_ref,
         c,
@@ -1159,5 +1314,58 @@ mod tests {
         }
         eprintln!("{kept} kept, {pruned_low} pruned at ε = E/2");
         assert!(pruned_low > 300, "only {pruned_low} pruned at ε = E/2");
+    }
+
+    /// The tests as the search runs them since issue 10 keep every cube that holds a solution:
+    /// the translation box by cutting planes, the correspondences chosen by
+    /// [`SecondOrder::choose`] from any scores (here random ones, also out of range and
+    /// repeated), its subset reused at a lower level, and the lifted LP behind its gate
+    /// (10⁵ random cubes, rotations inside them and problems with every error at most
+    /// `E(R, t)`; 0 violations). The box holds `t`, no test prunes at `ε = E`, and the lifted
+    /// test prunes at least where the plain one does (the gate only skips the lifted LP).
+    #[test]
+    fn chosen_subsets_cutting_plane_boxes_and_the_lift_gate_keep_every_solution() {
+        let mut rng = Rng::new(1093);
+        let (mut pruned_low, mut lifted_more) = (0usize, 0usize);
+        let mut s = Scratch::default();
+        let mut counts = SecondOrderCounts::default();
+        let trials = 100_000;
+        for trial in 0..trials {
+            let sigma = [0.02, 3e-3, 1e-3, 1e-4][trial % 4];
+            let cube = Cube {
+                centre: std::array::from_fn(|_| rng.uniform(-1.5, 1.5)),
+                half_side: sigma,
+            };
+            let r =
+                Vector3::from(cube.centre) + Vector3::from_fn(|_, _| rng.uniform(-sigma, sigma));
+            let rot = exp(&r);
+            let t = rng.unit_vector() * rng.uniform(0.0, 0.5);
+            let (problem, e) = problem_at(&mut rng, &rot, &t, trial % 7 == 3);
+            let mut so = SecondOrder::new(&problem, 10.0, 1e-9, 20);
+            so.max_correspondences = 4 + trial % 15; // 4..18 of the 18
+            let rc = cube.centre_rotation();
+            let rho = cube.uncertainty_angle();
+            let n = problem.correspondences.len();
+            let scores: Vec<(f64, usize)> = (0..n + 3)
+                .map(|_| (rng.uniform(-1.0, 1.0), (rng.uniform(0.0, (n + 2) as f64)) as usize))
+                .collect();
+            so.choose(&rc, scores.into_iter(), &mut s);
+            let tbox = so.translation_box(&rc, e + rho, &t.into(), &mut s, &mut counts);
+            assert!(tbox.contains(&t), "trial {trial}: box {tbox:?} misses t = {t:?}");
+            for lifted in [false, true] {
+                assert!(
+                    !so.test_lifted(&rc, rho, e, &tbox, &t.into(), lifted, &mut s, &mut counts),
+                    "trial {trial}: a cube holding E = {e} pruned (σ = {sigma}, lifted {lifted})"
+                );
+            }
+            let low = 0.5 * e;
+            let plain = so.test_lifted(&rc, rho, low, &tbox, &t.into(), false, &mut s, &mut counts);
+            let lifted = so.test_lifted(&rc, rho, low, &tbox, &t.into(), true, &mut s, &mut counts);
+            assert!(lifted || !plain, "trial {trial}: the lifted test kept what the plain pruned");
+            pruned_low += plain as usize;
+            lifted_more += (lifted && !plain) as usize;
+        }
+        eprintln!("{trials} kept; at ε = E/2 {pruned_low} pruned, {lifted_more} more lifted");
+        assert!(pruned_low > 10_000, "only {pruned_low} pruned at ε = E/2");
     }
 }
