@@ -65,7 +65,9 @@ pub struct Options {
     pub second_order_max_correspondences: usize,
     /// On problems of more correspondences than this, a second-order test first runs over
     /// this many (those nearest to cutting the witness, a valid weaker test, and its
-    /// translation box), and the full test only where that keeps the cube. Default `2048`.
+    /// translation box), and the full test only where that keeps the cube. Default `1024`
+    /// (measured on kuka_1 at `--tol 1e-3`, 1 thread: `L ≥ 0.9 E` after 19.1 s, 22.2 s with
+    /// 2048).
     pub second_order_prefilter: usize,
     /// A second-order test first tightens its translation box over its own rows (six small
     /// LPs, bound tightening; [`crate::second_order`]): a smaller box, smaller products
@@ -79,8 +81,16 @@ pub struct Options {
     /// much about; finer cubes get the full test. Default `0.03`.
     pub coarse_half_side: f64,
     /// Most correspondences of the coarse test (see `coarse_half_side`); a problem with no more
-    /// than this many is tested in full at every level. Default `2048`.
+    /// than this many is tested in full at every level. On larger problems every cube gets
+    /// the subset's test first, and the full test only where the subset keeps it (and it is
+    /// of at most `coarse_half_side`). Default `2048`.
     pub coarse_max_correspondences: usize,
+    /// Most correspondences (a count) of a smaller subset (every k-th) tested before the
+    /// coarse one on problems of more than `coarse_max_correspondences`: most cubes there are
+    /// pruned by a few lenses, found as well among fewer; `≥ coarse_max_correspondences`
+    /// turns it off. Default `256` (measured on kuka_1, 1 thread: the 106k cubes of depth 4
+    /// take 2.5 s instead of 6.6 s).
+    pub coarse_first_correspondences: usize,
     /// Most open cubes (a count) before the search takes the newest children first
     /// (depth-first) instead of finishing the level breadth-first; bounds the memory of a long
     /// search (216 bytes per open cube, at most twice that with the vectors' spare capacity).
@@ -114,10 +124,11 @@ impl Default for Options {
             second_order_half_side: 0.03,
             second_order_lifted: false,
             second_order_max_correspondences: 16_384,
-            second_order_prefilter: 2048,
+            second_order_prefilter: 1024,
             second_order_tighten: false,
             coarse_half_side: 0.03,
             coarse_max_correspondences: 2048,
+            coarse_first_correspondences: 256,
             max_open_cubes: 1 << 20,
             progress: None,
             progress_interval_s: 0.2,
@@ -154,6 +165,10 @@ impl fmt::Debug for Options {
             .field(
                 "coarse_max_correspondences",
                 &self.coarse_max_correspondences,
+            )
+            .field(
+                "coarse_first_correspondences",
+                &self.coarse_first_correspondences,
             )
             .field("max_open_cubes", &self.max_open_cubes)
             .field("progress", &self.progress.is_some())
@@ -241,6 +256,11 @@ impl Options {
                 "option coarse_max_correspondences = 0: must be >= 1".into(),
             ));
         }
+        if self.coarse_first_correspondences == 0 {
+            return Err(OptionsError(
+                "option coarse_first_correspondences = 0: must be >= 1".into(),
+            ));
+        }
         if self.max_open_cubes == 0 {
             return Err(OptionsError(
                 "option max_open_cubes = 0: must be >= 1".into(),
@@ -318,6 +338,13 @@ mod tests {
                     ..Default::default()
                 },
                 "coarse_max_correspondences",
+            ),
+            (
+                Options {
+                    coarse_first_correspondences: 0,
+                    ..Default::default()
+                },
+                "coarse_first_correspondences",
             ),
         ] {
             assert!(o.check().unwrap_err().0.contains(name), "{name}");

@@ -168,6 +168,9 @@ fn options_from(dict: Option<&Bound<'_, PyDict>>) -> PyResult<Options> {
             "second_order_tighten" => o.second_order_tighten = value.extract()?,
             "coarse_half_side" => o.coarse_half_side = float(&value)?,
             "coarse_max_correspondences" => o.coarse_max_correspondences = value.extract()?,
+            "coarse_first_correspondences" => {
+                o.coarse_first_correspondences = value.extract()?
+            }
             "target_error" => o.target_error = if none { None } else { Some(float(&value)?) },
             "progress_interval_s" => o.progress_interval_s = float(&value)?,
             other => return Err(value_error(format!("unknown option {other:?}"))),
@@ -265,6 +268,10 @@ fn solution_dict<'py>(py: Python<'py>, s: &Solution, o: &Options) -> PyResult<Bo
     op.set_item("second_order_tighten", o.second_order_tighten)?;
     op.set_item("coarse_half_side", o.coarse_half_side)?;
     op.set_item("coarse_max_correspondences", o.coarse_max_correspondences)?;
+    op.set_item(
+        "coarse_first_correspondences",
+        o.coarse_first_correspondences,
+    )?;
     op.set_item("target_error", o.target_error)?;
     op.set_item("progress_interval_s", o.progress_interval_s)?;
     d.set_item("options", op)?;

@@ -51,6 +51,7 @@ def test_usage_errors_exit_2(cli, tmp_path):
     ("--second-order-prefilter", "0", "second_order_prefilter"),
     ("--coarse-half-side", "inf", "coarse_half_side"),
     ("--coarse-max-corr", "0", "coarse_max_correspondences"),
+    ("--coarse-first-corr", "0", "coarse_first_correspondences"),
 ])
 def test_bad_option_values_exit_2_nothing_written(cli, tmp_path, flag, value, name):
     corr = write(tmp_path / "c.npz", make_arrays(seed=1, motions=3, points=4))

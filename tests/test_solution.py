@@ -136,7 +136,8 @@ def test_options_check():
 #: default that Options documents for it (None there).
 TUNING = {
     "max_cut_rounds": (0, 50), "second_order_max_correspondences": (0, 16384),
-    "second_order_prefilter": (0, 2048), "coarse_max_correspondences": (-1, 2048),
+    "second_order_prefilter": (0, 1024), "coarse_max_correspondences": (-1, 2048),
+    "coarse_first_correspondences": (0, 256),
     "max_open_cubes": (0, 1 << 20), "second_order_half_side": (-0.01, 0.03),
     "coarse_half_side": (float("nan"), 0.03), "second_order_lifted": ("yes", False),
     "second_order_tighten": (1, False),
@@ -172,6 +173,7 @@ def test_tuning_options_reach_the_core(core):
         assert sol.options[name] == default, name
     given = dict(max_open_cubes=77, second_order_half_side=0.01, second_order_prefilter=9,
                  coarse_half_side=0.2, coarse_max_correspondences=11, second_order_tighten=True,
+                 coarse_first_correspondences=5,
                  max_cut_rounds=40, second_order_lifted=True, second_order_max_correspondences=13)
     sol = bbhec.solve(problem, Options(**fast, **given))
     for name, value in given.items():

@@ -35,7 +35,7 @@ PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", 
 #: The search's tuning options (None: the core's default), by kind: counts (integers >= 1),
 #: half-sides of rotation cubes (radians >= 0) and switches.
 CORE_COUNTS = ("max_cut_rounds", "second_order_max_correspondences", "second_order_prefilter",
-               "coarse_max_correspondences", "max_open_cubes")
+               "coarse_max_correspondences", "coarse_first_correspondences", "max_open_cubes")
 CORE_HALF_SIDES = ("second_order_half_side", "coarse_half_side")
 CORE_FLAGS = ("second_order_lifted", "second_order_tighten")
 #: How the uncertainty of a target-based X is estimated (result.json uncertainty.method).
@@ -114,7 +114,7 @@ class Options:
     second_order_max_correspondences: Optional[int] = None
     #: On problems of more correspondences than this (a count >= 1), a second-order test first
     #: runs over this many, and the full test only where that keeps the cube.  None
-    #: (default): the core's, 2048.
+    #: (default): the core's, 1024.
     second_order_prefilter: Optional[int] = None
     #: Tighten the second-order test's translation box over its own rows first (six small
     #: LPs: a few fewer cubes, about 3x the time on the README sample).  None (default): the
@@ -125,8 +125,13 @@ class Options:
     #: None (default): the core's, 0.03 rad.
     coarse_half_side: Optional[float] = None
     #: Most correspondences (a count >= 1) of that coarse test; problems with no more are
-    #: tested in full at every level.  None (default): the core's, 2048.
+    #: tested in full at every level; on larger ones every cube gets it first, the full test
+    #: only where it keeps the cube.  None (default): the core's, 2048.
     coarse_max_correspondences: Optional[int] = None
+    #: Most correspondences (a count >= 1) of a smaller subset tested before the coarse one on
+    #: problems of more than ``coarse_max_correspondences`` (at least that many: off).  None
+    #: (default): the core's, 256.
+    coarse_first_correspondences: Optional[int] = None
     #: Most open cubes (a count >= 1) before the search takes the newest children first
     #: (depth-first), which bounds its memory (about 216 bytes per open cube, at most twice
     #: that with spare capacity).  None (default): the core's, 1048576 (under 0.5 GB).

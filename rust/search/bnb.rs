@@ -20,6 +20,18 @@
 //!   The first-order test of a coarse cube costs O(N) once its hints no longer decide it, and
 //!   at half-sides above 0.03 rad (δ ≥ 0.05 rad, far above the errors of real sets) the few
 //!   lenses that discard a cube are as often in the subset.
+//! * The cascade (issue 10): on those problems *every* cube gets the subsets' tests first —
+//!   every k-th of at most `coarse_first_correspondences`, then of at most
+//!   `coarse_max_correspondences`, each warm-started from the last one's witness — and the
+//!   full first-order test only where they keep it (and it is of at most
+//!   `coarse_half_side`): a subset that is infeasible proves the cube infeasible
+//!   ([`CoarseSubset`]), and most cubes are pruned by a few lenses, found as well among
+//!   fewer. A cube of the second-order test that the subsets keep gets the second-order
+//!   prefilter next (its correspondences chosen from the largest subset's lens residuals,
+//!   [`SecondOrder::choose`]), before the full first-order test, which costs more and prunes
+//!   less there; where the full first-order test ran, its lens residuals choose them (no
+//!   scoring of its own). Measured on kuka_1, 1 thread, `--tol 1e-3`: the 46,820 cubes of
+//!   depth 5 took 36 s in full tests; with the cascade 8 s.
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
 //!   per call so the library is fork-safe); `U` is updated between batches, so every batch
 //!   prunes with the newest `U`, and the result does not depend on the number of threads.
@@ -42,6 +54,13 @@
 //!   second-order test keeps is also tested by it at a staged level,
 //!   [`Search::second_order_level`] (in the translation box of its pruning test, which holds
 //!   every `t` of error at most the threshold, hence at any lower level).
+//! * Best-first on that bound, in two buckets ([`DEFER_STAGE`]): the children of a kept cube
+//!   whose bound reaches `DEFER_STAGE` of the threshold wait until every other open cube is
+//!   done, so the search spends no time refining cubes that do not hold `L` down until `L`
+//!   has reached that stage. The deferred cubes are open cubes with their bounds (counted
+//!   in `L`); the order depends on the cubes alone, so the answer is the same for any
+//!   number of threads. Measured on kuka_1 at `--tol 1e-3`, 1 thread: `L ≥ 0.9 E` after
+//!   34 s instead of 57 s (same cubes tested).
 //! * The candidates for `U` chosen from one batch are probed while the next batch is tested
 //!   (they read only the `U` of when they were chosen), not in a serial section between the
 //!   two; the answer stays independent of the number of threads.
@@ -89,11 +108,17 @@ const BOUND_STAGE: f64 = 1.25;
 /// how often `L` rises).
 const BOUND_LAG: f64 = 1.5;
 /// The first level of the second-order staged test, a fraction of the threshold
-/// ([`Search::second_order_level`]).
-const SECOND_STAGE: f64 = 0.9;
+/// ([`Search::second_order_level`]). Above 0.9 by more than the default tolerance, so that
+/// the bound it proves, `0.92 (1 − rel_tol) U`, is at least `0.9 E` (0.9 gave 0.8991 E).
+const SECOND_STAGE: f64 = 0.92;
 /// No second-order staged test where the bound is within this fraction of the threshold (the
 /// search's own pruning closes that gap).
 const SECOND_STAGE_GAP: f64 = 0.02;
+/// Best-first on the proven bound, in two buckets: a kept cube whose bound is at least this
+/// fraction of the threshold has its children deferred until every other open cube is done
+/// (the level of the second-order staged test, so that the bound of every cube that passed
+/// it defers it).
+const DEFER_STAGE: f64 = SECOND_STAGE;
 /// Most cutting-plane rounds of a staged test (one that needs more proves nothing: it only
 /// raises a bound).
 const BOUND_ROUNDS: usize = 8;
@@ -234,8 +259,23 @@ pub fn solve(problem: &Problem, options: &Options) -> Result<Solution, String> {
         .thread_name(|i| format!("bbhec-{i}"))
         .build()
         .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
-    let coarse = CoarseSubset::new(problem, options);
-    Ok(pool.install(|| Search::new(problem, options, threads, coarse.as_ref()).run()))
+    let coarse: Vec<CoarseSubset> = coarse_sizes(options)
+        .into_iter()
+        .filter_map(|keep| CoarseSubset::new(problem, keep))
+        .collect();
+    Ok(pool.install(|| Search::new(problem, options, threads, &coarse).run()))
+}
+
+/// The sizes of the coarse subsets, ascending: `coarse_first_correspondences` (where smaller)
+/// and `coarse_max_correspondences`.
+fn coarse_sizes(options: &Options) -> Vec<usize> {
+    let keep = options.coarse_max_correspondences;
+    let first = options.coarse_first_correspondences;
+    (first < keep)
+        .then_some(first)
+        .into_iter()
+        .chain(std::iter::once(keep))
+        .collect()
 }
 
 /// The correspondences of the coarse first-order test (option `coarse_half_side`): every
@@ -256,10 +296,9 @@ struct CoarseSubset {
 }
 
 impl CoarseSubset {
-    fn new(problem: &Problem, options: &Options) -> Option<CoarseSubset> {
+    fn new(problem: &Problem, keep: usize) -> Option<CoarseSubset> {
         let n = problem.correspondences.len();
-        let keep = options.coarse_max_correspondences;
-        if n <= keep || options.coarse_half_side >= std::f64::consts::PI {
+        if n <= keep {
             return None;
         }
         let stride = n.div_ceil(keep);
@@ -296,7 +335,7 @@ struct Search<'a> {
     options: &'a Options,
     tester: Tester<'a>,
     /// The first-order test of the cubes of more than `coarse_half_side` on large problems.
-    coarse: Option<Coarse<'a>>,
+    coarse: Vec<Coarse<'a>>,
     /// The tester of the staged tests (fewer cutting-plane rounds).
     bound_tester: Tester<'a>,
     /// The second-order test of the kept cubes of at most `second_order_half_side`.
@@ -318,7 +357,7 @@ impl<'a> Search<'a> {
         problem: &'a Problem,
         options: &'a Options,
         threads: usize,
-        coarse: Option<&'a CoarseSubset>,
+        coarse: &'a [CoarseSubset],
     ) -> Search<'a> {
         let scale = problem.translation_scale().max(1e-12);
         let t_max = options.max_translation.unwrap_or(10.0 * scale);
@@ -354,7 +393,7 @@ impl<'a> Search<'a> {
             .then(|| second_order(options.second_order_prefilter));
         let (r0, t0) = (Matrix3::identity(), Vector3::zeros());
         let e0 = crate::error::max_error(problem, &r0, &t0);
-        let coarse = coarse.map(|c| Coarse {
+        let coarse = coarse.iter().map(|c| Coarse {
             tester: Tester::new(
                 &c.problem,
                 t_max,
@@ -363,7 +402,7 @@ impl<'a> Search<'a> {
             ),
             full_of: &c.full_of,
             sub_of: &c.sub_of,
-        });
+        }).collect();
         Search {
             problem,
             options,
@@ -611,48 +650,122 @@ impl<'a> Search<'a> {
                 let rotation = node.cube.centre_rotation();
                 let lp_seed = node.lp_seed(seed);
                 let mut staged = false;
-                let coarse = self
-                    .coarse
-                    .as_ref()
-                    .filter(|_| node.cube.half_side > self.options.coarse_half_side);
+                // Coarse cubes get the subsets' tests alone; the others get them first and the
+                // full test only where they keep the cube (see `CoarseSubset`).
+                let only_subset = node.cube.half_side > self.options.coarse_half_side;
+                let second_order = node.cube.half_side <= self.options.second_order_half_side;
                 let tested = with_scratch(|s| {
-                    let verdict = match coarse {
+                    let mut warm = node.warm;
+                    let mut subset = None;
+                    for c in &self.coarse {
                         // The subset's test (valid: see `CoarseSubset`), its hints renumbered.
-                        Some(c) => c.tester.test_with_hints(
+                        let verdict = c.tester.test_with_hints(
                             &rotation,
                             eps + delta,
-                            node.warm,
+                            warm,
                             &node
                                 .hints
                                 .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX)),
                             lp_seed,
                             s,
                             &mut counts,
-                        ),
-                        None => self.tester.test_with_hints(
-                            &rotation,
-                            eps + delta,
-                            node.warm,
-                            &node.hints,
-                            lp_seed,
-                            s,
-                            &mut counts,
-                        ),
-                    };
+                        );
+                        let Verdict::Feasible { t, .. } = verdict else {
+                            times[0] = clock.elapsed().as_secs_f64();
+                            return Tested::Pruned;
+                        };
+                        warm = Some(t);
+                        // Hints in the full problem's numbering.
+                        let hints = s.hints().map(|i| Some(c.full_of[i as usize]));
+                        subset = Some((verdict, hints, c));
+                    }
                     times[0] = clock.elapsed().as_secs_f64();
+                    // A cube of the second-order test that the subsets keep gets its prefilter
+                    // next, before the full first-order test (its box and correspondences from
+                    // the largest subset's lenses), which costs more and prunes less there.
+                    let mut early_box = None;
+                    if let (false, true, Some((_, _, c)), Some(pre), Some(t)) =
+                        (only_subset, second_order, &subset, &self.second_pre, warm)
+                    {
+                        let pruned = SECOND.with(|so| {
+                            let so = &mut so.borrow_mut();
+                            let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
+                            pre.choose(&rotation, scored, so);
+                            let tbox = pre.translation_box(&rotation, eps + delta, &t, so, &mut second);
+                            early_box = Some(tbox);
+                            pre.test_lifted(
+                                &rotation,
+                                delta,
+                                eps,
+                                &tbox,
+                                &t,
+                                self.options.second_order_lifted,
+                                so,
+                                &mut second,
+                            )
+                        });
+                        times[1] = clock.elapsed().as_secs_f64() - times[0];
+                        if pruned {
+                            second.tests += 1;
+                            second.pruned += 1;
+                            return Tested::Pruned;
+                        }
+                    }
+                    let (verdict, hints) = match subset {
+                        Some((v, hints, _)) if only_subset => (v, hints),
+                        _ => {
+                            let before = clock.elapsed().as_secs_f64();
+                            let v = self.tester.test_with_hints(
+                                &rotation,
+                                eps + delta,
+                                warm,
+                                &node.hints,
+                                lp_seed,
+                                s,
+                                &mut counts,
+                            );
+                            times[0] += clock.elapsed().as_secs_f64() - before;
+                            (v, s.hints())
+                        }
+                    };
                     let Verdict::Feasible { t, residual, .. } = verdict else {
                         return Tested::Pruned;
                     };
-                    // Hints in the full problem's numbering.
-                    let hints = match coarse {
-                        Some(c) => s.hints().map(|i| Some(c.full_of[i as usize])),
-                        None => s.hints(),
-                    };
                     // The translation box of a second-order test that kept the cube.
                     let mut kept_box = None;
-                    if node.cube.half_side <= self.options.second_order_half_side {
-                        let kept = self.second_order_prunes(&rotation, delta, eps, &t, &mut second);
-                        times[1] = clock.elapsed().as_secs_f64() - times[0];
+                    if second_order {
+                        let before = clock.elapsed().as_secs_f64();
+                        let kept = match early_box {
+                            // The prefilter kept it: the full second-order test in its box.
+                            Some(tbox) => {
+                                let pruned = SECOND.with(|so| {
+                                    self.second.test_lifted(
+                                        &rotation,
+                                        delta,
+                                        eps,
+                                        &tbox,
+                                        &t,
+                                        self.options.second_order_lifted,
+                                        &mut so.borrow_mut(),
+                                        &mut second,
+                                    )
+                                });
+                                second.tests += 1;
+                                second.pruned += pruned as u64;
+                                (!pruned).then_some(tbox)
+                            }
+                            // (The full first-order test's lenses choose the prefilter's
+                            // correspondences.)
+                            None => self.second_order_prunes(
+                                &rotation,
+                                delta,
+                                eps,
+                                &t,
+                                (!only_subset || self.coarse.is_empty()).then_some(&*s),
+                                &mut second,
+                            ),
+                        };
+                        times[1] += clock.elapsed().as_secs_f64() - before;
                         match kept {
                             None => return Tested::Pruned,
                             Some(tbox) => kept_box = Some(tbox),
@@ -698,7 +811,7 @@ impl<'a> Search<'a> {
                         staged = true;
                         let before = clock.elapsed().as_secs_f64();
                         let mut c = SecondOrderCounts::default();
-                        if self.second_order_infeasible(&rotation, delta, level, &tbox, &t, &mut c)
+                        if self.second_order_infeasible(&rotation, delta, level, &tbox, &t, false, &mut c)
                         {
                             lb = level;
                         }
@@ -735,18 +848,31 @@ impl<'a> Search<'a> {
         delta: f64,
         eps: f64,
         t: &[f64; 3],
+        first: Option<&Scratch>,
         counts: &mut SecondOrderCounts,
     ) -> Option<second_order::TranslationBox> {
         // On a large problem, the box of the test over the `second_order_prefilter`
-        // correspondences nearest to cutting the witness (a subset: valid, weaker).
+        // correspondences nearest to cutting the witness (a subset: valid, weaker), chosen
+        // from the residuals of the first-order test's lenses where `first` holds them.
         let tbox = SECOND.with(|s| {
             let s = &mut s.borrow_mut();
+            if let (Some(fs), Some(pre)) = (first, &self.second_pre) {
+                pre.choose(rotation, fs.lens_values(), s);
+            }
             self.second_pre
                 .as_ref()
                 .unwrap_or(&self.second)
                 .translation_box(rotation, eps + delta, t, s, counts)
         });
-        let pruned = self.second_order_infeasible(rotation, delta, eps, &tbox, t, counts);
+        let pruned = self.second_order_infeasible(
+            rotation,
+            delta,
+            eps,
+            &tbox,
+            t,
+            self.options.second_order_lifted,
+            counts,
+        );
         counts.tests += 1;
         counts.pruned += pruned as u64;
         (!pruned).then_some(tbox)
@@ -764,14 +890,15 @@ impl<'a> Search<'a> {
         eps: f64,
         tbox: &second_order::TranslationBox,
         t: &[f64; 3],
+        lifted: bool,
         counts: &mut SecondOrderCounts,
     ) -> bool {
         SECOND.with(|s| {
             let s = &mut s.borrow_mut();
             self.second_pre
                 .as_ref()
-                .is_some_and(|pre| pre.test(rotation, delta, eps, tbox, t, s, counts))
-                || self.second.test(rotation, delta, eps, tbox, t, s, counts)
+                .is_some_and(|pre| pre.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts))
+                || self.second.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
         })
     }
 
@@ -832,6 +959,11 @@ impl<'a> Search<'a> {
         let mut next_min = f64::INFINITY;
         let mut min_size_min = f64::INFINITY;
         let mut next: Vec<Node> = Vec::new();
+        // Kept cubes whose bound already reaches `DEFER_STAGE` of the threshold: tested after
+        // every other cube (see `DEFER_STAGE`), with their least bound.
+        let mut deferred: Vec<Node> = Vec::new();
+        let mut deferred_min = f64::INFINITY;
+        let mut defer = self.options.target_error.is_none();
         let mut min_size: Vec<Node> = Vec::new();
         let mut depth = 0u32;
         let mut stopped: Option<Status> = None;
@@ -839,6 +971,17 @@ impl<'a> Search<'a> {
         let mut pending: Vec<Pending> = Vec::new();
         let mut pending_u = self.best.error;
         loop {
+            if frontier.is_empty() && next.is_empty() && !deferred.is_empty() {
+                // Every other cube is done: the deferred ones now, shallowest first and in
+                // the order they were made (the frontier is taken from the back).
+                defer = false;
+                frontier = std::mem::take(&mut deferred);
+                frontier.reverse();
+                frontier.sort_by(|a, b| b.depth.cmp(&a.depth));
+                depth = frontier.last().map_or(depth, |n| n.depth);
+                frontier_min = prefix_min(&frontier);
+                deferred_min = f64::INFINITY;
+            }
             if frontier.is_empty() {
                 if next.is_empty() {
                     break;
@@ -870,9 +1013,10 @@ impl<'a> Search<'a> {
             let eps = self.threshold(u);
             if eps <= 0.0 {
                 // Nothing can have a negative error: every cube left is discarded.
-                self.stats.cubes_pruned += (frontier.len() + next.len()) as u64;
+                self.stats.cubes_pruned += (frontier.len() + next.len() + deferred.len()) as u64;
                 frontier.clear();
                 next.clear();
+                deferred.clear();
                 break;
             }
             // Breadth-first while the open cubes fit the budget; beyond it the newest children
@@ -882,7 +1026,7 @@ impl<'a> Search<'a> {
             // schedule depends on the cubes alone, so the answer is the same for any number of
             // threads.)
             let budget = self.options.max_open_cubes;
-            let source = if frontier.len() + next.len() > budget && !next.is_empty() {
+            let source = if frontier.len() + next.len() + deferred.len() > budget && !next.is_empty() {
                 self.stats.depth_first_batches += 1;
                 &mut next
             } else {
@@ -936,10 +1080,16 @@ impl<'a> Search<'a> {
                                 ..node
                             });
                         } else {
-                            next_min = next_min.min(lb);
+                            let late = defer && lb >= DEFER_STAGE * eps;
+                            let (dest, dest_min) = if late {
+                                (&mut deferred, &mut deferred_min)
+                            } else {
+                                (&mut next, &mut next_min)
+                            };
+                            *dest_min = dest_min.min(lb);
                             for cube in node.cube.children() {
                                 if cube.meets_ball() {
-                                    next.push(Node {
+                                    dest.push(Node {
                                         cube,
                                         depth: node.depth + 1,
                                         warm: Some(t),
@@ -973,8 +1123,8 @@ impl<'a> Search<'a> {
                 .len()
                 .checked_sub(1)
                 .map_or(f64::INFINITY, |i| frontier_min[i]);
-            self.raise_lower(open.min(next_min).min(min_size_min));
-            self.report(frontier.len() + next.len(), depth);
+            self.raise_lower(open.min(next_min).min(min_size_min).min(deferred_min));
+            self.report(frontier.len() + next.len() + deferred.len(), depth);
         }
         // The last batch's candidates (unless cancelled: that returns at once).
         if !matches!(stopped, Some(Status::Cancelled)) {
@@ -990,6 +1140,7 @@ impl<'a> Search<'a> {
         // left open (a stop) and those of the minimum size lower it to their bounds.
         let mut left: Vec<Node> = frontier;
         left.extend(next);
+        left.extend(deferred);
         let mut lower = self.threshold(u).max(0.0);
         self.stats.min_size_cubes = min_size.len() as u64;
         if !min_size.is_empty() {
@@ -1072,9 +1223,11 @@ mod tests {
     use crate::feasibility::Scratch;
     use crate::testutil::{synth, Rng, Synth};
 
-    /// The coarse test (a fixed subset of the correspondences) keeps every cube that holds a
-    /// transform of error at most `ε` (10⁵ random cubes around the true rotation of random
-    /// problems, at `ε = E(X_true)`), and its renumbering is consistent.
+    /// The coarse test (a fixed subset of the correspondences) and the smaller first subset of
+    /// the cascade keep every cube that holds a transform of error at most `ε` (10⁵ random
+    /// cubes around the true rotation of random problems, at `ε = E(X_true)`, each tested by
+    /// both, the second warm-started from the first's witness), and the renumbering is
+    /// consistent.
     #[test]
     fn coarse_subset_test_keeps_every_cube_that_holds_a_solution() {
         let mut rng = Rng::new(31);
@@ -1095,7 +1248,7 @@ mod tests {
                 coarse_max_correspondences: 5 + seed as usize,
                 ..Default::default()
             };
-            let c = CoarseSubset::new(&problem, &options).expect("a subset");
+            let c = CoarseSubset::new(&problem, options.coarse_max_correspondences).expect("a subset");
             assert!(c.problem.correspondences.len() <= options.coarse_max_correspondences);
             for (i, &k) in c.full_of.iter().enumerate() {
                 assert_eq!(c.sub_of[k as usize], i as u32);
@@ -1106,6 +1259,8 @@ mod tests {
             }
             let scale = problem.translation_scale();
             let tester = Tester::new(&c.problem, 10.0 * scale, 1e-9 * scale, 50);
+            let first = CoarseSubset::new(&problem, 2 + seed as usize % 4).expect("a subset");
+            let first_tester = Tester::new(&first.problem, 10.0 * scale, 1e-9 * scale, 50);
             let r = crate::so3::log(&rx);
             for trial in 0..5000 {
                 let sigma = [0.5, 0.1, 0.03, 3e-3, 1e-4][trial % 5];
@@ -1115,7 +1270,11 @@ mod tests {
                 };
                 let rc = cube.centre_rotation();
                 let delta = cube.uncertainty_angle();
-                let v = tester.test(&rc, e + delta, None, trial as u64, &mut s, &mut counts);
+                let v = first_tester.test(&rc, e + delta, None, trial as u64, &mut s, &mut counts);
+                let Verdict::Feasible { t: warm, .. } = v else {
+                    panic!("seed {seed} trial {trial}: the first subset pruned E = {e}");
+                };
+                let v = tester.test(&rc, e + delta, Some(warm), trial as u64, &mut s, &mut counts);
                 assert!(
                     v.is_feasible(),
                     "seed {seed} trial {trial}: a cube holding E = {e} pruned (σ = {sigma})"
@@ -1149,6 +1308,7 @@ mod tests {
             threads,
             coarse_half_side: if on { 0.05 } else { 0.03 },
             coarse_max_correspondences: if on { 40 } else { 1 << 20 },
+            coarse_first_correspondences: 12,
             second_order_prefilter: if on { 24 } else { 1 << 20 },
             ..Default::default()
         };

@@ -98,12 +98,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "more time per cube)")
     g.add_argument("--second-order-prefilter", type=int, metavar="N", default=None,
                    help="on larger problems a second-order test first uses the N "
-                        "correspondences nearest to cutting the witness (default 2048)")
+                        "correspondences nearest to cutting the witness (default 1024)")
+    g.add_argument("--second-order-lifted", action="store_true",
+                   help="where the second-order test keeps a cube, test it again with the "
+                        "rotation-translation products as LP unknowns (fewer cubes, more time "
+                        "per cube; with --second-order-half-side 5.7 the README sample at "
+                        "--tol 0.01 takes 42,551 cubes instead of 75,597)")
     g.add_argument("--coarse-half-side", type=float, metavar="DEG", default=None,
                    help="cubes larger than this get the first-order test over a subset of the "
                         "correspondences on large problems (default 1.72 deg = 0.03 rad)")
     g.add_argument("--coarse-max-corr", type=int, metavar="N", default=None,
                    help="most correspondences of that coarse test (default 2048)")
+    g.add_argument("--coarse-first-corr", type=int, metavar="N", default=None,
+                   help="on problems larger than --coarse-max-corr, most correspondences of a "
+                        "smaller subset tested before the coarse one (default 256)")
     add_verbosity(p)
     return p
 
@@ -153,16 +161,21 @@ def options_from_args(args) -> "Options":
             setattr(o, key, getattr(args, key))
     if getattr(args, "coarse_max_corr", None) is not None:
         o.coarse_max_correspondences = args.coarse_max_corr
+    if getattr(args, "coarse_first_corr", None) is not None:
+        o.coarse_first_correspondences = args.coarse_first_corr
     for key in ("second_order_half_side", "coarse_half_side"):
         if getattr(args, key, None) is not None:
             setattr(o, key, math.radians(getattr(args, key)))
     if getattr(args, "second_order_tighten", False):
         o.second_order_tighten = True
+    if getattr(args, "second_order_lifted", False):
+        o.second_order_lifted = True
     flag = {"max_open_cubes": "--max-open-cubes",
             "second_order_half_side": "--second-order-half-side",
             "second_order_prefilter": "--second-order-prefilter",
             "coarse_half_side": "--coarse-half-side",
             "coarse_max_correspondences": "--coarse-max-corr",
+            "coarse_first_correspondences": "--coarse-first-corr",
             "rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
             "time_limit_s": "--time-limit", "node_limit": "--node-limit",
             "max_translation": "--max-translation", "seed": "--seed",
