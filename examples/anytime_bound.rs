@@ -3,7 +3,8 @@
 //! optional prior rotation) under a time limit and prints every progress call (elapsed s, U and
 //! L in degrees, cubes visited, frontier) and the answer:
 //! `cargo run --release --example anytime_bound -- FILE REL_TOL TIME_LIMIT_S [THREADS] [EVERY_S]`
-//! (THREADS 0 = every core, the default; EVERY_S: seconds between progress calls, default 1).
+//! (THREADS 0 = every core, the default; EVERY_S: seconds between progress calls, default 1;
+//! `BBHEC_STOP_AT=f` exits once `L ≥ f·U`, for instruction counts to that point).
 //!
 //! A corr.npz is written (without a prior) by
 //!
@@ -30,13 +31,21 @@ fn main() {
         std::process::exit(2);
     }
     let problem = case_file::read_problem(&a[1]);
+    let stop_at: Option<f64> = std::env::var("BBHEC_STOP_AT")
+        .ok()
+        .map(|v| v.parse().expect("BBHEC_STOP_AT: a fraction"));
     let every: f64 = a.get(5).map_or(1.0, |s| s.parse().expect("EVERY_S"));
     let options = report::with_env(Options {
         rel_tol: a[2].parse().expect("REL_TOL"),
         time_limit_s: Some(a[3].parse().expect("TIME_LIMIT_S")),
         threads: a.get(4).map_or(0, |s| s.parse().expect("THREADS")),
         progress_interval_s: every,
-        progress: Some(Arc::new(|p: &bbhec::Progress| {
+        progress: Some(Arc::new(move |p: &bbhec::Progress| {
+            // `BBHEC_STOP_AT` = f: exit once L ≥ f·U (for instruction counts to that point).
+            if stop_at.is_some_and(|f| p.lower_bound >= f * p.upper_bound) {
+                println!("L >= {}·U at {:.2} s, cubes {}", stop_at.unwrap(), p.elapsed_s, p.cubes_visited);
+                std::process::exit(0);
+            }
             println!(
                 "{:7.2} s  U {:.6}°  L {:.6}°  cubes {}  frontier {}  depth {}",
                 p.elapsed_s,

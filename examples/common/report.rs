@@ -8,7 +8,7 @@ use bbhec::{Options, Stats};
 /// (set: `second_order_lifted`), `BBHEC_SO_CORRS` (`second_order_max_correspondences`);
 /// `BBHEC_SO_PRE` (`second_order_prefilter`), `BBHEC_TIGHTEN` (`0`: `second_order_tighten`
 /// off), `BBHEC_COARSE` (`coarse_half_side`), `BBHEC_COARSE_CORRS`
-/// (`coarse_max_correspondences`); `BBHEC_THREADS` (threads) and `BBHEC_TIME_LIMIT` (seconds)
+/// (`coarse_max_correspondences`), `BBHEC_COARSE_FIRST` (`coarse_first_correspondences`); `BBHEC_THREADS` (threads) and `BBHEC_TIME_LIMIT` (seconds)
 /// for measuring the real sets.
 pub fn with_env(options: Options) -> Options {
     Options {
@@ -40,6 +40,10 @@ pub fn with_env(options: Options) -> Options {
         coarse_half_side: std::env::var("BBHEC_COARSE").map_or(options.coarse_half_side, |v| {
             v.parse().expect("BBHEC_COARSE: radians")
         }),
+        coarse_first_correspondences: std::env::var("BBHEC_COARSE_FIRST")
+            .map_or(options.coarse_first_correspondences, |v| {
+                v.parse().expect("BBHEC_COARSE_FIRST: a count")
+            }),
         coarse_max_correspondences: std::env::var("BBHEC_COARSE_CORRS")
             .map_or(options.coarse_max_correspondences, |v| {
                 v.parse().expect("BBHEC_COARSE_CORRS: a count")
