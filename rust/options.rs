@@ -65,9 +65,9 @@ pub struct Options {
     pub second_order_max_correspondences: usize,
     /// On problems of more correspondences than this, a second-order test first runs over
     /// this many (those nearest to cutting the witness, a valid weaker test, and its
-    /// translation box), and the full test only where that keeps the cube. Default `1024`
-    /// (measured on kuka_1 at `--tol 1e-3`, 1 thread: `L ≥ 0.9 E` after 19.1 s, 22.2 s with
-    /// 2048).
+    /// translation box), and the full test only where that keeps the cube. Default `512`
+    /// (measured on kuka_1 at `--tol 1e-3`, 1 thread: `L ≥ 0.9 E` after 19.1 s with 1024,
+    /// 22.2 s with 2048; 512 see `coarse_first_correspondences`).
     pub second_order_prefilter: usize,
     /// A second-order test first tightens its translation box over its own rows (six small
     /// LPs, bound tightening; [`crate::second_order`]): a smaller box, smaller products
@@ -88,8 +88,10 @@ pub struct Options {
     /// Most correspondences (a count) of a smaller subset (every k-th) tested before the
     /// coarse one on problems of more than `coarse_max_correspondences`: most cubes there are
     /// pruned by a few lenses, found as well among fewer; `≥ coarse_max_correspondences`
-    /// turns it off. Default `256` (measured on kuka_1, 1 thread: the 106k cubes of depth 4
-    /// take 2.5 s instead of 6.6 s).
+    /// turns it off. Default `128` (measured on kuka_1, 1 thread: the 106k cubes of depth 4
+    /// took 6.6 s with the 2048 subset alone, 2.5 s with 256 first; with 128 and a
+    /// `second_order_prefilter` of 512, `L ≥ 0.9 E` at `--tol 1e-3` comes 15% sooner than
+    /// with 256 and 1024, 16.1-16.5 s against 18.7-20.0 s, 2 threads on a loaded machine).
     pub coarse_first_correspondences: usize,
     /// Most open cubes (a count) before the search takes the newest children first
     /// (depth-first) instead of finishing the level breadth-first; bounds the memory of a long
@@ -124,11 +126,11 @@ impl Default for Options {
             second_order_half_side: 0.03,
             second_order_lifted: false,
             second_order_max_correspondences: 16_384,
-            second_order_prefilter: 1024,
+            second_order_prefilter: 512,
             second_order_tighten: false,
             coarse_half_side: 0.03,
             coarse_max_correspondences: 2048,
-            coarse_first_correspondences: 256,
+            coarse_first_correspondences: 128,
             max_open_cubes: 1 << 20,
             progress: None,
             progress_interval_s: 0.2,

@@ -39,13 +39,13 @@ def solve(
       second-order test; 0 = the plain search), second_order_lifted (False: also the
       sixteen-unknown LP where the second-order test keeps a cube),
       second_order_max_correspondences (16384: the most a second-order test uses, those nearest
-      to cutting the cube's first-order witness), second_order_prefilter (1024: on larger
+      to cutting the cube's first-order witness), second_order_prefilter (512: on larger
       problems a second-order test first runs over this many, the full one only where that
       keeps the cube), second_order_tighten (False: tighten the test's translation box over
       its own rows first), coarse_half_side (0.03) and coarse_max_correspondences (2048): cubes of
       more than that half-side get the first-order test over every k-th correspondence, at
       most that many (a valid, weaker test; large problems only; every cube gets it first, the
-      full test only where it keeps the cube), coarse_first_correspondences (256: a smaller
+      full test only where it keeps the cube), coarse_first_correspondences (128: a smaller
       subset tested before that one), max_open_cubes (1048576: beyond this many
       open cubes the search goes depth-first, bounding its memory).
     ``prior_rotation``: (3, 3) gripper_from_camera rotation that seeds the upper bound (§5).

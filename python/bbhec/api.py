@@ -114,7 +114,7 @@ class Options:
     second_order_max_correspondences: Optional[int] = None
     #: On problems of more correspondences than this (a count >= 1), a second-order test first
     #: runs over this many, and the full test only where that keeps the cube.  None
-    #: (default): the core's, 1024.
+    #: (default): the core's, 512.
     second_order_prefilter: Optional[int] = None
     #: Tighten the second-order test's translation box over its own rows first (six small
     #: LPs: a few fewer cubes, about 3x the time on the README sample).  None (default): the
@@ -130,7 +130,7 @@ class Options:
     coarse_max_correspondences: Optional[int] = None
     #: Most correspondences (a count >= 1) of a smaller subset tested before the coarse one on
     #: problems of more than ``coarse_max_correspondences`` (at least that many: off).  None
-    #: (default): the core's, 256.
+    #: (default): the core's, 128.
     coarse_first_correspondences: Optional[int] = None
     #: Most open cubes (a count >= 1) before the search takes the newest children first
     #: (depth-first), which bounds its memory (about 216 bytes per open cube, at most twice

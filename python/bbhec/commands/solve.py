@@ -98,7 +98,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "more time per cube)")
     g.add_argument("--second-order-prefilter", type=int, metavar="N", default=None,
                    help="on larger problems a second-order test first uses the N "
-                        "correspondences nearest to cutting the witness (default 1024)")
+                        "correspondences nearest to cutting the witness (default 512)")
     g.add_argument("--second-order-lifted", action="store_true",
                    help="where the second-order test keeps a cube, test it again with the "
                         "rotation-translation products as LP unknowns (fewer cubes, more time "
@@ -111,7 +111,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="most correspondences of that coarse test (default 2048)")
     g.add_argument("--coarse-first-corr", type=int, metavar="N", default=None,
                    help="on problems larger than --coarse-max-corr, most correspondences of a "
-                        "smaller subset tested before the coarse one (default 256)")
+                        "smaller subset tested before the coarse one (default 128)")
     add_verbosity(p)
     return p
 
