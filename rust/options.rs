@@ -85,10 +85,12 @@ pub struct Options {
     /// the subset's test first, and the full test only where the subset keeps it (and it is
     /// of at most `coarse_half_side`). Default `2048`.
     pub coarse_max_correspondences: usize,
-    /// Most correspondences (a count) of a smaller subset (every k-th) tested before the
-    /// coarse one on problems of more than `coarse_max_correspondences`: most cubes there are
-    /// pruned by a few lenses, found as well among fewer; `≥ coarse_max_correspondences`
-    /// turns it off. Default `128` (measured on kuka_1, 1 thread: the 106k cubes of depth 4
+    /// Most correspondences (a count) of a smaller subset (every k-th) tested first on
+    /// problems of more than this many: before the coarse subset on problems of more than
+    /// `coarse_max_correspondences`, before the full test on the others (which are still
+    /// tested in full at every level: a subset that is infeasible only prunes sooner). Most
+    /// cubes are pruned by a few lenses, found as well among fewer; `≥
+    /// coarse_max_correspondences` turns it off. Default `128` (measured on kuka_1, 1 thread: the 106k cubes of depth 4
     /// took 6.6 s with the 2048 subset alone, 2.5 s with 256 first; with 128 and a
     /// `second_order_prefilter` of 512, `L ≥ 0.9 E` at `--tol 1e-3` comes 15% sooner than
     /// with 256 and 1024, 16.1-16.5 s against 18.7-20.0 s, 2 threads on a loaded machine).

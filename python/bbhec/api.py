@@ -128,8 +128,10 @@ class Options:
     #: tested in full at every level; on larger ones every cube gets it first, the full test
     #: only where it keeps the cube.  None (default): the core's, 2048.
     coarse_max_correspondences: Optional[int] = None
-    #: Most correspondences (a count >= 1) of a smaller subset tested before the coarse one on
-    #: problems of more than ``coarse_max_correspondences`` (at least that many: off).  None
+    #: Most correspondences (a count >= 1) of a smaller subset tested first on problems of
+    #: more than this many: before the coarse one on problems of more than
+    #: ``coarse_max_correspondences``, before the full test on the others (at least
+    #: ``coarse_max_correspondences``: off).  None
     #: (default): the core's, 128.
     coarse_first_correspondences: Optional[int] = None
     #: Most open cubes (a count >= 1) before the search takes the newest children first

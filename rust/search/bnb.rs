@@ -24,7 +24,10 @@
 //!   every k-th of at most `coarse_first_correspondences`, then of at most
 //!   `coarse_max_correspondences`, each warm-started from the last one's witness — and the
 //!   full first-order test only where they keep it (and it is of at most
-//!   `coarse_half_side`): a subset that is infeasible proves the cube infeasible
+//!   `coarse_half_side`); problems of more than `coarse_first_correspondences` but at most
+//!   `coarse_max_correspondences` get the first subset's test before the full one at every
+//!   level (same cubes to rounding, cheaper prunes): a subset that is infeasible proves the
+//!   cube infeasible
 //!   ([`CoarseSubset`]), and most cubes are pruned by a few lenses, found as well among
 //!   fewer. A cube of the second-order test that the subsets keep gets the second-order
 //!   prefilter next (its correspondences chosen from the largest subset's lens residuals,
@@ -259,23 +262,27 @@ pub fn solve(problem: &Problem, options: &Options) -> Result<Solution, String> {
         .thread_name(|i| format!("bbhec-{i}"))
         .build()
         .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
-    let coarse: Vec<CoarseSubset> = coarse_sizes(options)
+    let coarse: Vec<CoarseSubset> = coarse_sizes(options, problem.correspondences.len())
         .into_iter()
         .filter_map(|keep| CoarseSubset::new(problem, keep))
         .collect();
     Ok(pool.install(|| Search::new(problem, options, threads, &coarse).run()))
 }
 
-/// The sizes of the coarse subsets, ascending: `coarse_first_correspondences` (where smaller)
-/// and `coarse_max_correspondences`.
-fn coarse_sizes(options: &Options) -> Vec<usize> {
+/// The sizes of the subsets of the cascade for a problem of `n` correspondences, ascending:
+/// `coarse_first_correspondences` where fewer than `n` and than `coarse_max_correspondences`,
+/// and `coarse_max_correspondences` where fewer than `n` (the coarse subset).
+fn coarse_sizes(options: &Options, n: usize) -> Vec<usize> {
     let keep = options.coarse_max_correspondences;
     let first = options.coarse_first_correspondences;
-    (first < keep)
-        .then_some(first)
-        .into_iter()
-        .chain(std::iter::once(keep))
-        .collect()
+    let mut sizes = Vec::new();
+    if first < keep && first < n {
+        sizes.push(first);
+    }
+    if keep < n {
+        sizes.push(keep);
+    }
+    sizes
 }
 
 /// The correspondences of the coarse first-order test (option `coarse_half_side`): every
@@ -334,8 +341,11 @@ struct Search<'a> {
     problem: &'a Problem,
     options: &'a Options,
     tester: Tester<'a>,
-    /// The first-order test of the cubes of more than `coarse_half_side` on large problems.
+    /// The subsets' first-order tests of the cascade, smallest first (see `CoarseSubset`).
     coarse: Vec<Coarse<'a>>,
+    /// Whether the problem has more than `coarse_max_correspondences` correspondences: its
+    /// cubes of more than `coarse_half_side` get the subsets' tests alone.
+    coarse_subset: bool,
     /// The tester of the staged tests (fewer cutting-plane rounds).
     bound_tester: Tester<'a>,
     /// The second-order test of the kept cubes of at most `second_order_half_side`.
@@ -408,6 +418,7 @@ impl<'a> Search<'a> {
             options,
             tester,
             coarse,
+            coarse_subset: n > options.coarse_max_correspondences,
             bound_tester,
             second,
             second_pre,
@@ -652,7 +663,8 @@ impl<'a> Search<'a> {
                 let mut staged = false;
                 // Coarse cubes get the subsets' tests alone; the others get them first and the
                 // full test only where they keep the cube (see `CoarseSubset`).
-                let only_subset = node.cube.half_side > self.options.coarse_half_side;
+                let only_subset =
+                    self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
                 let second_order = node.cube.half_side <= self.options.second_order_half_side;
                 let tested = with_scratch(|s| {
                     let mut warm = node.warm;
@@ -684,8 +696,14 @@ impl<'a> Search<'a> {
                     // next, before the full first-order test (its box and correspondences from
                     // the largest subset's lenses), which costs more and prunes less there.
                     let mut early_box = None;
-                    if let (false, true, Some((_, _, c)), Some(pre), Some(t)) =
-                        (only_subset, second_order, &subset, &self.second_pre, warm)
+                    if let (true, false, true, Some((_, _, c)), Some(pre), Some(t)) = (
+                        self.coarse_subset,
+                        only_subset,
+                        second_order,
+                        &subset,
+                        &self.second_pre,
+                        warm,
+                    )
                     {
                         let pruned = SECOND.with(|so| {
                             let so = &mut so.borrow_mut();

@@ -110,8 +110,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--coarse-max-corr", type=int, metavar="N", default=None,
                    help="most correspondences of that coarse test (default 2048)")
     g.add_argument("--coarse-first-corr", type=int, metavar="N", default=None,
-                   help="on problems larger than --coarse-max-corr, most correspondences of a "
-                        "smaller subset tested before the coarse one (default 128)")
+                   help="most correspondences of a smaller subset tested first, before the "
+                        "coarse or the full test, on problems of more (default 128)")
     add_verbosity(p)
     return p
 
