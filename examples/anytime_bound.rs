@@ -43,7 +43,12 @@ fn main() {
         progress: Some(Arc::new(move |p: &bbhec::Progress| {
             // `BBHEC_STOP_AT` = f: exit once L ≥ f·U (for instruction counts to that point).
             if stop_at.is_some_and(|f| p.lower_bound >= f * p.upper_bound) {
-                println!("L >= {}·U at {:.2} s, cubes {}", stop_at.unwrap(), p.elapsed_s, p.cubes_visited);
+                println!(
+                    "L >= {}·U at {:.2} s, cubes {}",
+                    stop_at.unwrap(),
+                    p.elapsed_s,
+                    p.cubes_visited
+                );
                 std::process::exit(0);
             }
             println!(

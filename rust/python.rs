@@ -168,9 +168,7 @@ fn options_from(dict: Option<&Bound<'_, PyDict>>) -> PyResult<Options> {
             "second_order_tighten" => o.second_order_tighten = value.extract()?,
             "coarse_half_side" => o.coarse_half_side = float(&value)?,
             "coarse_max_correspondences" => o.coarse_max_correspondences = value.extract()?,
-            "coarse_first_correspondences" => {
-                o.coarse_first_correspondences = value.extract()?
-            }
+            "coarse_first_correspondences" => o.coarse_first_correspondences = value.extract()?,
             "target_error" => o.target_error = if none { None } else { Some(float(&value)?) },
             "progress_interval_s" => o.progress_interval_s = float(&value)?,
             other => return Err(value_error(format!("unknown option {other:?}"))),

@@ -502,7 +502,11 @@ impl<'a> SecondOrder<'a> {
             id: self.id,
             rotation: rotation_bits,
             alpha: if preset { 0 } else { alpha.to_bits() },
-            witness: if preset { [0; 3] } else { witness.map(f64::to_bits) },
+            witness: if preset {
+                [0; 3]
+            } else {
+                witness.map(f64::to_bits)
+            },
             keep,
         };
         if s.rays_key == Some(key) {
@@ -553,14 +557,19 @@ impl<'a> SecondOrder<'a> {
         self.motions.baselines_at(&t, &mut s.taus);
         s.scored.clear();
         let (taus, rb_r) = (&s.taus, &s.rb_r);
-        s.scored
-            .extend(self.problem.correspondences.iter().enumerate().map(|(k, c)| {
-                let p = rotation * c.ray_i;
-                let q = (rb_r[c.motion] * c.ray_j).normalize();
-                let v = Lens::with_angle(&p, &q, &angle)
-                    .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
-                (v, k)
-            }));
+        s.scored.extend(
+            self.problem
+                .correspondences
+                .iter()
+                .enumerate()
+                .map(|(k, c)| {
+                    let p = rotation * c.ray_i;
+                    let q = (rb_r[c.motion] * c.ray_j).normalize();
+                    let v = Lens::with_angle(&p, &q, &angle)
+                        .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
+                    (v, k)
+                }),
+        );
         let scored = &mut s.scored;
         scored.select_nth_unstable_by(keep, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         scored.truncate(keep);
@@ -672,10 +681,11 @@ impl<'a> SecondOrder<'a> {
                     );
                     let x = ans.x;
                     s.box_cut.clear();
-                    s.box_cut.extend(s.box_rows.iter().enumerate().filter_map(|(k, (h, b))| {
-                        let v = h[0] * x[0] + h[1] * x[1] + h[2] * x[2] - b;
-                        (v > BOX_VIOLATION).then_some((v, k))
-                    }));
+                    s.box_cut
+                        .extend(s.box_rows.iter().enumerate().filter_map(|(k, (h, b))| {
+                            let v = h[0] * x[0] + h[1] * x[1] + h[2] * x[2] - b;
+                            (v > BOX_VIOLATION).then_some((v, k))
+                        }));
                     if s.box_cut.is_empty() {
                         break;
                     }
@@ -1347,11 +1357,19 @@ mod tests {
             let rho = cube.uncertainty_angle();
             let n = problem.correspondences.len();
             let scores: Vec<(f64, usize)> = (0..n + 3)
-                .map(|_| (rng.uniform(-1.0, 1.0), (rng.uniform(0.0, (n + 2) as f64)) as usize))
+                .map(|_| {
+                    (
+                        rng.uniform(-1.0, 1.0),
+                        (rng.uniform(0.0, (n + 2) as f64)) as usize,
+                    )
+                })
                 .collect();
             so.choose(&rc, scores.into_iter(), &mut s);
             let tbox = so.translation_box(&rc, e + rho, &t.into(), &mut s, &mut counts);
-            assert!(tbox.contains(&t), "trial {trial}: box {tbox:?} misses t = {t:?}");
+            assert!(
+                tbox.contains(&t),
+                "trial {trial}: box {tbox:?} misses t = {t:?}"
+            );
             for lifted in [false, true] {
                 assert!(
                     !so.test_lifted(&rc, rho, e, &tbox, &t.into(), lifted, &mut s, &mut counts),
@@ -1361,7 +1379,10 @@ mod tests {
             let low = 0.5 * e;
             let plain = so.test_lifted(&rc, rho, low, &tbox, &t.into(), false, &mut s, &mut counts);
             let lifted = so.test_lifted(&rc, rho, low, &tbox, &t.into(), true, &mut s, &mut counts);
-            assert!(lifted || !plain, "trial {trial}: the lifted test kept what the plain pruned");
+            assert!(
+                lifted || !plain,
+                "trial {trial}: the lifted test kept what the plain pruned"
+            );
             pruned_low += plain as usize;
             lifted_more += (lifted && !plain) as usize;
         }

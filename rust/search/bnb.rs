@@ -403,16 +403,19 @@ impl<'a> Search<'a> {
             .then(|| second_order(options.second_order_prefilter));
         let (r0, t0) = (Matrix3::identity(), Vector3::zeros());
         let e0 = crate::error::max_error(problem, &r0, &t0);
-        let coarse = coarse.iter().map(|c| Coarse {
-            tester: Tester::new(
-                &c.problem,
-                t_max,
-                options.lp_margin * scale,
-                options.max_cut_rounds,
-            ),
-            full_of: &c.full_of,
-            sub_of: &c.sub_of,
-        }).collect();
+        let coarse = coarse
+            .iter()
+            .map(|c| Coarse {
+                tester: Tester::new(
+                    &c.problem,
+                    t_max,
+                    options.lp_margin * scale,
+                    options.max_cut_rounds,
+                ),
+                full_of: &c.full_of,
+                sub_of: &c.sub_of,
+            })
+            .collect();
         Search {
             problem,
             options,
@@ -703,13 +706,13 @@ impl<'a> Search<'a> {
                         &subset,
                         &self.second_pre,
                         warm,
-                    )
-                    {
+                    ) {
                         let pruned = SECOND.with(|so| {
                             let so = &mut so.borrow_mut();
                             let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
                             pre.choose(&rotation, scored, so);
-                            let tbox = pre.translation_box(&rotation, eps + delta, &t, so, &mut second);
+                            let tbox =
+                                pre.translation_box(&rotation, eps + delta, &t, so, &mut second);
                             early_box = Some(tbox);
                             pre.test_lifted(
                                 &rotation,
@@ -829,8 +832,9 @@ impl<'a> Search<'a> {
                         staged = true;
                         let before = clock.elapsed().as_secs_f64();
                         let mut c = SecondOrderCounts::default();
-                        if self.second_order_infeasible(&rotation, delta, level, &tbox, &t, false, &mut c)
-                        {
+                        if self.second_order_infeasible(
+                            &rotation, delta, level, &tbox, &t, false, &mut c,
+                        ) {
                             lb = level;
                         }
                         second.lps += c.lps;
@@ -901,6 +905,7 @@ impl<'a> Search<'a> {
     /// correspondences nearest to cutting the witness `t` (a subset: valid, weaker), the full
     /// test only where that keeps the cube (any valid box is valid for it: both hold every
     /// feasible `t`).
+    #[allow(clippy::too_many_arguments)]
     fn second_order_infeasible(
         &self,
         rotation: &Matrix3<f64>,
@@ -913,10 +918,11 @@ impl<'a> Search<'a> {
     ) -> bool {
         SECOND.with(|s| {
             let s = &mut s.borrow_mut();
-            self.second_pre
-                .as_ref()
-                .is_some_and(|pre| pre.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts))
-                || self.second.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
+            self.second_pre.as_ref().is_some_and(|pre| {
+                pre.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
+            }) || self
+                .second
+                .test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
         })
     }
 
@@ -995,7 +1001,7 @@ impl<'a> Search<'a> {
                 defer = false;
                 frontier = std::mem::take(&mut deferred);
                 frontier.reverse();
-                frontier.sort_by(|a, b| b.depth.cmp(&a.depth));
+                frontier.sort_by_key(|n| std::cmp::Reverse(n.depth));
                 depth = frontier.last().map_or(depth, |n| n.depth);
                 frontier_min = prefix_min(&frontier);
                 deferred_min = f64::INFINITY;
@@ -1044,12 +1050,13 @@ impl<'a> Search<'a> {
             // schedule depends on the cubes alone, so the answer is the same for any number of
             // threads.)
             let budget = self.options.max_open_cubes;
-            let source = if frontier.len() + next.len() + deferred.len() > budget && !next.is_empty() {
-                self.stats.depth_first_batches += 1;
-                &mut next
-            } else {
-                &mut frontier
-            };
+            let source =
+                if frontier.len() + next.len() + deferred.len() > budget && !next.is_empty() {
+                    self.stats.depth_first_batches += 1;
+                    &mut next
+                } else {
+                    &mut frontier
+                };
             let take = source.len().min(BATCH);
             let batch: Vec<Node> = source
                 .split_off(source.len() - take)
@@ -1266,7 +1273,8 @@ mod tests {
                 coarse_max_correspondences: 5 + seed as usize,
                 ..Default::default()
             };
-            let c = CoarseSubset::new(&problem, options.coarse_max_correspondences).expect("a subset");
+            let c =
+                CoarseSubset::new(&problem, options.coarse_max_correspondences).expect("a subset");
             assert!(c.problem.correspondences.len() <= options.coarse_max_correspondences);
             for (i, &k) in c.full_of.iter().enumerate() {
                 assert_eq!(c.sub_of[k as usize], i as u32);
@@ -1292,7 +1300,14 @@ mod tests {
                 let Verdict::Feasible { t: warm, .. } = v else {
                     panic!("seed {seed} trial {trial}: the first subset pruned E = {e}");
                 };
-                let v = tester.test(&rc, e + delta, Some(warm), trial as u64, &mut s, &mut counts);
+                let v = tester.test(
+                    &rc,
+                    e + delta,
+                    Some(warm),
+                    trial as u64,
+                    &mut s,
+                    &mut counts,
+                );
                 assert!(
                     v.is_feasible(),
                     "seed {seed} trial {trial}: a cube holding E = {e} pruned (σ = {sigma})"
