@@ -1273,6 +1273,20 @@ mod tests {
     /// `t` and the test at
     /// `ε = E(R, t)` never proves the cube infeasible; at half that `ε` it does prune (the
     /// test is not vacuous).
+    /// A random cube of half-side 0.02, 3e-3, 1e-3 or 1e-4 (by `trial`), a rotation inside it
+    /// and a translation of at most 0.5: the half-side, the cube, the rotation and `t`.
+    fn cube_holding(rng: &mut Rng, trial: usize) -> (f64, Cube, Matrix3<f64>, Vector3<f64>) {
+        let sigma = [0.02, 3e-3, 1e-3, 1e-4][trial % 4];
+        let cube = Cube {
+            centre: std::array::from_fn(|_| rng.uniform(-1.5, 1.5)),
+            half_side: sigma,
+        };
+        let r = Vector3::from(cube.centre) + Vector3::from_fn(|_, _| rng.uniform(-sigma, sigma));
+        let rot = exp(&r);
+        let t = rng.unit_vector() * rng.uniform(0.0, 0.5);
+        (sigma, cube, rot, t)
+    }
+
     #[test]
     fn second_order_test_keeps_every_cube_that_holds_a_solution() {
         let mut rng = Rng::new(92);
@@ -1280,15 +1294,7 @@ mod tests {
         let mut s = Scratch::default();
         let mut counts = SecondOrderCounts::default();
         for trial in 0..3000 {
-            let sigma = [0.02, 3e-3, 1e-3, 1e-4][trial % 4];
-            let cube = Cube {
-                centre: std::array::from_fn(|_| rng.uniform(-1.5, 1.5)),
-                half_side: sigma,
-            };
-            let r =
-                Vector3::from(cube.centre) + Vector3::from_fn(|_, _| rng.uniform(-sigma, sigma));
-            let rot = exp(&r);
-            let t = rng.unit_vector() * rng.uniform(0.0, 0.5);
+            let (sigma, cube, rot, t) = cube_holding(&mut rng, trial);
             let (problem, e) = problem_at(&mut rng, &rot, &t, (trial / 4) % 2 == 1);
             let mut so = SecondOrder::new(&problem, 10.0, 1e-9, 20);
             so.lifted = trial % 2 == 1;
@@ -1341,15 +1347,7 @@ mod tests {
         let mut counts = SecondOrderCounts::default();
         let trials = 100_000;
         for trial in 0..trials {
-            let sigma = [0.02, 3e-3, 1e-3, 1e-4][trial % 4];
-            let cube = Cube {
-                centre: std::array::from_fn(|_| rng.uniform(-1.5, 1.5)),
-                half_side: sigma,
-            };
-            let r =
-                Vector3::from(cube.centre) + Vector3::from_fn(|_, _| rng.uniform(-sigma, sigma));
-            let rot = exp(&r);
-            let t = rng.unit_vector() * rng.uniform(0.0, 0.5);
+            let (sigma, cube, rot, t) = cube_holding(&mut rng, trial);
             let (problem, e) = problem_at(&mut rng, &rot, &t, trial % 7 == 3);
             let mut so = SecondOrder::new(&problem, 10.0, 1e-9, 20);
             so.max_correspondences = 4 + trial % 15; // 4..18 of the 18
