@@ -250,16 +250,15 @@ def refine_tracks(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
     X = X_step(X0, p)
     r1 = raw(p)
     c0, c1 = robust_cost(r0, LOSS, f_scale), robust_cost(r1, LOSS, f_scale)
-    cov = None
-    if c1 > c0:  # never worse than the start
+    moved = c1 <= c0
+    if not moved:  # never worse than the start
         X, r1, c1 = make_T(X0[:3, :3], X0[:3, 3]), r0, c0
-    else:
-        sigma1 = 1.4826 * float(np.median(np.abs(r1)))
-        cov = covariance_over_points(sparse.csr_matrix(out.jac), T, sigma1)
+    sigma1 = 1.4826 * float(np.median(np.abs(r1)))
+    cov = covariance_over_points(out.jac, T, sigma1) if moved else None
     return TracksRefinement(
         X=X, n_tracks=T, n_observations=n_obs,
         median_views=float(np.median(tr.views_per_track)) if T else 0.0,
-        sigma_start_rad=sigma0, sigma_rad=1.4826 * float(np.median(np.abs(r1))),
+        sigma_start_rad=sigma0, sigma_rad=sigma1,
         cost_start=c0, cost=c1, evaluations=int(out.nfev),
         wall_time_s=time.perf_counter() - start, covariance_X=cov)
 
