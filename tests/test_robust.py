@@ -76,8 +76,9 @@ def test_file_threshold_is_the_default_and_none_turns_it_off(tmp_path, cli, core
     arrays["inlier_threshold_deg"] = np.float64(THRESHOLD_DEG)
     path = tmp_path / "c.npz"
     bbhec.save_corr(path, **arrays)
-    code, out, err = cli("solve", "--corr", path, "--tol", "0.1", "-q")
+    code, out, err = cli("solve", "--corr", path, "--tol", "0.1")
     assert code == 0, err
+    assert "removed as outliers" in out and "per motion" in out
     d = json.loads((tmp_path / "c.result.json").read_text())
     assert d["inlier_threshold_deg"] == pytest.approx(THRESHOLD_DEG)
     assert len(d["outliers"]) >= 0.8 * arrays["outlier_index"].size
@@ -91,8 +92,6 @@ def test_file_threshold_is_the_default_and_none_turns_it_off(tmp_path, cli, core
     assert code == 0, err
     d = json.loads((tmp_path / "pure.json").read_text())
     assert d["inlier_threshold_deg"] is None and d["outliers"] == []
-    code, out, err = cli("solve", "--corr", path, "--tol", "0.1", "--out", tmp_path / "v.json")
-    assert code == 0 and "removed as outliers" in out and "per motion" in out
 
 
 @pytest.mark.parametrize("value", ["0", "-0.5", "abc", "nan", "95"])
