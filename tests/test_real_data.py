@@ -43,7 +43,10 @@ def test_load_and_reference_error(shared_data, name):
 @pytest.mark.parametrize("name", sorted(README_E_REF_DEG))
 def test_solve_beats_X_reference(shared_data, name):
     p = load_corr(shared_data / f"{name}.npz")
-    sol = solve(p, Options(threads=0, time_limit_s=TIME_LIMIT_S))
+    # At --tol 1e-2 every shared set certifies inside the limit (kuka_1 in about 20 s, where
+    # the default 1e-3 ran into the 60 s limit): what is checked here does not need the
+    # tighter tolerance.
+    sol = solve(p, Options(threads=0, rel_tol=1e-2, time_limit_s=TIME_LIMIT_S))
     e_ref = evaluate(p, p.extras["X_reference"]).max_rad
     # The certified L∞ optimum (the refinement's start) beats the reference on the L∞ error.
     linf = sol.linf

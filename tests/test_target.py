@@ -167,6 +167,11 @@ def test_options_check_board_values():
         bbhec.Options(board_intrinsics="maybe").check()
     with pytest.raises(bbhec.InputError, match="'board'"):
         bbhec.Options(board="on").check()
+    with pytest.raises(bbhec.InputError, match="board_robot_rotation"):
+        bbhec.Options(board_robot_rotation="diagonal").check()
+    from bbhec.target.bundle import BundleOptions
+    with pytest.raises(ValueError, match="rotation_shape"):
+        BundleOptions(rotation_shape=-np.eye(3)).check()
 
 
 def test_a_wrong_k_is_freed_and_a_right_one_kept(tmp_path):
@@ -315,3 +320,37 @@ def test_pose_outlier_threshold_holds_its_level_on_gaussian_robot_errors():
     # The default family-wise level, as the solve uses it.
     assert pose_outlier_threshold(11) == pytest.approx(38.2, abs=0.1)
     assert pose_outlier_threshold(22) == pytest.approx(34.4, abs=0.1)
+
+
+def test_anisotropic_robot_rotation_error_is_estimated_and_falls_back_when_unresolved(tmp_path):
+    """A robot whose rotation error is 7.5x larger about the gripper's z axis than about x and
+    y (0.02, 0.02, 0.15 deg): the anisotropic model finds the noisy axis in every seed (4.5x
+    or more), its per-axis sigmas come back within a factor 2 (median over the seeds; measured
+    0.64x on x, 1.2x on y, 1.0x on z), and X's reported 1-sigma stays calibrated (RMS z
+    measured 1.3).  Where the views
+    cannot resolve the robot's errors (0.001 deg under 0.3 px corners) the shape would follow
+    the images' information, not the robot's, so the model stays isotropic."""
+    sig = np.array([0.02, 0.02, 0.15])
+    est, z2 = [], []
+    for seed in range(4):
+        prob, views = board_problem(tmp_path, f"a{seed}", seed=seed, views=20, noise_px=0.3,
+                                    pose_noise_deg=sig, pose_noise_m=0.0005)
+        b = solve_target(prob).bundle
+        assert b.robot_rotation == "anisotropic", b.redundancy
+        a = b.robot_rotation_sigma_deg
+        assert a[2] > 2.0 * max(a[0], a[1]), (seed, a)
+        est.append(a)
+        Xt = views["X_gt_gripper_cam"]
+        z2.append((rotvec_from_R(Xt[:3, :3].T @ b.X[:3, :3]) / np.radians(b.rotation_sigma_deg)) ** 2)
+        assert np.trace(b.rotation_shape) == pytest.approx(3.0)
+        assert b.to_dict()["noise"]["robot_rotation_model"] == "anisotropic"
+    ratio = np.median(est, axis=0) / sig
+    assert np.all(ratio < 2.0) and np.all(ratio > 0.5), ratio
+    assert 0.5 < float(np.sqrt(np.mean(z2))) < 2.0
+    prob, _ = board_problem(tmp_path, "exact", seed=0, views=20, noise_px=0.3,
+                            pose_noise_deg=0.001, pose_noise_m=1e-6)
+    b = solve_target(prob).bundle
+    assert b.robot_rotation == "isotropic", b.redundancy
+    assert np.allclose(b.rotation_shape, np.eye(3))
+    iso = solve_target(prob, TargetOptions(robot_rotation="isotropic")).bundle
+    assert np.allclose(b.X, iso.X)

@@ -31,7 +31,7 @@ REFINE_MODELS = ("auto", "tracks-view-noise", "tracks", "view-noise", "pose-nois
 
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
 PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
-               "board", "board_robot_noise", "board_intrinsics")
+               "board", "board_robot_noise", "board_intrinsics", "board_robot_rotation")
 #: The search's tuning options (None: the core's default), by kind: counts (integers >= 1),
 #: half-sides of rotation cubes (radians >= 0) and switches.
 CORE_COUNTS = ("max_cut_rounds", "second_order_max_correspondences", "second_order_prefilter",
@@ -178,6 +178,10 @@ class Options:
     #: Target-based solve: the intrinsics fx, fy, cx, cy: ``"auto"`` (default) refined only
     #: when a likelihood-ratio test rejects the given ones; ``"fixed"``; ``"free"``.
     board_intrinsics: str = "auto"
+    #: Target-based solve: the robot's rotation error ``"anisotropic"`` (default: a 3x3
+    #: covariance about the gripper axes, estimated where the views resolve the robot's
+    #: errors) or ``"isotropic"`` (one sigma for the three axes).
+    board_robot_rotation: str = "anisotropic"
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> "Options":
@@ -276,10 +280,12 @@ class Options:
                 raise bad("refine_loss", f"must be one of {', '.join(LOSSES)}")
         if self.board not in BOARD_MODES:
             raise bad("board", f"must be one of {', '.join(BOARD_MODES)}")
-        from .target import INTRINSICS
+        from .target import INTRINSICS, ROBOT_ROTATION
 
         if self.board_intrinsics not in INTRINSICS:
             raise bad("board_intrinsics", f"must be one of {', '.join(INTRINSICS)}")
+        if self.board_robot_rotation not in ROBOT_ROTATION:
+            raise bad("board_robot_rotation", f"must be one of {', '.join(ROBOT_ROTATION)}")
         return self
 
     def threshold_rad(self, problem: Problem) -> Optional[float]:
@@ -608,7 +614,8 @@ def _board(problem: Problem, opts: Options, X_2d2d: np.ndarray):
 
     try:
         return solve_target(problem, TargetOptions(robot_noise=opts.board_robot_noise,
-                                                   intrinsics=opts.board_intrinsics),
+                                                   intrinsics=opts.board_intrinsics,
+                                                   robot_rotation=opts.board_robot_rotation),
                             X_start=X_2d2d), None
     except TargetError as exc:
         return None, f"board keys present but the target-based solve did not run: {exc}; X is the 2D-2D answer"

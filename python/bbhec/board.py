@@ -241,7 +241,7 @@ def grid_points(cols: int = 8, rows: int = 6, square: float = 0.03) -> np.ndarra
 
 
 def synthetic_views(seed: int = 0, views: int = 12, *, cols: int = 8, rows: int = 6,
-                    square: float = 0.03, noise_px: float = 0.0, pose_noise_deg: float = 0.0,
+                    square: float = 0.03, noise_px: float = 0.0, pose_noise_deg=0.0,
                     pose_noise_m: float = 0.0, K: Optional[np.ndarray] = None,
                     dist: Optional[np.ndarray] = None, distance: tuple[float, float] = (0.45, 0.7),
                     tilt_deg: tuple[float, float] = (10.0, 40.0),
@@ -253,7 +253,8 @@ def synthetic_views(seed: int = 0, views: int = 12, *, cols: int = 8, rows: int 
     ``tilt_deg`` from the board normal at a random azimuth, with a random roll about its optical
     axis; the robot poses are ``T_base_cam @ inv(X_true)`` for a random ``X_true`` (rotation
     uniform, translation 5-15 cm), then perturbed by ``pose_noise_deg`` / ``pose_noise_m``
-    (Gaussian per axis) when given.  Corners are projected through ``K``/``dist`` (default:
+    (Gaussian per axis; ``pose_noise_deg`` may be three sigmas, about the gripper x/y/z axes)
+    when given.  Corners are projected through ``K``/``dist`` (default:
     f = 900 px, centred; no distortion) with Gaussian pixel noise ``noise_px``; every view sees
     every point inside the image.  Deterministic from ``seed``.  Extra keys: ``X_gt_gripper_cam``
     (X_true), ``T_base_board`` and ``T_cam_board_true`` (V, 4, 4).
@@ -304,7 +305,7 @@ def synthetic_views(seed: int = 0, views: int = 12, *, cols: int = 8, rows: int 
         uv = uv + rng.normal(scale=noise_px, size=uv.shape)
     T_base_cam = Z[None] @ T_board_cam
     T_bg = T_base_cam @ inv_T(X)[None]
-    if pose_noise_deg > 0 or pose_noise_m > 0:
+    if np.any(np.asarray(pose_noise_deg) > 0) or pose_noise_m > 0:
         for v in range(views):
             dR = R_from_rotvec(np.radians(rng.normal(scale=pose_noise_deg, size=3)))
             T_bg[v, :3, :3] = T_bg[v, :3, :3] @ dR

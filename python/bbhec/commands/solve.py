@@ -23,7 +23,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..api import BOARD_MODES, REFINE_MODELS
     from ..cli import add_verbosity
     from ..refine import LOSSES
-    from ..target import INTRINSICS
+    from ..target import INTRINSICS, ROBOT_ROTATION
 
     p = subparsers.add_parser(
         "solve", help=HELP, description=HELP + ". The summary goes to stdout, progress to "
@@ -77,6 +77,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--board-intrinsics", default=None, choices=INTRINSICS,
                    help="target-based solve: fx, fy, cx, cy 'auto' (default: refined only when "
                         "a likelihood-ratio test rejects the given ones), 'fixed' or 'free'")
+    p.add_argument("--board-robot-rotation", default=None, choices=ROBOT_ROTATION,
+                   help="target-based solve: the robot's rotation error 'anisotropic' "
+                        "(default: a 3x3 covariance about the gripper axes, estimated where the "
+                        "views resolve the robot's errors) or 'isotropic'")
     p.add_argument("--no-board-robot-noise", action="store_true",
                    help="target-based solve: take the robot poses as exact (default: each "
                         "pose's error is estimated, with its sigma)")
@@ -154,6 +158,8 @@ def options_from_args(args) -> "Options":
         o.board = args.board
     if getattr(args, "board_intrinsics", None) is not None:
         o.board_intrinsics = args.board_intrinsics
+    if getattr(args, "board_robot_rotation", None) is not None:
+        o.board_robot_rotation = args.board_robot_rotation
     if getattr(args, "no_board_robot_noise", False):
         o.board_robot_noise = False
     for key in ("max_open_cubes", "second_order_prefilter"):

@@ -218,8 +218,11 @@ def board_rows(board: dict, units: Optional[str]) -> list[list[Any]]:
     if noise.get("robot_rotation_deg") is None:
         sigma += "; robot poses taken as exact"
     else:
-        sigma += (f"; robot rotation {fmt(noise.get('robot_rotation_deg'), 3)}°, robot "
-                  f"translation {fmt(noise.get('robot_translation'), 3)} {u}")
+        sigma += f"; robot rotation {fmt(noise.get('robot_rotation_deg'), 3)}°"
+        axes = noise.get("robot_rotation_axes_deg")
+        if noise.get("robot_rotation_model") == "anisotropic" and axes:
+            sigma += " (about gripper x/y/z " + ", ".join(f"{fmt(a, 3)}°" for a in axes) + ")"
+        sigma += f", robot translation {fmt(noise.get('robot_translation'), 3)} {u}"
     gap, ratio = rel.get("relative_gap"), rel.get("eigenvalue_ratio")
     tight = gap is not None and ratio is not None and gap < 1e-6 and ratio < 1e-4
     cert = (f"relative gap {_sci(gap)}, eigenvalue ratio {_sci(ratio)} ("

@@ -26,10 +26,11 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import inv_T, quat_wxyz_from_R
-from .bundle import INTRINSICS, LOSSES, BundleOptions, BundleResult, bundle_adjust
+from .bundle import INTRINSICS, LOSSES, ROBOT_ROTATION, BundleOptions, BundleResult, bundle_adjust
 from .relaxation import RelaxationResult, solve_relaxation
 
 __all__ = ["TargetOptions", "TargetSolution", "solve_target", "TargetError", "INTRINSICS",
+           "ROBOT_ROTATION",
            "pose_outlier_threshold", "pose_statistics",
            "LOSSES"]
 
@@ -51,10 +52,16 @@ class TargetOptions:
     intrinsics: str = "auto"
     #: Robust loss of the bundle adjustment (``"soft_l1"`` default; linear, huber, cauchy).
     loss: str = "soft_l1"
+    #: The robot's rotation error: ``"anisotropic"`` (default; a 3x3 covariance about the
+    #: gripper axes, estimated) or ``"isotropic"`` (:mod:`bbhec.target.bundle`).
+    robot_rotation: str = "anisotropic"
+
+    def bundle_options(self) -> BundleOptions:
+        return BundleOptions(robot_noise=self.robot_noise, intrinsics=self.intrinsics,
+                             loss=self.loss, robot_rotation=self.robot_rotation)
 
     def check(self) -> "TargetOptions":
-        BundleOptions(robot_noise=self.robot_noise, intrinsics=self.intrinsics,
-                      loss=self.loss).check()
+        self.bundle_options().check()
         return self
 
 
@@ -107,7 +114,8 @@ class TargetSolution:
                       "failed": [[int(v), str(r)] for v, r in self.pnp_failed]}
         out["robot_pose_outliers"] = self.robot_pose_outliers
         out["options"] = {"robot_noise": self.options.robot_noise,
-                          "intrinsics": self.options.intrinsics, "loss": self.options.loss}
+                          "intrinsics": self.options.intrinsics, "loss": self.options.loss,
+                          "robot_rotation": self.options.robot_rotation}
         out["method"] = ("PnP -> convex relaxation (Clarabel SDP) -> bundle adjustment with "
                          "robot-pose errors and variance component estimation")
         return out
@@ -131,8 +139,11 @@ class TargetSolution:
                  f"{r.eigenvalue_ratio:.1e} ({'tight: globally optimal start' if r.relative_gap < 1e-6 and r.eigenvalue_ratio < 1e-4 else 'not tight'})"]
         noise = f"  noise estimated: pixels {b.sigma_px:.3g} {px}"
         if b.sigma_rotation_deg is not None:
-            noise += (f", robot rotation {b.sigma_rotation_deg:.3g}°, robot translation "
-                      f"{b.sigma_translation:.3g} {u}")
+            noise += f", robot rotation {b.sigma_rotation_deg:.3g}°"
+            if b.robot_rotation == "anisotropic":
+                a = b.robot_rotation_sigma_deg
+                noise += f" (about gripper x/y/z {a[0]:.3g}°, {a[1]:.3g}°, {a[2]:.3g}°)"
+            noise += f", robot translation {b.sigma_translation:.3g} {u}"
         lines.append(noise)
         if b.K is not None:
             k = (f"fx {b.K[0, 0]:.2f} fy {b.K[1, 1]:.2f} cx {b.K[0, 2]:.2f} cy {b.K[1, 2]:.2f}")
@@ -192,8 +203,7 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
         b = reprojection(problem, X_start, Zs, poses.views)
         if b["rms"] is not None and (a["rms"] is None or b["rms"] < a["rms"]):
             X0, Z0 = np.asarray(X_start, dtype=float), Zs
-    bopts = BundleOptions(robot_noise=opts.robot_noise, intrinsics=opts.intrinsics,
-                          loss=opts.loss)
+    bopts = opts.bundle_options()
     views = poses.views
     ba = bundle_adjust(problem, X0, Z0, views, bopts)
     outliers = []
@@ -286,7 +296,10 @@ def _worst_pose(ba: BundleResult, problem) -> Optional[dict]:
     w2 = np.sum(d[:, :3] ** 2, axis=1)
     r2 = np.sum(d[:, 3:] ** 2, axis=1)
     n = d.shape[0]
-    stat = pose_statistics(d)
+    # Rotation errors whitened by the estimated shape of their covariance (the identity when
+    # isotropic), so an error about a noisy axis counts less than one about a quiet axis.
+    white = np.linalg.inv(np.linalg.cholesky(np.asarray(ba.rotation_shape, dtype=float)))
+    stat = pose_statistics(np.concatenate([d[:, :3] @ white.T, d[:, 3:]], axis=1))
     f = float(problem.K[0, 0]) if problem.K is not None else 1.0
     T_cb = inv_T(ba.X)[None] @ (inv_T(ba.T_base_gripper) if problem.setup == "eye-in-hand"
                                 else ba.T_base_gripper) @ ba.Z[None]

@@ -3,7 +3,7 @@
 Model (per view v that sees the board, per board point P_p it sees)::
 
     uv_vp = π(K, dist, inv(X) · G_v(δ_v) · Z · P_p) + e_vp,      e_vp ~ N(0, σ_px² I)
-    δ_v   = (ω_v, ρ_v) ~ N(0, diag(σ_ω² I, σ_ρ² I))
+    δ_v   = (ω_v, ρ_v) ~ N(0, diag(σ_ω² C, σ_ρ² I)),                 trace C = 3
 
 ``G_v(δ)`` is the view's robot pose as the solver uses it (eye-in-hand ``inv(T_base_gripper_v ·
 E(δ))``, eye-to-hand ``T_base_gripper_v · E(δ)``; ``E(ω, ρ) = [exp([ω]×), ρ]``, a rotation about
@@ -52,6 +52,25 @@ h_ii)`` (h the hat matrix of the weighted Jacobian), and the problem re-solved u
 The priors start loose (a tight prior has no redundancy, so it could never be corrected) and
 shrink to what the data show.
 
+**The robot's rotation error need not be isotropic.**  A robot's orientation error comes from
+its joints, so it is larger about some gripper axes than others (estimated on kuka_1: 0.044°,
+0.054°, 0.030° about the gripper's x, y, z; koide_calib_a 0.43°, 0.36°, 0.27°).  With
+``robot_rotation="anisotropic"`` (the default) the shape C is estimated once the isotropic
+sigmas have settled, by the method of moments (:func:`_rotation_shape`), and the sigmas settle
+again under it.  Only where the views resolve the robot's rotation errors: the rotation prior
+rows' redundancy must be at least 3 × :data:`ROBOT_ROTATION_MIN_VIEWS` and
+:data:`ROBOT_ROTATION_MIN_RESOLVED` of their 3V rows.  Where the images do not resolve them, the
+estimated errors are the prior's shrinkage of what the images see, and their scatter has the
+shape of the images' information, not of the robot's error (the rendered CS_synthetic sets,
+whose robots are exact: redundancy 21-36 % of the rows, so C = I; estimating C there anyway
+moved X 0.0006-0.0010° further from the truth on all three).  Measured with ten random halves
+of kuka_1 (``examples/split_halves.py --random 10``; two calibrations of one rig): the halves'
+X differ 0.0751° / 1.49 mm against 0.0848° / 1.44 mm isotropic (paired difference −0.0097 ±
+0.0034° / +0.05 ± 0.03 mm), OpenCV's most repeatable Andreff 0.0723° / 2.27 mm; koide_calib_a's
+11-view halves stay isotropic by the redundancy test (0.513° / 5.2 mm either way).  Re-running
+with a 3x3 shape re-estimated every round (EM) gave kuka_1 0.072°, but EM moves only by the
+resolved fraction per round and had not converged after 40 rounds on a synthetic robot.
+
 **Uncertainty.**  With the sigmas estimated, the covariance of all unknowns is ``(JᵀWJ)⁻¹`` at the
 solution; X's 6×6 block gives the 1-sigma about the camera axes (degrees) and along the gripper
 axes (robot units), marginalised over Z and the robot-pose errors.
@@ -78,6 +97,15 @@ F_SCALE = 3.0
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 #: How the intrinsics are treated (:attr:`BundleOptions.intrinsics`).
 INTRINSICS = ("auto", "fixed", "free")
+#: Models of the robot's rotation error (:attr:`BundleOptions.robot_rotation`).
+ROBOT_ROTATION = ("anisotropic", "isotropic")
+#: "anisotropic" estimates the rotation error's shape only where the views resolve the robot's
+#: rotation errors: the redundancy of the rotation prior rows (3V less their leverage) must be
+#: at least 3 x ROBOT_ROTATION_MIN_VIEWS (a 3x3 covariance has 6 unknowns; each resolved view
+#: gives 3 numbers) and at least ROBOT_ROTATION_MIN_RESOLVED of the 3V rows; otherwise the
+#: error stays isotropic (module doc).
+ROBOT_ROTATION_MIN_VIEWS = 10
+ROBOT_ROTATION_MIN_RESOLVED = 0.5
 #: χ²(4) 0.999 quantile: the likelihood-ratio statistic above which "auto" frees fx, fy, cx, cy.
 INTRINSICS_LR_THRESHOLD = 18.467
 #: "auto" also asks the free K to predict held-out views better (module doc): folds of the
@@ -102,6 +130,15 @@ class BundleOptions:
     #: free only when a likelihood-ratio test rejects the given ones (module doc), ``"fixed"``
     #: as given, ``"free"`` always unknowns.
     intrinsics: str = "auto"
+    #: The robot's rotation error: ``"anisotropic"`` (default) a full 3x3 covariance about
+    #: the gripper axes, its shape estimated with the sigmas where the views resolve the
+    #: robot's errors (:data:`ROBOT_ROTATION_MIN_VIEWS`, :data:`ROBOT_ROTATION_MIN_RESOLVED`;
+    #: isotropic otherwise); ``"isotropic"`` one sigma for all three axes.  The translation
+    #: error is isotropic either way (module doc).
+    robot_rotation: str = "anisotropic"
+    #: Starting shape of the rotation covariance ((3, 3), symmetric positive definite, trace
+    #: 3; the covariance is ``sigma_rotation_rad² · shape``).  None: the identity.
+    rotation_shape: Optional[np.ndarray] = None
     #: Robust loss of scipy ``least_squares`` (one of :data:`LOSSES`).
     loss: str = "soft_l1"
     #: Most rounds of variance component estimation (0: keep the starting sigmas); the rounds
@@ -121,6 +158,15 @@ class BundleOptions:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         if self.intrinsics not in INTRINSICS:
             raise ValueError(f"intrinsics must be one of {INTRINSICS}, got {self.intrinsics!r}")
+        if self.robot_rotation not in ROBOT_ROTATION:
+            raise ValueError(f"robot_rotation must be one of {ROBOT_ROTATION}, "
+                             f"got {self.robot_rotation!r}")
+        if self.rotation_shape is not None:
+            C = np.asarray(self.rotation_shape, dtype=float)
+            if C.shape != (3, 3) or not np.all(np.isfinite(C)) or not np.allclose(C, C.T) \
+                    or np.linalg.eigvalsh(C).min() <= 0:
+                raise ValueError("rotation_shape must be a (3, 3) symmetric positive definite "
+                                 f"matrix, got {C!r}")
         if self.vce_rounds < 0:
             raise ValueError(f"vce_rounds must be >= 0, got {self.vce_rounds}")
         for name in ("sigma_px", "sigma_translation"):
@@ -176,6 +222,22 @@ class BundleResult:
     units: str
     #: Per view: (view, RMS px) of its own points at the answer.
     per_view_rms: list = field(default_factory=list)
+    #: Shape of the robot's rotation-error covariance about the gripper axes ((3, 3), trace 3;
+    #: the covariance is ``sigma_rotation_deg² · shape``, degrees²); the identity when
+    #: isotropic or without robot noise.  ``robot_rotation`` says which model was used.
+    rotation_shape: np.ndarray = field(default_factory=lambda: np.eye(3))
+    robot_rotation: str = "isotropic"
+    #: Redundancy of each residual group at the last variance component round (its number of
+    #: rows less their leverage: how many of them the data check), e.g. ``{"pixel": ...,
+    #: "rotation": ..., "translation": ...}``; empty without VCE rounds.
+    redundancy: dict = field(default_factory=dict)
+
+    @property
+    def robot_rotation_sigma_deg(self) -> Optional[np.ndarray]:
+        """1-sigma of the robot's rotation error about the gripper x/y/z axes (degrees)."""
+        if self.sigma_rotation_deg is None:
+            return None
+        return self.sigma_rotation_deg * np.sqrt(np.diag(self.rotation_shape))
 
     def to_dict(self) -> dict:
         return {
@@ -186,6 +248,11 @@ class BundleResult:
             "views": self.views.tolist(),
             "noise": {"pixel": self.sigma_px, "robot_rotation_deg": self.sigma_rotation_deg,
                       "robot_translation": self.sigma_translation,
+                      "robot_rotation_model": self.robot_rotation,
+                      "robot_rotation_axes_deg": (None if self.sigma_rotation_deg is None else
+                                                  self.robot_rotation_sigma_deg.tolist()),
+                      "robot_rotation_shape": self.rotation_shape.tolist(),
+                      "redundancy": {k: float(v) for k, v in self.redundancy.items()},
                       "method": "variance component estimation"},
             "uncertainty": {"rotation_deg": self.rotation_sigma_deg.tolist(),
                             "rotation_frame": "camera axes (x, y, z)",
@@ -226,6 +293,7 @@ class _Model:
         self.i_K = 12 + (6 * self.V if robot_noise else 0)
         self.n_par = self.i_K + (0 if self.k_mode == "fixed" else 4)
         self.sig = {"pixel": 1.0, "rotation": 1.0, "translation": 1.0}
+        self.set_rotation_shape(np.eye(3))
         # Row layout.
         n = 2 * self.n_obs
         self.groups = {"pixel": slice(0, n)}
@@ -240,6 +308,12 @@ class _Model:
             rows_view[self.groups["rotation"]] = np.repeat(np.arange(self.V), 3)
             rows_view[self.groups["translation"]] = np.repeat(np.arange(self.V), 3)
         self.rows_view = rows_view
+
+    def set_rotation_shape(self, C: np.ndarray) -> None:
+        """The robot rotation error's covariance is ``sig["rotation"]² · C``: its prior rows are
+        whitened by ``inv(chol(C))``."""
+        self.rotation_shape = np.asarray(C, dtype=float)
+        self.rotation_white = np.linalg.inv(np.linalg.cholesky(self.rotation_shape))
 
     # -- unknowns -------------------------------------------------------------------------------
     def split(self, p):
@@ -296,7 +370,7 @@ class _Model:
         xy, d = self.project(p)
         out = [((xy - self.obs) / self.sig["pixel"]).reshape(-1)]
         if self.robot_noise:
-            out.append((d[:, :3] / self.sig["rotation"]).reshape(-1))
+            out.append((d[:, :3] @ self.rotation_white.T / self.sig["rotation"]).reshape(-1))
             out.append((d[:, 3:] / self.sig["translation"]).reshape(-1))
         return np.concatenate(out)
 
@@ -435,7 +509,8 @@ def bundle_adjust(problem, X0: np.ndarray, Z0: np.ndarray, views: np.ndarray,
             opts, intrinsics="free", vce_rounds=0, sigma_px=fixed.sigma_px,
             sigma_rotation_rad=math.radians(fixed.sigma_rotation_deg or 1e-9) if opts.robot_noise
             else opts.sigma_rotation_rad,
-            sigma_translation=fixed.sigma_translation if opts.robot_noise else None))
+            sigma_translation=fixed.sigma_translation if opts.robot_noise else None,
+            rotation_shape=fixed.rotation_shape))
         lr = 2.0 * (fixed.cost - free.cost)
         test = {"likelihood_ratio": float(lr), "threshold": INTRINSICS_LR_THRESHOLD,
                 "freed": bool(lr > INTRINSICS_LR_THRESHOLD)}
@@ -463,6 +538,7 @@ def _view_model(problem, ba: BundleResult, views: np.ndarray, robot_noise: bool)
     m.sig = {"pixel": ba.sigma_px,
              "rotation": math.radians(ba.sigma_rotation_deg or 1e-9),
              "translation": ba.sigma_translation or 1e-12}
+    m.set_rotation_shape(ba.rotation_shape)
     return m
 
 
@@ -520,7 +596,8 @@ def _intrinsics_cross_validation(problem, fixed: BundleResult, opts: BundleOptio
     folds = min(INTRINSICS_CV_FOLDS, views.size)
     sig = dict(sigma_px=fixed.sigma_px, vce_rounds=0,
                sigma_rotation_rad=math.radians(max(fixed.sigma_rotation_deg or 0.0, 1e-9)),
-               sigma_translation=max(fixed.sigma_translation or 0.0, 1e-12))
+               sigma_translation=max(fixed.sigma_translation or 0.0, 1e-12),
+               rotation_shape=fixed.rotation_shape)
     rel, dcost = [], []
     for k in range(folds):
         held = views[k::folds]
@@ -549,6 +626,44 @@ def _intrinsics_cross_validation(problem, fixed: BundleResult, opts: BundleOptio
             "cv_freed": bool(by_cost or by_pixels)}
 
 
+#: The rotation shape's eigenvalues are kept above this fraction of their mean, so the
+#: whitening stays finite when the views leave an axis unexcited.
+ROTATION_SHAPE_FLOOR = 1e-3
+
+
+def _rotation_shape(model: "_Model", p: np.ndarray, Hinv: np.ndarray) -> np.ndarray:
+    """The shape (trace 3) of the robot rotation errors' covariance Σ_t, estimated at the
+    current solve by the method of moments.
+
+    With the prior Σ = σ² C the solve uses, view v's estimated error is δ̂_v = B_v (δ_v + e_v)
+    with ``B_v = I − P_v Σ⁻¹`` (P_v its posterior covariance, the Hinv block; e_v the images'
+    error of it), so ``E[δ̂_v δ̂_vᵀ] = B_v Σ_t B_vᵀ + P_v − P_v Σ⁻¹ P_v`` (linear Gaussian
+    model; at Σ_t = Σ it is Σ − P_v, the fixed point of EM and of the scalar variance
+    components).  Summed over the views that is linear in Σ_t, and solving it gives an
+    unbiased estimate in one step, where the EM update ``(Σ δ̂δ̂ᵀ + Σ P_v) / V`` moves only by
+    the resolved fraction per round (measured: 40 rounds were not enough for a robot whose
+    error is 7.5x larger about one axis).  The shape is normalised to trace 3, so the scalar
+    sigma keeps its variance component estimate; its eigenvalues are kept above
+    :data:`ROTATION_SHAPE_FLOOR` of their mean."""
+    _, _, d, _ = model.split(p)
+    Sigma = model.sig["rotation"] ** 2 * model.rotation_shape
+    Sigma_inv = np.linalg.inv(Sigma)
+    M = np.zeros((9, 9))
+    rhs = np.zeros((3, 3))
+    for v in range(model.V):
+        i = model.i_delta + 6 * v
+        P = Hinv[i:i + 3, i:i + 3]
+        B = np.eye(3) - P @ Sigma_inv
+        M += np.kron(B, B)
+        rhs += np.outer(d[v, :3], d[v, :3]) - (P - P @ Sigma_inv @ P)
+    S = np.linalg.lstsq(M, rhs.reshape(-1), rcond=None)[0].reshape(3, 3)
+    S = 0.5 * (S + S.T)
+    lam, U = np.linalg.eigh(S)
+    lam = np.maximum(lam, ROTATION_SHAPE_FLOOR * max(float(np.abs(lam).mean()), 1e-300))
+    C = (U * lam) @ U.T
+    return 3.0 * C / np.trace(C)
+
+
 def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
     views = np.asarray(views, dtype=np.int64)
     seen = problem.board_seen[views]
@@ -567,21 +682,38 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
     model.sig["rotation"] = opts.sigma_rotation_rad
     model.sig["translation"] = opts.sigma_translation or 1e-2 * spread
     floors = {"pixel": 1e-9, "rotation": 1e-9, "translation": 1e-9 * spread}
+    if opts.rotation_shape is not None:
+        model.set_rotation_shape(opts.rotation_shape)
+    anisotropic = opts.rotation_shape is not None and not np.allclose(opts.rotation_shape,
+                                                                      np.eye(3))
     nfev = 0
     rounds = 0
-    for rnd in range(opts.vce_rounds + 1):
-        last = rnd == opts.vce_rounds
+    redundancy: dict = {}
+    # Variance components: first the scalar sigmas (isotropic rotation error); then, where
+    # "anisotropic" is asked for and the settled isotropic fit resolves the robot's rotation
+    # errors (the redundancy test of ROBOT_ROTATION_MIN_VIEWS), the rotation error's shape is
+    # estimated once at that fit (_rotation_shape) and the scalar sigmas settle again under
+    # it.  Once, at the isotropic fit: under an anisotropic prior the quiet axes' rows have
+    # high leverage, so a test made every round flip-flopped between the two models, and
+    # re-estimating the shape every round did not settle (the moment equations become
+    # ill-conditioned along the quiet axes; measured on synthetic robots).
+    want_shape = opts.robot_noise and opts.robot_rotation == "anisotropic" and not anisotropic
+    budget = opts.vce_rounds
+    while True:
+        last = budget == 0
         # Between sigma updates a few warm-started steps suffice; the last solve converges.
         p, f, J, w, n = _levenberg_marquardt(model, p, opts.loss, max_iter=50 if last else 4)
         nfev += n
         if last:
             break
+        budget -= 1
         # Variance component estimation on the IRLS-weighted problem.
         _, Hinv = _information(J, w)
         h = _hat_diag(J, w, Hinv)
         changed = False
         for name, sl in model.groups.items():
             red = float(np.sum(w[sl] - h[sl]))
+            redundancy[name] = red
             if red < 0.5:
                 continue
             factor = min(max(float(np.sum(w[sl] * f[sl] ** 2)) / red, 1e-6), 1e6)
@@ -589,6 +721,13 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
             changed = changed or abs(new / model.sig[name] - 1.0) > 0.02
             model.sig[name] = new
         rounds += 1
+        if (not changed or budget == 0) and want_shape:
+            want_shape = False
+            red = redundancy.get("rotation", 0.0)
+            if red >= 3 * ROBOT_ROTATION_MIN_VIEWS and \
+                    red >= ROBOT_ROTATION_MIN_RESOLVED * 3 * model.V:
+                model.set_rotation_shape(_rotation_shape(model, p, Hinv))
+                anisotropic, changed, budget = True, True, opts.vce_rounds
         if not changed:
             p, f, J, w, n = _levenberg_marquardt(model, p, opts.loss)
             nfev += n
@@ -617,4 +756,5 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
         cost=_robust_cost(f, opts.loss),
         loss=opts.loss, f_scale=F_SCALE, nfev=nfev, vce_rounds=rounds,
         n_points=int(model.n_obs), units="px" if K is not None else "normalised",
-        per_view_rms=per_view)
+        per_view_rms=per_view, rotation_shape=model.rotation_shape.copy(),
+        robot_rotation="anisotropic" if anisotropic else "isotropic", redundancy=redundancy)
