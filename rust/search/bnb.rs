@@ -34,7 +34,10 @@
 //!   [`SecondOrder::choose`]), before the full first-order test, which costs more and prunes
 //!   less there; where the full first-order test ran, its lens residuals choose them (no
 //!   scoring of its own). Measured on kuka_1, 1 thread, `--tol 1e-3`: the 46,820 cubes of
-//!   depth 5 took 36 s in full tests; with the cascade 8 s.
+//!   depth 5 took 36 s in full tests; with the cascade 8 s. On problems of at least
+//!   `2 MID_FACTOR` times `second_order_prefilter` correspondences a middle tier of the
+//!   second-order test follows the prefilter, and the full test runs only on cubes whose
+//!   bound reaches `DEFER_STAGE` (see [`MID_FACTOR`]).
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
 //!   per call so the library is fork-safe); `U` is updated between batches, so every batch
 //!   prunes with the newest `U`, and the result does not depend on the number of threads.
@@ -122,6 +125,17 @@ const SECOND_STAGE_GAP: f64 = 0.02;
 /// (the level of the second-order staged test, so that the bound of every cube that passed
 /// it defers it).
 const DEFER_STAGE: f64 = SECOND_STAGE;
+/// The second-order cascade's middle tier: on problems of at least twice `MID_FACTOR` times
+/// `second_order_prefilter` correspondences, a cube the prefilter keeps is tested over that
+/// many (those nearest to cutting the full first-order test's witness) before the full test,
+/// and the full test runs only where the middle one keeps a cube whose bound already reaches
+/// `DEFER_STAGE` of the threshold (and in decision mode). A test's cost is mostly building
+/// the rows of every correspondence it uses (`perf` on kuka_1: 6.2 ms of rows per full test
+/// of 13,804, 0.9 ms for 2048), and before that stage the full test mostly repeats the
+/// middle one's verdict on the cubes that hold `L` down; after it (the deferred cubes, which
+/// close the gap) it saves cubes: on kuka_1 at `--tol 1e-3`, the full test over 2048 alone
+/// took 220,178 cubes to certify against 196,362.
+const MID_FACTOR: usize = 4;
 /// Most cutting-plane rounds of a staged test (one that needs more proves nothing: it only
 /// raises a bound).
 const BOUND_ROUNDS: usize = 8;
@@ -193,6 +207,13 @@ enum Tested {
 thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
     static SECOND: RefCell<second_order::Scratch> = RefCell::new(second_order::Scratch::default());
+    /// The full second-order test's buffers where a prefilter runs (which uses `SECOND`): each
+    /// keeps its own chosen correspondences and rays for the cube.
+    static SECOND_FULL: RefCell<second_order::Scratch> =
+        RefCell::new(second_order::Scratch::default());
+    /// The middle tier's buffers ([`MID_FACTOR`]).
+    static SECOND_MID: RefCell<second_order::Scratch> =
+        RefCell::new(second_order::Scratch::default());
 }
 
 fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
@@ -352,6 +373,8 @@ struct Search<'a> {
     second: SecondOrder<'a>,
     /// Its first pass over a subset, on problems of more than `second_order_prefilter`.
     second_pre: Option<SecondOrder<'a>>,
+    /// Its second pass, over `MID_FACTOR` times as many, on problems of at least twice that.
+    second_mid: Option<SecondOrder<'a>>,
     second_counts: SecondOrderCounts,
     stats: Stats,
     counts: TestCounts,
@@ -401,6 +424,11 @@ impl<'a> Search<'a> {
         let second_pre = (n > options.second_order_prefilter
             && options.second_order_prefilter < options.second_order_max_correspondences)
             .then(|| second_order(options.second_order_prefilter));
+        let mid = options.second_order_prefilter.saturating_mul(MID_FACTOR);
+        let second_mid = (second_pre.is_some()
+            && n >= mid.saturating_mul(2)
+            && mid < options.second_order_max_correspondences)
+            .then(|| second_order(mid));
         let (r0, t0) = (Matrix3::identity(), Vector3::zeros());
         let e0 = crate::error::max_error(problem, &r0, &t0);
         let coarse = coarse
@@ -425,6 +453,7 @@ impl<'a> Search<'a> {
             bound_tester,
             second,
             second_pre,
+            second_mid,
             second_counts: SecondOrderCounts::default(),
             stats: Stats {
                 threads,
@@ -669,6 +698,9 @@ impl<'a> Search<'a> {
                 let only_subset =
                     self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
                 let second_order = node.cube.half_side <= self.options.second_order_half_side;
+                // The full second-order test after the middle tier only where it pays: once the
+                // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), and in decision mode.
+                let full = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
                 let tested = with_scratch(|s| {
                     let mut warm = node.warm;
                     let mut subset = None;
@@ -757,20 +789,20 @@ impl<'a> Search<'a> {
                     if second_order {
                         let before = clock.elapsed().as_secs_f64();
                         let kept = match early_box {
-                            // The prefilter kept it: the full second-order test in its box.
+                            // The prefilter kept it: the middle tier and the full second-order
+                            // test in its box.
                             Some(tbox) => {
-                                let pruned = SECOND.with(|so| {
-                                    self.second.test_lifted(
-                                        &rotation,
-                                        delta,
-                                        eps,
-                                        &tbox,
-                                        &t,
-                                        self.options.second_order_lifted,
-                                        &mut so.borrow_mut(),
-                                        &mut second,
-                                    )
-                                });
+                                self.choose_after_prefilter(&rotation, s, full);
+                                let pruned = self.second_after_prefilter(
+                                    &rotation,
+                                    delta,
+                                    eps,
+                                    &tbox,
+                                    &t,
+                                    self.options.second_order_lifted,
+                                    full,
+                                    &mut second,
+                                );
                                 second.tests += 1;
                                 second.pruned += pruned as u64;
                                 (!pruned).then_some(tbox)
@@ -783,6 +815,7 @@ impl<'a> Search<'a> {
                                 eps,
                                 &t,
                                 (!only_subset || self.coarse.is_empty()).then_some(&*s),
+                                full,
                                 &mut second,
                             ),
                         };
@@ -833,7 +866,7 @@ impl<'a> Search<'a> {
                         let before = clock.elapsed().as_secs_f64();
                         let mut c = SecondOrderCounts::default();
                         if self.second_order_infeasible(
-                            &rotation, delta, level, &tbox, &t, false, &mut c,
+                            &rotation, delta, level, &tbox, &t, false, full, &mut c,
                         ) {
                             lb = level;
                         }
@@ -864,6 +897,7 @@ impl<'a> Search<'a> {
     /// `eps + delta`, then the test at `eps`. `None` where it proves the cube infeasible, else
     /// the box (every `t` of a rotation of the cube with error at most `eps` lies in it, so it
     /// holds for any level below `eps` too).
+    #[allow(clippy::too_many_arguments)]
     fn second_order_prunes(
         &self,
         rotation: &Matrix3<f64>,
@@ -871,11 +905,15 @@ impl<'a> Search<'a> {
         eps: f64,
         t: &[f64; 3],
         first: Option<&Scratch>,
+        full: bool,
         counts: &mut SecondOrderCounts,
     ) -> Option<second_order::TranslationBox> {
         // On a large problem, the box of the test over the `second_order_prefilter`
         // correspondences nearest to cutting the witness (a subset: valid, weaker), chosen
         // from the residuals of the first-order test's lenses where `first` holds them.
+        if let (Some(fs), Some(_)) = (first, &self.second_pre) {
+            self.choose_after_prefilter(rotation, fs, full);
+        }
         let tbox = SECOND.with(|s| {
             let s = &mut s.borrow_mut();
             if let (Some(fs), Some(pre)) = (first, &self.second_pre) {
@@ -893,6 +931,7 @@ impl<'a> Search<'a> {
             &tbox,
             t,
             self.options.second_order_lifted,
+            full,
             counts,
         );
         counts.tests += 1;
@@ -902,9 +941,9 @@ impl<'a> Search<'a> {
 
     /// Whether the second-order test at `eps` in the valid translation box `tbox` proves the
     /// cube infeasible: on a large problem first the test over the `second_order_prefilter`
-    /// correspondences nearest to cutting the witness `t` (a subset: valid, weaker), the full
-    /// test only where that keeps the cube (any valid box is valid for it: both hold every
-    /// feasible `t`).
+    /// correspondences nearest to cutting the witness `t` (a subset: valid, weaker), then the
+    /// middle tier's ([`MID_FACTOR`]), the full test only where those keep the cube (any valid
+    /// box is valid for each: all hold every feasible `t`).
     #[allow(clippy::too_many_arguments)]
     fn second_order_infeasible(
         &self,
@@ -914,16 +953,87 @@ impl<'a> Search<'a> {
         tbox: &second_order::TranslationBox,
         t: &[f64; 3],
         lifted: bool,
+        full: bool,
         counts: &mut SecondOrderCounts,
     ) -> bool {
-        SECOND.with(|s| {
-            let s = &mut s.borrow_mut();
-            self.second_pre.as_ref().is_some_and(|pre| {
-                pre.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
-            }) || self
-                .second
+        self.second_pre.as_ref().is_some_and(|pre| {
+            SECOND.with(|s| {
+                pre.test_lifted(
+                    rotation,
+                    delta,
+                    eps,
+                    tbox,
+                    t,
+                    lifted,
+                    &mut s.borrow_mut(),
+                    counts,
+                )
+            })
+        }) || self.second_after_prefilter(rotation, delta, eps, tbox, t, lifted, full, counts)
+    }
+
+    /// The middle tier's test where there is one, then the full test where it keeps the
+    /// cube (only where `full`, if there is a middle tier): `true` where either proves it
+    /// infeasible (see `second_order_infeasible`).
+    #[allow(clippy::too_many_arguments)]
+    fn second_after_prefilter(
+        &self,
+        rotation: &Matrix3<f64>,
+        delta: f64,
+        eps: f64,
+        tbox: &second_order::TranslationBox,
+        t: &[f64; 3],
+        lifted: bool,
+        full: bool,
+        counts: &mut SecondOrderCounts,
+    ) -> bool {
+        if let Some(mid) = &self.second_mid {
+            let pruned = SECOND_MID.with(|s| {
+                mid.test_lifted(
+                    rotation,
+                    delta,
+                    eps,
+                    tbox,
+                    t,
+                    lifted,
+                    &mut s.borrow_mut(),
+                    counts,
+                )
+            });
+            if pruned || !full {
+                return pruned;
+            }
+        }
+        self.with_full_scratch(|s| {
+            self.second
                 .test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
         })
+    }
+
+    /// `f` with the buffers of the full second-order test: `SECOND_FULL` where a prefilter
+    /// runs (in `SECOND`: each keeps its own chosen correspondences and rays), else `SECOND`.
+    fn with_full_scratch<R>(&self, f: impl FnOnce(&mut second_order::Scratch) -> R) -> R {
+        if self.second_pre.is_some() {
+            SECOND_FULL.with(|s| f(&mut s.borrow_mut()))
+        } else {
+            SECOND.with(|s| f(&mut s.borrow_mut()))
+        }
+    }
+
+    /// Chooses the correspondences of the tests after the prefilter from the lens residuals
+    /// of the cube's full first-order test (`first`, at its witness: the lenses nearest to
+    /// cutting it) instead of scoring every one again ([`SecondOrder::choose`]; any subset is
+    /// valid, only weaker): the middle tier's, and the full test's where it runs (`full`, see
+    /// `second_after_prefilter`) and uses fewer than all (`second_order_max_correspondences`).
+    fn choose_after_prefilter(&self, rotation: &Matrix3<f64>, first: &Scratch, full: bool) {
+        if let Some(mid) = &self.second_mid {
+            SECOND_MID.with(|s| mid.choose(rotation, first.lens_values(), &mut s.borrow_mut()));
+        }
+        if (full || self.second_mid.is_none())
+            && self.second.max_correspondences < self.problem.correspondences.len()
+        {
+            self.with_full_scratch(|s| self.second.choose(rotation, first.lens_values(), s));
+        }
     }
 
     /// The level at which a cube kept at threshold `eps` with bound `lb` gets the second-order
