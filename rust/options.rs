@@ -65,9 +65,11 @@ pub struct Options {
     pub second_order_max_correspondences: usize,
     /// On problems of more correspondences than this, a second-order test first runs over
     /// this many (those nearest to cutting the witness, a valid weaker test, and its
-    /// translation box), and the full test only where that keeps the cube. Default `512`
-    /// (measured on kuka_1 at `--tol 1e-3`, 1 thread: `L ≥ 0.9 E` after 19.1 s with 1024,
-    /// 22.2 s with 2048; 512 see `coarse_first_correspondences`).
+    /// translation box), and the full test only where that keeps the cube; on problems of at
+    /// least 8 times as many, a middle tier over 4 times as many comes between (see
+    /// `MID_FACTOR` in `bnb.rs`). Default `256` (measured on kuka_1 at `--tol 1e-3`, 1 thread,
+    /// with the middle tier: `L ≥ 0.9 E` after 11.3-12.3 s with 256, 15.7 s with 512, 16.1 s
+    /// with 128; before the middle tier 19.1 s with 1024, 22.2 s with 2048).
     pub second_order_prefilter: usize,
     /// A second-order test first tightens its translation box over its own rows (six small
     /// LPs, bound tightening; [`crate::second_order`]): a smaller box, smaller products
@@ -128,7 +130,7 @@ impl Default for Options {
             second_order_half_side: 0.03,
             second_order_lifted: false,
             second_order_max_correspondences: 16_384,
-            second_order_prefilter: 512,
+            second_order_prefilter: 256,
             second_order_tighten: false,
             coarse_half_side: 0.03,
             coarse_max_correspondences: 2048,

@@ -39,7 +39,7 @@ def solve(
       second-order test; 0 = the plain search), second_order_lifted (False: also the
       sixteen-unknown LP where the second-order test keeps a cube),
       second_order_max_correspondences (16384: the most a second-order test uses, those nearest
-      to cutting the cube's first-order witness), second_order_prefilter (512: on larger
+      to cutting the cube's first-order witness), second_order_prefilter (256: on larger
       problems a second-order test first runs over this many, the full one only where that
       keeps the cube), second_order_tighten (False: tighten the test's translation box over
       its own rows first), coarse_half_side (0.03) and coarse_max_correspondences (2048): cubes of

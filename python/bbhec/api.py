@@ -114,7 +114,7 @@ class Options:
     second_order_max_correspondences: Optional[int] = None
     #: On problems of more correspondences than this (a count >= 1), a second-order test first
     #: runs over this many, and the full test only where that keeps the cube.  None
-    #: (default): the core's, 512.
+    #: (default): the core's, 256.
     second_order_prefilter: Optional[int] = None
     #: Tighten the second-order test's translation box over its own rows first (six small
     #: LPs: a few fewer cubes, about 3x the time on the README sample).  None (default): the

@@ -98,7 +98,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "more time per cube)")
     g.add_argument("--second-order-prefilter", type=int, metavar="N", default=None,
                    help="on larger problems a second-order test first uses the N "
-                        "correspondences nearest to cutting the witness (default 512)")
+                        "correspondences nearest to cutting the witness (default 256)")
     g.add_argument("--second-order-lifted", action="store_true",
                    help="where the second-order test keeps a cube, test it again with the "
                         "rotation-translation products as LP unknowns (fewer cubes, more time "
