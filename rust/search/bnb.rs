@@ -793,7 +793,8 @@ impl<'a> Search<'a> {
                             // test in its box.
                             Some(tbox) => {
                                 self.choose_after_prefilter(&rotation, s, full);
-                                let pruned = self.second_after_prefilter(
+                                // (The prefilter already ran in `early_box`'s test.)
+                                let pruned = self.second_order_infeasible(
                                     &rotation,
                                     delta,
                                     eps,
@@ -801,6 +802,7 @@ impl<'a> Search<'a> {
                                     &t,
                                     self.options.second_order_lifted,
                                     full,
+                                    false,
                                     &mut second,
                                 );
                                 second.tests += 1;
@@ -866,7 +868,7 @@ impl<'a> Search<'a> {
                         let before = clock.elapsed().as_secs_f64();
                         let mut c = SecondOrderCounts::default();
                         if self.second_order_infeasible(
-                            &rotation, delta, level, &tbox, &t, false, full, &mut c,
+                            &rotation, delta, level, &tbox, &t, false, full, true, &mut c,
                         ) {
                             lb = level;
                         }
@@ -932,6 +934,7 @@ impl<'a> Search<'a> {
             t,
             self.options.second_order_lifted,
             full,
+            true,
             counts,
         );
         counts.tests += 1;
@@ -940,10 +943,11 @@ impl<'a> Search<'a> {
     }
 
     /// Whether the second-order test at `eps` in the valid translation box `tbox` proves the
-    /// cube infeasible: on a large problem first the test over the `second_order_prefilter`
-    /// correspondences nearest to cutting the witness `t` (a subset: valid, weaker), then the
-    /// middle tier's ([`MID_FACTOR`]), the full test only where those keep the cube (any valid
-    /// box is valid for each: all hold every feasible `t`).
+    /// cube infeasible: on a large problem first (where `prefilter`) the test over the
+    /// `second_order_prefilter` correspondences nearest to cutting the witness `t` (a subset:
+    /// valid, weaker), then the middle tier's ([`MID_FACTOR`]), the full test only where those
+    /// keep the cube, and where there is a middle tier only where `full` (any valid box is
+    /// valid for each: all hold every feasible `t`).  Each tier uses its own buffers.
     #[allow(clippy::too_many_arguments)]
     fn second_order_infeasible(
         &self,
@@ -954,60 +958,24 @@ impl<'a> Search<'a> {
         t: &[f64; 3],
         lifted: bool,
         full: bool,
+        prefilter: bool,
         counts: &mut SecondOrderCounts,
     ) -> bool {
-        self.second_pre.as_ref().is_some_and(|pre| {
-            SECOND.with(|s| {
-                pre.test_lifted(
-                    rotation,
-                    delta,
-                    eps,
-                    tbox,
-                    t,
-                    lifted,
-                    &mut s.borrow_mut(),
-                    counts,
-                )
-            })
-        }) || self.second_after_prefilter(rotation, delta, eps, tbox, t, lifted, full, counts)
-    }
-
-    /// The middle tier's test where there is one, then the full test where it keeps the
-    /// cube (only where `full`, if there is a middle tier): `true` where either proves it
-    /// infeasible (see `second_order_infeasible`).
-    #[allow(clippy::too_many_arguments)]
-    fn second_after_prefilter(
-        &self,
-        rotation: &Matrix3<f64>,
-        delta: f64,
-        eps: f64,
-        tbox: &second_order::TranslationBox,
-        t: &[f64; 3],
-        lifted: bool,
-        full: bool,
-        counts: &mut SecondOrderCounts,
-    ) -> bool {
+        let mut tier = |test: &SecondOrder, s: &mut second_order::Scratch| {
+            test.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
+        };
+        if let (true, Some(pre)) = (prefilter, &self.second_pre) {
+            if SECOND.with(|s| tier(pre, &mut s.borrow_mut())) {
+                return true;
+            }
+        }
         if let Some(mid) = &self.second_mid {
-            let pruned = SECOND_MID.with(|s| {
-                mid.test_lifted(
-                    rotation,
-                    delta,
-                    eps,
-                    tbox,
-                    t,
-                    lifted,
-                    &mut s.borrow_mut(),
-                    counts,
-                )
-            });
+            let pruned = SECOND_MID.with(|s| tier(mid, &mut s.borrow_mut()));
             if pruned || !full {
                 return pruned;
             }
         }
-        self.with_full_scratch(|s| {
-            self.second
-                .test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
-        })
+        self.with_full_scratch(|s| tier(&self.second, s))
     }
 
     /// `f` with the buffers of the full second-order test: `SECOND_FULL` where a prefilter
@@ -1024,7 +992,7 @@ impl<'a> Search<'a> {
     /// of the cube's full first-order test (`first`, at its witness: the lenses nearest to
     /// cutting it) instead of scoring every one again ([`SecondOrder::choose`]; any subset is
     /// valid, only weaker): the middle tier's, and the full test's where it runs (`full`, see
-    /// `second_after_prefilter`) and uses fewer than all (`second_order_max_correspondences`).
+    /// `second_order_infeasible`) and uses fewer than all (`second_order_max_correspondences`).
     fn choose_after_prefilter(&self, rotation: &Matrix3<f64>, first: &Scratch, full: bool) {
         if let Some(mid) = &self.second_mid {
             SECOND_MID.with(|s| mid.choose(rotation, first.lens_values(), &mut s.borrow_mut()));
