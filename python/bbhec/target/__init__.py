@@ -26,7 +26,8 @@ from typing import Any, Optional
 import numpy as np
 
 from ..geometry import inv_T, quat_wxyz_from_R
-from .bundle import INTRINSICS, LOSSES, ROBOT_ROTATION, BundleOptions, BundleResult, bundle_adjust
+from .bundle import (INTRINSICS, LOSSES, ROBOT_ROTATION, BundleOptions, BundleResult,
+                     bundle_adjust, rotation_whitening)
 from .relaxation import RelaxationResult, solve_relaxation
 
 __all__ = ["TargetOptions", "TargetSolution", "solve_target", "TargetError", "INTRINSICS",
@@ -298,7 +299,7 @@ def _worst_pose(ba: BundleResult, problem) -> Optional[dict]:
     n = d.shape[0]
     # Rotation errors whitened by the estimated shape of their covariance (the identity when
     # isotropic), so an error about a noisy axis counts less than one about a quiet axis.
-    white = np.linalg.inv(np.linalg.cholesky(np.asarray(ba.rotation_shape, dtype=float)))
+    white = rotation_whitening(ba.rotation_shape)
     stat = pose_statistics(np.concatenate([d[:, :3] @ white.T, d[:, 3:]], axis=1))
     f = float(problem.K[0, 0]) if problem.K is not None else 1.0
     T_cb = inv_T(ba.X)[None] @ (inv_T(ba.T_base_gripper) if problem.setup == "eye-in-hand"

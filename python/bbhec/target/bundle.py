@@ -266,6 +266,12 @@ class BundleResult:
         }
 
 
+def rotation_whitening(C: np.ndarray) -> np.ndarray:
+    """``inv(chol(C))`` for a rotation-error shape C: ``W ω`` has identity covariance shape
+    (the prior rows of the bundle adjustment, and the pose-outlier statistic)."""
+    return np.linalg.inv(np.linalg.cholesky(np.asarray(C, dtype=float)))
+
+
 class _Model:
     """The residual vector of the module doc and its grouped finite-difference Jacobian.
 
@@ -311,9 +317,9 @@ class _Model:
 
     def set_rotation_shape(self, C: np.ndarray) -> None:
         """The robot rotation error's covariance is ``sig["rotation"]² · C``: its prior rows are
-        whitened by ``inv(chol(C))``."""
+        whitened by :func:`rotation_whitening`."""
         self.rotation_shape = np.asarray(C, dtype=float)
-        self.rotation_white = np.linalg.inv(np.linalg.cholesky(self.rotation_shape))
+        self.rotation_white = rotation_whitening(self.rotation_shape)
 
     # -- unknowns -------------------------------------------------------------------------------
     def split(self, p):
