@@ -104,17 +104,24 @@ SETTLE_TOL = 0.005
 #: which it stops.
 FINAL_LM_ITERATIONS = 50
 FINAL_REL_TOL = 1e-12
+#: ... and every earlier round's relative cost decrease below which it stops.
+ROUND_REL_TOL = 1e-10
 
 
 def lm_budget(rnd: int, last: bool, lm_iterations: int) -> dict:
-    """Levenberg–Marquardt stopping rules for round ``rnd`` of the variance components: the
-    first round ``lm_iterations`` steps, the warm-started ones 3 (a few steps follow the new
-    scales), and the last one, at the settled scales, to convergence.  Stopping the answer at
-    a warm-started round's 3 steps left X where the path had put it: refined from starts 0.15°
-    apart on koide_calib_a, the answers were 0.001-0.012° apart."""
+    """Levenberg–Marquardt stopping rules for round ``rnd`` of the variance components: every
+    round until the relative cost decrease falls below :data:`ROUND_REL_TOL` (at most
+    ``lm_iterations`` steps), the last one, at the settled scales, to convergence.
+
+    Measured: with 3 steps per warm-started round (as before) the state lagged the scales, and
+    on kuka_1 (13,804 correspondences) σ_φ then crept 0.033 -> 0.039° over 38 rounds (0.5 % a
+    round), so where the rounds stopped set X (0.02° apart from starts 0.15° apart); solved to
+    convergence each round the same scales contract about 1.5x a round.  And stopping at a
+    warm-started round's steps left X where the path had put it: on koide_calib_a answers from
+    starts 0.15° apart were 0.001-0.012° apart."""
     if last:
         return {"max_iter": FINAL_LM_ITERATIONS, "rel_tol": FINAL_REL_TOL}
-    return {"max_iter": lm_iterations if rnd == 0 else 3}
+    return {"max_iter": lm_iterations, "rel_tol": ROUND_REL_TOL}
 
 
 def scales_settled(old: tuple, new: tuple) -> bool:
