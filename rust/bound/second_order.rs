@@ -436,6 +436,21 @@ impl std::ops::AddAssign for SecondOrderCounts {
     }
 }
 
+/// One second-order test ([`SecondOrder::test_lifted`]): the cube of centre `rotation` and
+/// uncertainty angle `rho = √3 σ`, the level `eps`, a valid translation box `tbox` (holding
+/// every `t` of error at most `eps` of a rotation of the cube), the translation `start` to try
+/// first (e.g. the first-order witness), and whether the LP of rows (5) follows where that of
+/// rows (4) keeps the cube.
+#[derive(Clone, Copy, Debug)]
+pub struct SecondQuery<'q> {
+    pub rotation: &'q Matrix3<f64>,
+    pub rho: f64,
+    pub eps: f64,
+    pub tbox: &'q TranslationBox,
+    pub start: &'q [f64; 3],
+    pub lifted: bool,
+}
+
 /// Second-order tests of one problem.
 pub struct SecondOrder<'a> {
     problem: &'a Problem,
@@ -730,23 +745,34 @@ impl<'a> SecondOrder<'a> {
         s: &mut Scratch,
         counts: &mut SecondOrderCounts,
     ) -> bool {
-        self.test_lifted(rotation, rho, eps, tbox, start, self.lifted, s, counts)
+        let q = SecondQuery {
+            rotation,
+            rho,
+            eps,
+            tbox,
+            start,
+            lifted: self.lifted,
+        };
+        self.test_lifted(&q, s, counts)
     }
 
-    /// [`SecondOrder::test`] with the LP of rows (5) where `lifted` (instead of
-    /// [`SecondOrder::lifted`]): the search's staged tests of the anytime bound go without it.
-    #[allow(clippy::too_many_arguments)]
+    /// [`SecondOrder::test`] of the query `q`, with the LP of rows (5) where `q.lifted`
+    /// (instead of [`SecondOrder::lifted`]): the search's staged tests of the anytime bound go
+    /// without it.
     pub fn test_lifted(
         &self,
-        rotation: &Matrix3<f64>,
-        rho: f64,
-        eps: f64,
-        tbox: &TranslationBox,
-        start: &[f64; 3],
-        lifted: bool,
+        q: &SecondQuery,
         s: &mut Scratch,
         counts: &mut SecondOrderCounts,
     ) -> bool {
+        let SecondQuery {
+            rotation,
+            rho,
+            eps,
+            tbox,
+            start,
+            lifted,
+        } = *q;
         if tbox.lo.iter().zip(&tbox.hi).any(|(l, h)| l > h) {
             return true; // an empty (valid) box: no translation at all
         }
@@ -1368,15 +1394,24 @@ mod tests {
                 tbox.contains(&t),
                 "trial {trial}: box {tbox:?} misses t = {t:?}"
             );
+            let start: [f64; 3] = t.into();
+            let query = |eps, lifted| SecondQuery {
+                rotation: &rc,
+                rho,
+                eps,
+                tbox: &tbox,
+                start: &start,
+                lifted,
+            };
             for lifted in [false, true] {
                 assert!(
-                    !so.test_lifted(&rc, rho, e, &tbox, &t.into(), lifted, &mut s, &mut counts),
+                    !so.test_lifted(&query(e, lifted), &mut s, &mut counts),
                     "trial {trial}: a cube holding E = {e} pruned (σ = {sigma}, lifted {lifted})"
                 );
             }
             let low = 0.5 * e;
-            let plain = so.test_lifted(&rc, rho, low, &tbox, &t.into(), false, &mut s, &mut counts);
-            let lifted = so.test_lifted(&rc, rho, low, &tbox, &t.into(), true, &mut s, &mut counts);
+            let plain = so.test_lifted(&query(low, false), &mut s, &mut counts);
+            let lifted = so.test_lifted(&query(low, true), &mut s, &mut counts);
             assert!(
                 lifted || !plain,
                 "trial {trial}: the lifted test kept what the plain pruned"

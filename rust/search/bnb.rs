@@ -77,7 +77,7 @@ use crate::error::errors;
 use crate::feasibility::{Hints, Scratch, TestCounts, Tester, Verdict};
 use crate::options::Options;
 use crate::problem::Problem;
-use crate::second_order::{self, SecondOrder, SecondOrderCounts};
+use crate::second_order::{self, SecondOrder, SecondOrderCounts, SecondQuery};
 use crate::seed::seed_rotation;
 use crate::so3::{initial_cubes, Cube};
 use crate::solution::{Progress, Solution, Stats, Status};
@@ -739,24 +739,17 @@ impl<'a> Search<'a> {
                         &self.second_pre,
                         warm,
                     ) {
-                        let pruned = SECOND.with(|so| {
-                            let so = &mut so.borrow_mut();
-                            let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
-                            pre.choose(&rotation, scored, so);
-                            let tbox =
-                                pre.translation_box(&rotation, eps + delta, &t, so, &mut second);
-                            early_box = Some(tbox);
-                            pre.test_lifted(
-                                &rotation,
-                                delta,
-                                eps,
-                                &tbox,
-                                &t,
-                                self.options.second_order_lifted,
-                                so,
-                                &mut second,
-                            )
-                        });
+                        let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
+                        let (tbox, pruned) = self.prefilter_step(
+                            pre,
+                            &rotation,
+                            delta,
+                            eps,
+                            &t,
+                            Some(scored),
+                            &mut second,
+                        );
+                        early_box = Some(tbox);
                         times[1] = clock.elapsed().as_secs_f64() - times[0];
                         if pruned {
                             second.tests += 1;
@@ -916,30 +909,64 @@ impl<'a> Search<'a> {
         if let (Some(fs), Some(_)) = (first, &self.second_pre) {
             self.choose_after_prefilter(rotation, fs, full);
         }
-        let tbox = SECOND.with(|s| {
-            let s = &mut s.borrow_mut();
-            if let (Some(fs), Some(pre)) = (first, &self.second_pre) {
-                pre.choose(rotation, fs.lens_values(), s);
-            }
-            self.second_pre
-                .as_ref()
-                .unwrap_or(&self.second)
-                .translation_box(rotation, eps + delta, t, s, counts)
-        });
-        let pruned = self.second_order_infeasible(
-            rotation,
-            delta,
-            eps,
-            &tbox,
-            t,
-            self.options.second_order_lifted,
-            full,
-            true,
-            counts,
-        );
+        // Without a prefilter, the full test itself (in `SECOND`, as `with_full_scratch`).
+        let test = self.second_pre.as_ref().unwrap_or(&self.second);
+        let scored = first
+            .filter(|_| self.second_pre.is_some())
+            .map(|fs| fs.lens_values());
+        let (tbox, pre_pruned) = self.prefilter_step(test, rotation, delta, eps, t, scored, counts);
+        let pruned = pre_pruned
+            || (self.second_pre.is_some()
+                && self.second_order_infeasible(
+                    rotation,
+                    delta,
+                    eps,
+                    &tbox,
+                    t,
+                    self.options.second_order_lifted,
+                    full,
+                    false,
+                    counts,
+                ));
         counts.tests += 1;
         counts.pruned += pruned as u64;
         (!pruned).then_some(tbox)
+    }
+
+    /// The prefilter step of the second-order cascade, in `SECOND`: `test`'s correspondences
+    /// chosen from `scored` where given ([`SecondOrder::choose`], e.g. the lens residuals of
+    /// the largest first-order test that ran; any subset is valid), its translation box at
+    /// `eps + delta` from the first-order witness `t` (valid: it holds every `t` of error at
+    /// most `eps` of a rotation of the cube), then its test at `eps` in that box. Returns the
+    /// box and whether the test proved the cube infeasible.
+    #[allow(clippy::too_many_arguments)]
+    fn prefilter_step(
+        &self,
+        test: &SecondOrder,
+        rotation: &Matrix3<f64>,
+        delta: f64,
+        eps: f64,
+        t: &[f64; 3],
+        scored: Option<impl Iterator<Item = (f64, usize)>>,
+        counts: &mut SecondOrderCounts,
+    ) -> (second_order::TranslationBox, bool) {
+        SECOND.with(|s| {
+            let s = &mut s.borrow_mut();
+            if let Some(scored) = scored {
+                test.choose(rotation, scored, s);
+            }
+            let tbox = test.translation_box(rotation, eps + delta, t, s, counts);
+            let query = SecondQuery {
+                rotation,
+                rho: delta,
+                eps,
+                tbox: &tbox,
+                start: t,
+                lifted: self.options.second_order_lifted,
+            };
+            let pruned = test.test_lifted(&query, s, counts);
+            (tbox, pruned)
+        })
     }
 
     /// Whether the second-order test at `eps` in the valid translation box `tbox` proves the
@@ -961,9 +988,16 @@ impl<'a> Search<'a> {
         prefilter: bool,
         counts: &mut SecondOrderCounts,
     ) -> bool {
-        let mut tier = |test: &SecondOrder, s: &mut second_order::Scratch| {
-            test.test_lifted(rotation, delta, eps, tbox, t, lifted, s, counts)
+        let query = SecondQuery {
+            rotation,
+            rho: delta,
+            eps,
+            tbox,
+            start: t,
+            lifted,
         };
+        let mut tier =
+            |test: &SecondOrder, s: &mut second_order::Scratch| test.test_lifted(&query, s, counts);
         if let (true, Some(pre)) = (prefilter, &self.second_pre) {
             if SECOND.with(|s| tier(pre, &mut s.borrow_mut())) {
                 return true;
