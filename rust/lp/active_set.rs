@@ -223,14 +223,19 @@ pub fn solve_with<const N: usize>(
         // The direction: −c in the null space of W, else a coordinate move that keeps c · x.
         let mut p = ws.project(&(-c));
         if p.norm() <= EPS * scale_c {
-            p = (0..N)
+            // The coordinate direction whose projection is longest, `|P e_v|² = 1 − Σ_b b_v²`
+            // over the orthonormal basis (one pass instead of N projections).
+            let v = (0..N)
                 .map(|v| {
-                    let mut e = SVector::<f64, N>::zeros();
-                    e[v] = 1.0;
-                    ws.project(&e)
+                    let along: f64 = ws.basis[..ws.len].iter().map(|b| b[v] * b[v]).sum();
+                    (v, 1.0 - along)
                 })
-                .max_by(|a, b| a.norm().total_cmp(&b.norm()))
-                .expect("N > 0");
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("N > 0")
+                .0;
+            let mut e = SVector::<f64, N>::zeros();
+            e[v] = 1.0;
+            p = ws.project(&e);
             if p.norm() <= EPS {
                 return answer(&x, &ws, None);
             }
@@ -367,12 +372,15 @@ impl<const N: usize> WorkingSet<N> {
         true
     }
 
-    /// Removes the `j`-th constraint and rebuilds the basis.
+    /// Removes the `j`-th constraint and rebuilds the basis from it on: the basis vectors
+    /// before `j` depend on the normals before it alone (Gram-Schmidt in order), so they are
+    /// the ones a rebuild from scratch would compute (bit for bit), and only the normals after
+    /// `j` are orthogonalised again.
     fn remove(&mut self, j: usize) {
         let (ids, normals) = (self.ids, self.normals);
         let len = self.len;
-        self.len = 0;
-        for k in (0..len).filter(|&k| k != j) {
+        self.len = j;
+        for k in j + 1..len {
             let pushed = self.push(ids[k], normals[k]);
             debug_assert!(pushed, "a subset of independent normals is independent");
         }
