@@ -401,6 +401,15 @@ pub struct Scratch {
     /// tests ([`SecondOrder::id`]) and centre rotation (bits) it is for.
     chosen: Vec<usize>,
     chosen_for: Option<(u64, [u64; 9])>,
+    /// The corner row (correspondence in `corrs`, corner) of each LP row after the fixed ones
+    /// of [`SecondOrder::relax`].
+    row_src: Vec<(usize, usize)>,
+    /// The corner rows that start the LP of rows (5): those of the LP of rows (4) before it.
+    seed_src: Vec<(usize, usize)>,
+    /// The point `(u, v)` of the LP of rows (4) that satisfied all its rows (where it kept the
+    /// cube): with `ζ = 0` a start of the LP of rows (5) (each row (5) is at most its row (4)
+    /// there).
+    seed_x: Option<[f64; 6]>,
 }
 
 /// The rays of one test: the tests' instance ([`SecondOrder::id`]), centre rotation, lens
@@ -426,6 +435,9 @@ pub struct SecondOrderCounts {
     pub pruned: u64,
     /// LPs solved (both the tests' and the translation boxes').
     pub lps: u64,
+    /// LPs of rows (4) whose multipliers proved the cube infeasible on rows (5) alone
+    /// ([`lifted_bound`]).
+    pub lifted_bounds: u64,
 }
 
 impl std::ops::AddAssign for SecondOrderCounts {
@@ -433,6 +445,7 @@ impl std::ops::AddAssign for SecondOrderCounts {
         self.tests += o.tests;
         self.pruned += o.pruned;
         self.lps += o.lps;
+        self.lifted_bounds += o.lifted_bounds;
     }
 }
 
@@ -844,6 +857,9 @@ impl<'a> SecondOrder<'a> {
         if above >= 0.0 && above + s.lift_gap <= self.margin {
             return false;
         }
+        // The LP of rows (5) starts from the corner rows that the LP of rows (4) needed (any
+        // subset of the rows is valid).
+        std::mem::swap(&mut s.seed_src, &mut s.row_src);
         let mut rows = std::mem::take(&mut s.rows16);
         let (pruned, _) = self.relax::<16>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
         s.rows16 = rows;
@@ -905,6 +921,10 @@ impl<'a> SecondOrder<'a> {
             };
         }
         rows.clear();
+        s.row_src.clear();
+        if !lifted {
+            s.seed_x = None;
+        }
         // |ω| ≤ ρ: facets of polytopes around the ball, v = ω/ρ: |v|₁ ≤ √3 and
         // |v_i| + |v_j| ≤ √2 (both hold on the ball), which cut the box's corners.
         for signs in 0..8u32 {
@@ -926,6 +946,16 @@ impl<'a> SecondOrder<'a> {
         // McCormick's envelopes tying them to u and v made the active-set LP stop at
         // degenerate vertices in a third of the tests on CS_synthetic_1.)
         let n_fixed = rows.len();
+        if lifted && coord.is_none() {
+            if let Some(x6) = s.seed_x.take() {
+                x[..6].copy_from_slice(&x6);
+            }
+            for i in 0..s.seed_src.len() {
+                let (k, j) = s.seed_src[i];
+                rows.push(to_lp(&s.corrs[k].corners[j]));
+                s.row_src.push((k, j));
+            }
+        }
         let mut c = [0.0; M];
         c[sl] = 1.0;
         let mut best = -1.0f64;
@@ -948,6 +978,9 @@ impl<'a> SecondOrder<'a> {
                 // the LP's slack (the rows of the LP) or the margin (the others): an upper
                 // bound of the LP's optimum over every row, robot units.
                 if coord.is_none() {
+                    if !lifted {
+                        s.seed_x = Some(std::array::from_fn(|i| x[i]));
+                    }
                     return (false, (x[sl] * scale).max(self.margin));
                 }
                 return (false, best);
@@ -959,7 +992,11 @@ impl<'a> SecondOrder<'a> {
             }
             for i in 0..s.violated.len() {
                 let (_, k, j) = s.violated[i];
+                if s.row_src.contains(&(k, j)) {
+                    continue; // a seeded row (in the LP already)
+                }
                 rows.push(to_lp(&s.corrs[k].corners[j]));
+                s.row_src.push((k, j));
             }
             // A feasible start: the slack at the largest residual.
             let mut s0 = lo[sl];
@@ -989,6 +1026,22 @@ impl<'a> SecondOrder<'a> {
                 continue;
             }
             if bound > margin {
+                return (true, best);
+            }
+            // The same multipliers on the rows (5) of these rows ([`lifted_bound`]): a valid
+            // bound of the LP of rows (5) at the cost of the active rows alone.
+            if !lifted
+                && lifted_bound(
+                    bound,
+                    n_fixed,
+                    &ans,
+                    s,
+                    rho,
+                    &wv,
+                    scale,
+                ) > margin
+            {
+                counts.lifted_bounds += 1;
                 return (true, best);
             }
             x = ans.x;
@@ -1055,6 +1108,46 @@ impl<'a> SecondOrder<'a> {
             }
         }
     }
+}
+
+/// The Lagrangian bound of the LP of rows (5) from the multipliers of an answer `ans` of the
+/// LP of rows (4) (scaled as in [`SecondOrder::relax`], its dual bound `bound`): the same
+/// multipliers on the rows (5) of the same corner rows (`s.row_src`; the fixed rows on `ω` are
+/// the same in both). Rows (5) replace a row's `β` by `Σ_ij c_ij z_ij` with the shared
+/// `ζ_ij = z_ij / (ρ w_j)` in `[−1, 1]`, so their bound is
+/// `bound + Σ_k λ_k β_k − Σ_ij |Σ_k λ_k c_k,ij ρ w_j|` (scaled): valid by weak duality for any
+/// `λ ≥ 0` ([`active_set::dual_bound`]), and at least `bound` where every `β` is the box form
+/// (`|Σ_k λ_k c_k| ≤ Σ_k λ_k |c_k|`). A cube is infeasible where it exceeds the margin, as for
+/// the LP of rows (5) itself.
+#[allow(clippy::too_many_arguments)]
+fn lifted_bound<const M: usize>(
+    bound: f64,
+    n_fixed: usize,
+    ans: &active_set::Answer<M>,
+    s: &Scratch,
+    rho: f64,
+    wv: &Vector3<f64>,
+    scale: f64,
+) -> f64 {
+    let mut gain = 0.0;
+    let mut d = Matrix3::<f64>::zeros();
+    for (&r, &l) in ans.active_rows().iter().zip(ans.row_multipliers()) {
+        let l = l.max(0.0);
+        if r < n_fixed || l == 0.0 {
+            continue;
+        }
+        let (k, j) = s.row_src[r - n_fixed];
+        let row = &s.corrs[k].corners[j];
+        gain += l * row.beta / scale;
+        d += row.c * (l * rho / scale);
+    }
+    let mut z = 0.0;
+    for i in 0..3 {
+        for j in 0..3 {
+            z += d[(i, j)].abs() * wv[j];
+        }
+    }
+    bound + gain - z
 }
 
 /// Rows (4) and (5) of `(n₀, At)` for a correspondence of motion data `M = R_B − I`, `t_B`, at
@@ -1419,7 +1512,14 @@ mod tests {
             pruned_low += plain as usize;
             lifted_more += (lifted && !plain) as usize;
         }
-        eprintln!("{trials} kept; at ε = E/2 {pruned_low} pruned, {lifted_more} more lifted");
+        eprintln!(
+            "{trials} kept; at ε = E/2 {pruned_low} pruned, {lifted_more} more lifted; {} by the \
+             multipliers of rows (4) on rows (5)",
+            counts.lifted_bounds
+        );
         assert!(pruned_low > 10_000, "only {pruned_low} pruned at ε = E/2");
+        // The bound of rows (5) from the multipliers of rows (4) ran (and, by the asserts
+        // above, never pruned a cube holding a solution).
+        assert!(counts.lifted_bounds > 100, "{} lifted bounds", counts.lifted_bounds);
     }
 }
