@@ -368,6 +368,8 @@ struct Corr {
     p: Vector3<f64>,
     q: Vector3<f64>,
     motion: usize,
+    /// Its index in the problem.
+    k: u32,
     /// The corner rows (4), built once per test: the first `n_corners` of them.
     corners: [Row; 2],
     n_corners: usize,
@@ -410,6 +412,9 @@ pub struct Scratch {
     /// cube): with `ζ = 0` a start of the LP of rows (5) (each row (5) is at most its row (4)
     /// there).
     seed_x: Option<[f64; 6]>,
+    /// Correspondences (ascending) whose corner rows start the next translation box's LPs
+    /// ([`SecondOrder::seed_box`]).
+    box_seed: Vec<u32>,
 }
 
 /// The rays of one test: the tests' instance ([`SecondOrder::id`]), centre rotation, lens
@@ -552,6 +557,7 @@ impl<'a> SecondOrder<'a> {
                     p: rotation * c.ray_i,
                     q: (s.rb_r[c.motion] * c.ray_j).normalize(),
                     motion: c.motion,
+                    k: k as u32,
                     corners: [Row::default(); 2],
                     n_corners: 0,
                 });
@@ -569,6 +575,7 @@ impl<'a> SecondOrder<'a> {
                 p: rotation * c.ray_i,
                 q: (rb_r[c.motion] * c.ray_j).normalize(),
                 motion: c.motion,
+                k: k as u32,
                 corners: [Row::default(); 2],
                 n_corners: 0,
             }
@@ -635,6 +642,18 @@ impl<'a> SecondOrder<'a> {
         s.rays_key = None;
     }
 
+    /// Sets the correspondences whose corner rows start the LPs of the next
+    /// [`SecondOrder::translation_box`] (e.g. those whose lenses the cube's first-order test
+    /// cut last, [`crate::feasibility::Scratch::hints`]): its working set begins with their
+    /// rows instead of none. Any rows of the box's LP are valid, so the box stays valid; it
+    /// only saves cutting-plane rounds.
+    pub fn seed_box(&self, correspondences: &[u32], s: &mut Scratch) {
+        s.box_seed.clear();
+        s.box_seed.extend_from_slice(correspondences);
+        s.box_seed.sort_unstable();
+        s.box_seed.dedup();
+    }
+
     /// A valid translation box for the cube with centre `rotation` at `alpha = ε + δ`: the
     /// extreme `t_j` over the corner rows of §3 of every correspondence (and `|t|_∞ ≤ t_max`),
     /// each certified by the dual bound of its LP; `witness`, a translation that satisfies
@@ -656,10 +675,14 @@ impl<'a> SecondOrder<'a> {
         self.rays(rotation, alpha, witness, s);
         let angle = LensAngle::new(alpha);
         s.box_rows.clear();
+        s.box_work.clear();
+        // The seeded correspondences' rows join the working set at once (both lists ascend).
+        let mut seed = 0;
         // Scaled: t = tm u, rows relaxed by the margin (the witness is within it of every
         // exact cone, hence of every lens row).
         let start: [f64; 3] = std::array::from_fn(|i| (witness[i] / tm).clamp(-1.0, 1.0));
         for c in &s.corrs {
+            let before = s.box_rows.len();
             if let Some(lens) = Lens::with_angle(&c.p, &c.q, &angle) {
                 for n in lens.corner_normals() {
                     let r = self.motions.row(c.motion, &n);
@@ -670,7 +693,14 @@ impl<'a> SecondOrder<'a> {
                     s.box_rows.push((h, b.max(at_start)));
                 }
             }
+            while seed < s.box_seed.len() && s.box_seed[seed] < c.k {
+                seed += 1;
+            }
+            if seed < s.box_seed.len() && s.box_seed[seed] == c.k {
+                s.box_work.extend_from_slice(&s.box_rows[before..]);
+            }
         }
+        s.box_seed.clear();
         if s.box_rows.is_empty() {
             return full;
         }
@@ -680,8 +710,7 @@ impl<'a> SecondOrder<'a> {
         // its optimum added until none is (then it is the optimum over all of them). The dual
         // bound of any subset of the rows bounds the LP over all of them (fewer rows, a lower
         // minimum), so every round's bound is valid. The working set is kept from one
-        // coordinate to the next.
-        s.box_work.clear();
+        // coordinate to the next (and starts with the rows of the seeded correspondences).
         for j in 0..3 {
             for sign in [1.0, -1.0] {
                 let mut c = [0.0; 3];

@@ -731,7 +731,7 @@ impl<'a> Search<'a> {
                     // next, before the full first-order test (its box and correspondences from
                     // the largest subset's lenses), which costs more and prunes less there.
                     let mut early_box = None;
-                    if let (true, false, true, Some((_, _, c)), Some(pre), Some(t)) = (
+                    if let (true, false, true, Some((_, seed, c)), Some(pre), Some(t)) = (
                         self.coarse_subset,
                         only_subset,
                         second_order,
@@ -747,6 +747,7 @@ impl<'a> Search<'a> {
                             eps,
                             &t,
                             Some(scored),
+                            seed.as_slice(),
                             &mut second,
                         );
                         early_box = Some(tbox);
@@ -810,6 +811,7 @@ impl<'a> Search<'a> {
                                 eps,
                                 &t,
                                 (!only_subset || self.coarse.is_empty()).then_some(&*s),
+                                hints.as_slice(),
                                 full,
                                 &mut second,
                             ),
@@ -900,6 +902,7 @@ impl<'a> Search<'a> {
         eps: f64,
         t: &[f64; 3],
         first: Option<&Scratch>,
+        seed: &[u32],
         full: bool,
         counts: &mut SecondOrderCounts,
     ) -> Option<second_order::TranslationBox> {
@@ -914,7 +917,7 @@ impl<'a> Search<'a> {
         let scored = first
             .filter(|_| self.second_pre.is_some())
             .map(|fs| fs.lens_values());
-        let (tbox, pre_pruned) = self.prefilter_step(test, rotation, delta, eps, t, scored, counts);
+        let (tbox, pre_pruned) = self.prefilter_step(test, rotation, delta, eps, t, scored, seed, counts);
         let pruned = pre_pruned
             || (self.second_pre.is_some()
                 && self.second_order_infeasible(
@@ -948,6 +951,7 @@ impl<'a> Search<'a> {
         eps: f64,
         t: &[f64; 3],
         scored: Option<impl Iterator<Item = (f64, usize)>>,
+        seed: &[u32],
         counts: &mut SecondOrderCounts,
     ) -> (second_order::TranslationBox, bool) {
         SECOND.with(|s| {
@@ -955,6 +959,7 @@ impl<'a> Search<'a> {
             if let Some(scored) = scored {
                 test.choose(rotation, scored, s);
             }
+            test.seed_box(seed, s);
             let tbox = test.translation_box(rotation, eps + delta, t, s, counts);
             let query = SecondQuery {
                 rotation,

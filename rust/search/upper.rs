@@ -141,14 +141,18 @@ pub fn polish(
             .collect();
         let h = 1e-7f64;
         let ht = 1e-7 * scale;
+        // The rotations of the central differences, formed once for every correspondence.
+        let turned: [[Matrix3<f64>; 2]; 3] = std::array::from_fn(|i| {
+            let mut w = Vector3::zeros();
+            w[i] = h;
+            [so3::exp(&w) * best.rotation, so3::exp(&-w) * best.rotation]
+        });
         let mut rows: Vec<([f64; 7], f64)> = Vec::with_capacity(active.len());
         for &k in &active {
             let mut g = [0.0; 7];
             for i in 0..3 {
-                let mut w = Vector3::zeros();
-                w[i] = h;
-                let plus = err_k(k, &(so3::exp(&w) * best.rotation), &best.translation);
-                let minus = err_k(k, &(so3::exp(&-w) * best.rotation), &best.translation);
+                let plus = err_k(k, &turned[i][0], &best.translation);
+                let minus = err_k(k, &turned[i][1], &best.translation);
                 g[i] = (plus - minus) / (2.0 * h);
                 let mut d = Vector3::zeros();
                 d[i] = ht;
