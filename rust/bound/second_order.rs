@@ -1059,17 +1059,7 @@ impl<'a> SecondOrder<'a> {
             }
             // The same multipliers on the rows (5) of these rows ([`lifted_bound`]): a valid
             // bound of the LP of rows (5) at the cost of the active rows alone.
-            if !lifted
-                && lifted_bound(
-                    bound,
-                    n_fixed,
-                    &ans,
-                    s,
-                    rho,
-                    &wv,
-                    scale,
-                ) > margin
-            {
+            if !lifted && lifted_bound(bound, n_fixed, &ans, s, rho, &wv, scale) > margin {
                 counts.lifted_bounds += 1;
                 return (true, best);
             }
@@ -1549,6 +1539,10 @@ mod tests {
         assert!(pruned_low > 10_000, "only {pruned_low} pruned at ε = E/2");
         // The bound of rows (5) from the multipliers of rows (4) ran (and, by the asserts
         // above, never pruned a cube holding a solution).
-        assert!(counts.lifted_bounds > 100, "{} lifted bounds", counts.lifted_bounds);
+        assert!(
+            counts.lifted_bounds > 100,
+            "{} lifted bounds",
+            counts.lifted_bounds
+        );
     }
 }

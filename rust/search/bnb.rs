@@ -917,7 +917,8 @@ impl<'a> Search<'a> {
         let scored = first
             .filter(|_| self.second_pre.is_some())
             .map(|fs| fs.lens_values());
-        let (tbox, pre_pruned) = self.prefilter_step(test, rotation, delta, eps, t, scored, seed, counts);
+        let (tbox, pre_pruned) =
+            self.prefilter_step(test, rotation, delta, eps, t, scored, seed, counts);
         let pruned = pre_pruned
             || (self.second_pre.is_some()
                 && self.second_order_infeasible(
