@@ -1129,15 +1129,20 @@ impl<'a> SecondOrder<'a> {
     }
 }
 
-/// The Lagrangian bound of the LP of rows (5) from the multipliers of an answer `ans` of the
-/// LP of rows (4) (scaled as in [`SecondOrder::relax`], its dual bound `bound`): the same
-/// multipliers on the rows (5) of the same corner rows (`s.row_src`; the fixed rows on `ω` are
-/// the same in both). Rows (5) replace a row's `β` by `Σ_ij c_ij z_ij` with the shared
-/// `ζ_ij = z_ij / (ρ w_j)` in `[−1, 1]`, so their bound is
-/// `bound + Σ_k λ_k β_k − Σ_ij |Σ_k λ_k c_k,ij ρ w_j|` (scaled): valid by weak duality for any
-/// `λ ≥ 0` ([`active_set::dual_bound`]), and at least `bound` where every `β` is the box form
-/// (`|Σ_k λ_k c_k| ≤ Σ_k λ_k |c_k|`). A cube is infeasible where it exceeds the margin, as for
-/// the LP of rows (5) itself.
+/// A Lagrangian bound with the shared products, from the multipliers `λ` of an answer `ans` of
+/// the LP of rows (4) (scaled as in [`SecondOrder::relax`], its dual bound `bound`): the same
+/// multipliers on the exact rows (3) of the same corner rows (`s.row_src`; the fixed rows on
+/// `ω` are the same). Rows (3) are rows (4) with `β` replaced by the product
+/// `Σ_ij c_ij z_ij = ωᵀ c d`, `d = t − t_ref`, shared by all rows (as in rows (5)); so the
+/// `λ`-weighted sum of rows (3) is the one of rows (4) plus `Σ_k λ_k β_k + ωᵀ D d` with
+/// `D = Σ_k λ_k c_k`, and over `|ω| ≤ ρ` and the box `ωᵀ D d ≥ −ρ Σ_j |D_j| w_j`
+/// ([`column_form`]). Hence `bound + Σ_k λ_k β_k − ρ Σ_j |D_j| w_j` (scaled) bounds the
+/// slack of every `(t, ω)` of the cube and box from below (weak duality, valid for any
+/// `λ ≥ 0`, [`active_set::dual_bound`]); it is at least `bound` to rounding, since
+/// `|D_j| ≤ Σ_k λ_k |c_k,j|` and `β_k` is the column form `ρ Σ_j |c_k,j| w_j` (the least of
+/// its three forms, [`make_row`]), and at least the bound of rows (5)
+/// with these multipliers (their box of `z` contains these products). A cube is infeasible
+/// where it exceeds the margin.
 #[allow(clippy::too_many_arguments)]
 fn lifted_bound<const M: usize>(
     bound: f64,
@@ -1160,19 +1165,21 @@ fn lifted_bound<const M: usize>(
         gain += l * row.beta / scale;
         d += row.c * (l * rho / scale);
     }
-    let mut z = 0.0;
-    for i in 0..3 {
-        for j in 0..3 {
-            z += d[(i, j)].abs() * wv[j];
-        }
-    }
-    bound + gain - z
+    // The products' least value over |ω| ≤ ρ and the box ([`column_form`]; `ρ` is in `d`).
+    bound + gain - column_form(&d, wv)
+}
+
+/// `Σ_j |c_j| w_j` over the columns `c_j` of `c`: with `|ω| ≤ ρ` (the chart's lemma) and
+/// `|d_j| ≤ w_j`, `|ωᵀ c d| = |Σ_j d_j (c_j · ω)| ≤ ρ Σ_j |c_j| w_j`, at most both
+/// `ρ Σ_ij |c_ij| w_j` (`|c_j| ≤ Σ_i |c_ij|`) and `ρ ‖c‖_F |w|` (Cauchy-Schwarz).
+fn column_form(c: &Matrix3<f64>, w: &Vector3<f64>) -> f64 {
+    (0..3).map(|j| c.column(j).norm() * w[j]).sum()
 }
 
 /// Rows (4) and (5) of `(n₀, At)` for a correspondence of motion data `M = R_B − I`, `t_B`, at
 /// the reference baseline `tau_ref = M t_ref + t_B` and box half-widths `w`: `c = At M`
-/// multiplies `z = ω (t − t_ref)ᵀ`, and `β = ρ Σ_ij |c_ij| w_j` (or the 2-norm form where
-/// smaller) bounds `|Σ c_ij z_ij|`.
+/// multiplies `z = ω (t − t_ref)ᵀ`, and `β = ρ Σ_ij |c_ij| w_j` (or the 2-norm or column
+/// form where smaller, [`column_form`]) bounds `|Σ c_ij z_ij|`.
 fn make_row(
     n0: &Vector3<f64>,
     at: &Matrix3<f64>,
@@ -1194,7 +1201,9 @@ fn make_row(
         a_t: m.transpose() * n0,
         a_w: at * tau_ref,
         c,
-        beta: (rho * beta).min(rho * frobenius(&c) * w.norm()),
+        beta: (rho * beta)
+            .min(rho * frobenius(&c) * w.norm())
+            .min(rho * column_form(&c, w)),
         b: -n0.dot(tb),
     }
 }
