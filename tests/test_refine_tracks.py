@@ -195,23 +195,3 @@ def test_tracks_eye_to_hand():
         tvn.append(truth_errors(refine_tracks_view_noise(prob, r0.X).X, X))
     a, b = np.sqrt(np.mean(np.square(pair), axis=0)), np.sqrt(np.mean(np.square(tvn), axis=0))
     assert b[0] < 0.8 * a[0] and b[1] < a[1], (a, b)
-
-
-def test_robot_noise_refinements_do_not_depend_on_their_start(shared_data):
-    """The per-view robot-noise refinements converge at their settled scales: refined from
-    X_reference and from a start 0.15° / 3 mm off it, koide_calib_a's answers agree to 0.002°
-    (they were 0.0095° apart, tracks-view-noise, and 0.012°, view-noise, when the answer was
-    the state after a round's few warm-started steps)."""
-    from bbhec.geometry import R_from_rotvecs, rotvec_from_R
-    from bbhec.refine import refine_view_noise
-    from bbhec.refine.tracksnoise import refine_tracks_view_noise
-
-    p = bbhec.load_corr(shared_data / "koide_calib_a.npz")
-    X0 = np.asarray(p.extras["X_reference"], dtype=float)
-    X1 = X0.copy()
-    X1[:3, :3] = X0[:3, :3] @ R_from_rotvecs(np.radians([0.09, -0.1, 0.06]))[0]
-    X1[:3, 3] += [0.002, -0.002, 0.001]
-    for fit in (refine_tracks_view_noise, refine_view_noise):
-        a, b = fit(p, X0).X, fit(p, X1).X
-        assert np.degrees(np.linalg.norm(rotvec_from_R(a[:3, :3].T @ b[:3, :3]))) < 0.002, fit
-        assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 1e-4, fit

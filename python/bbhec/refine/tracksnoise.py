@@ -37,7 +37,7 @@ from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
 from .tracks import X_step, _tangent_basis, _triangulate, build_tracks, track_residuals
 from .uncertainty import _weights
-from .viewnoise import lm_budget, scales_settled, variance_components
+from .viewnoise import variance_components
 
 __all__ = ["refine_tracks_view_noise"]
 
@@ -140,12 +140,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         np.add.at(gp, track_rows, wJp * r[:, None])
         return A, C, (WJc.T @ Jps).tocsr(), Jc.T @ (w * r), gp
 
-    settled = False
-    for rnd in range(vce_rounds + 1):
-        # The last round solves to convergence at the settled scales (and its H⁻¹ gives the
-        # covariance): stopping at the warm-started rounds' few steps left X where the
-        # path there had put it (0.003-0.012° apart from starts 0.15° apart, koide_calib_a).
-        last = settled or rnd == vce_rounds
+    for rnd in range(vce_rounds):
         f_scale = LOSS_SCALE * sig_r
         prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
         prior = np.concatenate([np.zeros(6), prior_d])
@@ -182,8 +177,8 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                 return (px_ + dc[:6], d_n, pts_ + dp), bool(np.linalg.norm(dc[:3]) < 1e-12)
             return solve
 
-        out = levenberg_marquardt((px, d, pts), cost, linearise, **lm_budget(
-            rnd, last, lm_iterations))
+        out = levenberg_marquardt((px, d, pts), cost, linearise,
+                                  max_iter=lm_iterations if rnd == 0 else 3)
         (px, d, pts), iters = out.state, iters + out.iterations
         # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
         r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
@@ -194,12 +189,10 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         Ci = np.linalg.pinv(C, hermitian=True)
         S = A - np.asarray((B @ sparse.block_diag(list(Ci), format="csr") @ B.T).todense())
         Sinv = np.linalg.pinv(S, hermitian=True)
-        if last:
+        (sig_r, sig_phi, sig_b), done = variance_components(
+            r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
+        if done:
             break
-        new = variance_components(r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used,
-                                  (sig_r, sig_phi, sig_b), scale)
-        settled = scales_settled((sig_r, sig_phi, sig_b), new)
-        sig_r, sig_phi, sig_b = new
     return PoseNoiseRefinement(X=X_step(X0, px), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start,

@@ -98,42 +98,11 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
     return np.asarray((J.T @ (sparse.diags(w) @ J)).todense())
 
 
-#: The variance components have settled when no scale moves by more than this (relative).
-SETTLE_TOL = 0.005
-#: The last round's Levenberg–Marquardt budget: iterations and relative cost decrease below
-#: which it stops.
-FINAL_LM_ITERATIONS = 50
-FINAL_REL_TOL = 1e-12
-#: ... and every earlier round's relative cost decrease below which it stops.
-ROUND_REL_TOL = 1e-10
-
-
-def lm_budget(rnd: int, last: bool, lm_iterations: int) -> dict:
-    """Levenberg–Marquardt stopping rules for round ``rnd`` of the variance components: every
-    round until the relative cost decrease falls below :data:`ROUND_REL_TOL` (at most
-    ``lm_iterations`` steps), the last one, at the settled scales, to convergence.
-
-    Measured: with 3 steps per warm-started round (as before) the state lagged the scales, and
-    on kuka_1 (13,804 correspondences) σ_φ then crept 0.033 -> 0.039° over 38 rounds (0.5 % a
-    round), so where the rounds stopped set X (0.02° apart from starts 0.15° apart); solved to
-    convergence each round the same scales contract about 1.5x a round.  And stopping at a
-    warm-started round's steps left X where the path had put it: on koide_calib_a answers from
-    starts 0.15° apart were 0.001-0.012° apart."""
-    if last:
-        return {"max_iter": FINAL_LM_ITERATIONS, "rel_tol": FINAL_REL_TOL}
-    return {"max_iter": lm_iterations, "rel_tol": ROUND_REL_TOL}
-
-
-def scales_settled(old: tuple, new: tuple) -> bool:
-    """Whether no scale moved by more than :data:`SETTLE_TOL` (relative) in an update."""
-    return all(abs(b / a - 1.0) < SETTLE_TOL for a, b in zip(old, new))
-
-
 def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prior: np.ndarray,
                         n_par: int, d: np.ndarray, used: np.ndarray, sigmas: tuple,
-                        scale: float) -> tuple[float, float, float]:
-    """One update of (σ_r, σ_φ, σ_β) (Förstner's variance components; iterated until
-    :func:`scales_settled`).
+                        scale: float) -> tuple[tuple, bool]:
+    """One update of (σ_r, σ_φ, σ_β) (Förstner's variance components) and whether it settled
+    (every scale within 2 %).
 
     ``r``, ``w``: the image residuals and their robust weights ρ'; ``post_var``: the diagonal of
     H⁻¹ over the unknowns whose first 6 are X's and the next 6V the corrections (then any
@@ -153,7 +122,9 @@ def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prio
     red_b = max(3 * m - float(np.sum(post[:, 3:])) / sig_b ** 2, 1.0)
     new_phi = math.sqrt(float(np.sum(d[used, :3] ** 2)) / red_phi)
     new_b = math.sqrt(float(np.sum(d[used, 3:] ** 2)) / red_b)
-    return max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)
+    done = (abs(new_r / sig_r - 1) < 0.02 and abs(new_phi / sig_phi - 1) < 0.02
+            and abs(new_b / sig_b - 1) < 0.02)
+    return (max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)), done
 
 
 def refine_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
@@ -187,9 +158,7 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
     sig_b = max(1e-2 * scale, 1e-12)
     iters = 0
     H = np.eye(n_par)
-    settled = False
-    for rnd in range(em_rounds + 1):
-        last = settled or rnd == em_rounds       # solve to convergence (lm_budget)
+    for rnd in range(em_rounds):
         f_scale = 2.0 * sig_r
         prior = np.concatenate([np.zeros(6), np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)])
 
@@ -220,20 +189,20 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
                 return (px_ + step[:6], d_new), bool(np.linalg.norm(step[:3]) < 1e-12)
             return solve
 
-        out = levenberg_marquardt((px, d), cost, linearise, **lm_budget(rnd, last, lm_iterations))
+        # Warm-started after the first round: a few steps follow the new scales.
+        out = levenberg_marquardt((px, d), cost, linearise,
+                                  max_iter=lm_iterations if rnd == 0 else 3)
         (px, d), iters = out.state, iters + out.iterations
-        if last:
-            break
         # Re-estimate the three scales (image residuals, then the two prior groups below).
         r = model.residuals(px, d)
         w = _weights(r, loss, f_scale)
         J = model.jacobian(px, d, scale)
         H = _normal(J, w / sig_r ** 2) + np.diag(prior)
         Hinv = np.linalg.pinv(H, hermitian=True)
-        new = variance_components(r, w, np.diag(Hinv), prior, n_par, d, used,
-                                  (sig_r, sig_phi, sig_b), scale)
-        settled = scales_settled((sig_r, sig_phi, sig_b), new)
-        sig_r, sig_phi, sig_b = new
+        (sig_r, sig_phi, sig_b), done = variance_components(
+            r, w, np.diag(Hinv), prior, n_par, d, used, (sig_r, sig_phi, sig_b), scale)
+        if done:
+            break
     R, t = res.transform(px)
     return PoseNoiseRefinement(X=make_T(R, t), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
                                sigma_trans=sig_b, corrections=d, iterations=iters,
