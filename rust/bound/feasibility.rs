@@ -118,12 +118,38 @@ impl Scratch {
                 h.n += 1;
             }
         }
+        // Too few cut (e.g. a witness hit): the lenses nearest to cutting the witness.
+        if h.n < RESIDUAL_HINTS {
+            let mut top = [(f64::NEG_INFINITY, 0u32); RESIDUAL_HINTS];
+            for (&(k, _), &v) in self.lenses.iter().zip(&self.values) {
+                if v > top[RESIDUAL_HINTS - 1].0 && v.is_finite() {
+                    let mut i = RESIDUAL_HINTS - 1;
+                    while i > 0 && top[i - 1].0 < v {
+                        top[i] = top[i - 1];
+                        i -= 1;
+                    }
+                    top[i] = (v, k);
+                }
+            }
+            for &(v, k) in &top {
+                if h.n == RESIDUAL_HINTS || v == f64::NEG_INFINITY {
+                    break;
+                }
+                if !h.as_slice().contains(&k) {
+                    h.k[h.n] = k;
+                    h.n += 1;
+                }
+            }
+        }
         h
     }
 }
 
 /// Most correspondences handed from a cube's test to its children's.
 pub const HINTS: usize = 32;
+
+/// Hints are topped up to this many with the lenses of the largest residuals at the witness.
+const RESIDUAL_HINTS: usize = 16;
 
 /// Correspondences whose lenses are likely to decide a test: those cut last in the parent
 /// cube's test. The child's test first separates over these alone, and goes straight to an LP
