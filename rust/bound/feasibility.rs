@@ -353,13 +353,34 @@ impl<'a> Tester<'a> {
         s: &mut Scratch,
         counts: &mut TestCounts,
     ) -> Verdict {
+        s.rows.clear();
+        s.row_source.clear();
+        self.test_keeping_rows(rotation, alpha, warm, hints, seed, s, counts)
+    }
+
+    /// [`Tester::test_with_hints`] whose LPs also keep the rows left in `s` by the last test,
+    /// which must have been of the same centre rotation at the same or a larger `alpha` by a
+    /// tester of the same motions, box and margin (a subset's test, or the pruning test before
+    /// a staged one, [`crate::search`]). Those rows are points of that test's lenses, and a
+    /// lens only grows as `alpha` falls (both caps have radius `π/2 − alpha`), so they are
+    /// points of this test's lenses: valid rows (§3). The warm witness satisfies them already,
+    /// so the first LPs need not rediscover them.
+    #[allow(clippy::too_many_arguments)]
+    pub fn test_keeping_rows(
+        &self,
+        rotation: &Matrix3<f64>,
+        alpha: f64,
+        warm: Option<[f64; 3]>,
+        hints: &Hints,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Verdict {
         let angle = LensAngle::new(alpha);
         // With hints, only their lenses are built until an LP over them is feasible: a cube
         // that they prune never needs the others.
         let mut all = hints.n == 0;
         self.build_lenses(s, rotation, &angle, (!all).then_some(hints));
-        s.rows.clear();
-        s.row_source.clear();
         s.cut.clear();
         let mut t = warm.unwrap_or([0.0; 3]);
         for round in 0..self.max_rounds {

@@ -762,7 +762,14 @@ impl<'a> Search<'a> {
                         Some((v, hints, _)) if only_subset => (v, hints),
                         _ => {
                             let before = clock.elapsed().as_secs_f64();
-                            let v = self.tester.test_with_hints(
+                            // After a subset's test (same cube, same alpha) its rows are kept.
+                            let test = if subset.is_some() {
+                                Tester::test_keeping_rows
+                            } else {
+                                Tester::test_with_hints
+                            };
+                            let v = test(
+                                &self.tester,
                                 &rotation,
                                 eps + delta,
                                 warm,
