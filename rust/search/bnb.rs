@@ -705,8 +705,15 @@ impl<'a> Search<'a> {
                     let mut warm = node.warm;
                     let mut subset = None;
                     for c in &self.coarse {
-                        // The subset's test (valid: see `CoarseSubset`), its hints renumbered.
-                        let verdict = c.tester.test_with_hints(
+                        // The subset's test (valid: see `CoarseSubset`), its hints renumbered;
+                        // after a smaller subset's test of this cube it keeps that test's rows.
+                        let test = if subset.is_some() {
+                            Tester::test_keeping_rows
+                        } else {
+                            Tester::test_with_hints
+                        };
+                        let verdict = test(
+                            &c.tester,
                             &rotation,
                             eps + delta,
                             warm,
