@@ -773,28 +773,27 @@ impl<'a> Search<'a> {
                             // Its hints in the subset are left out: the subset's witness
                             // `warm` satisfies their lenses (the same lenses) when proven, so they cut
                             // nothing before the full separation (hints never change a verdict).
-                            let v = match &subset {
-                                Some((_, _, c)) => self.tester.test_keeping_rows(
-                                    &rotation,
-                                    eps + delta,
-                                    warm,
-                                    &node
-                                        .hints
-                                        .map(|k| (c.sub_of[k as usize] == u32::MAX).then_some(k)),
-                                    lp_seed,
-                                    s,
-                                    &mut counts,
-                                ),
-                                None => self.tester.test_with_hints(
-                                    &rotation,
-                                    eps + delta,
-                                    warm,
-                                    &node.hints,
-                                    lp_seed,
-                                    s,
-                                    &mut counts,
-                                ),
+                            let hints = match &subset {
+                                Some((_, _, c)) => node
+                                    .hints
+                                    .map(|k| (c.sub_of[k as usize] == u32::MAX).then_some(k)),
+                                None => node.hints,
                             };
+                            let test = if subset.is_some() {
+                                Tester::test_keeping_rows
+                            } else {
+                                Tester::test_with_hints
+                            };
+                            let v = test(
+                                &self.tester,
+                                &rotation,
+                                eps + delta,
+                                warm,
+                                &hints,
+                                lp_seed,
+                                s,
+                                &mut counts,
+                            );
                             times[0] += clock.elapsed().as_secs_f64() - before;
                             (v, s.hints())
                         }
