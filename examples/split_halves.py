@@ -5,10 +5,13 @@ target-based solve and OpenCV's five calibrateHandEye methods on PnP board poses
 Two calibrations of one rig should give one X; how far the halves' answers differ is a stand-in
 for that, at half the data.  Splits: "alternate" (even / odd views), "halves" (first / second
 half in time), "mod3" (views 3k against the rest); with ``--random N``, N random halves
-instead (seeded, so reruns agree).  Each half is the input with the board blanked in the other
-half's views.
+instead (seeded, so reruns agree); with ``--blocks``, runs of consecutive views (first / second
+half in time, then alternate blocks of 5, 4 and 3 views), the stand-in nearest to two sessions
+on one rig, since neighbouring views share the robot's configuration-dependent errors (on kuka_1
+the robot rotation errors the bundle adjustment estimates correlate +0.39 between views less than
+0.3 m apart).  Each half is the input with the board blanked in the other half's views.
 
-    python examples/split_halves.py [--random N] BOARD.npz [BOARD.npz ...]
+    python examples/split_halves.py [--random N | --blocks] BOARD.npz [BOARD.npz ...]
 
 Three splits give a mean with a large scatter; with ``--random N`` each method's line also says
 how much larger its halves' rotation and translation differences are than bbhec's on the same
@@ -31,6 +34,9 @@ from bbhec.target import solve_target
 
 SPLITS = {"alternate": lambda v: v % 2 == 0, "halves": lambda v: v < v.size // 2,
           "mod3": lambda v: v % 3 != 0}
+#: ``--blocks``: runs of consecutive views.
+BLOCK_SPLITS = {"halves": lambda v: v < v.size // 2, "blocks5": lambda v: (v // 5) % 2 == 0,
+                "blocks4": lambda v: (v // 4) % 2 == 0, "blocks3": lambda v: (v // 3) % 2 == 0}
 
 
 def half(problem: bbhec.Problem, keep: np.ndarray) -> bbhec.Problem:
@@ -69,12 +75,13 @@ def paired(d: np.ndarray, ref: np.ndarray) -> str:
             f"{x[:, 1].mean():+.4g} ± {se[1]:.2g}")
 
 
-def main(paths: list[str], random: int = 0) -> None:
+def main(paths: list[str], random: int = 0, blocks: bool = False) -> None:
     for path in paths:
         p = bbhec.load_corr(path)
         views = np.arange(p.board_uv.shape[0])
+        rules = BLOCK_SPLITS if blocks else SPLITS
         splits = (random_splits(views.size, random) if random
-                  else {name: rule(views) for name, rule in SPLITS.items()})
+                  else {name: rule(views) for name, rule in rules.items()})
         rows: dict = {}
         for name, keep in splits.items():
             a, b = fits(half(p, keep)), fits(half(p, ~keep))
@@ -83,12 +90,13 @@ def main(paths: list[str], random: int = 0) -> None:
         # Keep only splits every method finished, so the paired differences are paired.
         common = set.intersection(*(set(r) for r in rows.values()))
         rows = {m: np.array([r[k] for k in splits if k in common]) for m, r in rows.items()}
-        names = f"{random} random splits" if random else "splits " + ", ".join(SPLITS)
+        names = f"{random} random splits" if random else "splits " + ", ".join(rules)
         print(f"{path}: X of two halves differ (rotation deg / translation {p.units or 'units'};"
               f" {names}; mean)")
         for m, d in sorted(rows.items(), key=lambda kv: kv[1][:, 0].mean()):
             per = "" if random else "  ".join(f"{r:.4f}/{t:.4g}" for r, t in d) + "   "
-            extra = f"   {paired(d, rows['bbhec'])}" if random and m != "bbhec" and "bbhec" in rows else ""
+            extra = (f"   {paired(d, rows['bbhec'])}" if (random or blocks) and m != "bbhec"
+                     and "bbhec" in rows else "")
             print(f"  {m:18s} {per}mean {d[:, 0].mean():.4f} / {d[:, 1].mean():.4g}{extra}")
 
 
@@ -98,6 +106,10 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--random", type=int, default=0, metavar="N",
                     help="N random halves (seeded) instead of the three fixed splits")
+    ap.add_argument("--blocks", action="store_true",
+                    help="runs of consecutive views (halves in time, blocks of 5, 4, 3)")
     ap.add_argument("paths", nargs="+", metavar="BOARD.npz")
     args = ap.parse_args()
-    main(args.paths, args.random)
+    if args.random and args.blocks:
+        ap.error("--random and --blocks are alternatives")
+    main(args.paths, args.random, args.blocks)

@@ -44,3 +44,20 @@ def test_random_splits_pair_every_method_with_bbhec(tmp_path, capsys):
     lines = {ln.split()[0]: ln for ln in out.splitlines()[1:]}
     assert "vs bbhec" not in lines["bbhec"]
     assert "vs bbhec" in lines["opencv_daniilidis"], out
+
+
+def test_block_splits_are_runs_of_consecutive_views(tmp_path, capsys):
+    ns = runpy.run_path(str(SCRIPT))
+    v = np.arange(12)
+    masks = {name: rule(v) for name, rule in ns["BLOCK_SPLITS"].items()}
+    assert masks["halves"].tolist() == [True] * 6 + [False] * 6
+    assert masks["blocks4"].tolist() == [True] * 4 + [False] * 4 + [True] * 4
+    assert masks["blocks3"].tolist() == ([True] * 3 + [False] * 3) * 2
+    path = tmp_path / "board.npz"
+    np.savez(path, **from_views(synthetic_views(seed=5, views=12, noise_px=0.2,
+                                                pose_noise_deg=0.02, pose_noise_m=0.0002)))
+    ns["main"]([str(path)], blocks=True)
+    out = capsys.readouterr().out
+    assert "splits halves, blocks5, blocks4, blocks3" in out, out
+    lines = {ln.split()[0]: ln for ln in out.splitlines()[1:]}
+    assert "vs bbhec" in lines["opencv_park"] and "vs bbhec" not in lines["bbhec"], out
