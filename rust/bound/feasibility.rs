@@ -8,7 +8,7 @@
 //! compute, for the witness `t`, the exact maximiser `n*` of `n · tau_k` over every lens in
 //! closed form ([`Lens::support`]); where `n* · tau_k` exceeds the margin, `n*` (a point of the
 //! lens, hence a valid row by §3) is added, with the lens's two corners, and the LP solved
-//! again (warm-started from the last witness, [`lp::solve_warm`]). The loop ends with a witness
+//! again (from the last LP's basis, [`lp::solve_warm_from`]). The loop ends with a witness
 //! that satisfies every exact cone — *feasible* — or with an infeasible LP whose rows all come
 //! from lenses — *infeasible*, with the LP's certificate. Rows are only ever added from lenses,
 //! so an infeasible answer is always valid; a test that runs out of rounds answers feasible,
@@ -92,6 +92,9 @@ pub struct Scratch {
     values_at: [f64; 3],
     /// Correspondences whose lenses were cut in the last test, in order.
     cut: Vec<u32>,
+    /// The optimal basis of the last LP over a prefix of `rows` (its dual restart, see
+    /// [`lp::solve_warm_from`]); `None` once `rows` are cleared.
+    basis: Option<[usize; 4]>,
 }
 
 impl Scratch {
@@ -355,6 +358,7 @@ impl<'a> Tester<'a> {
     ) -> Verdict {
         s.rows.clear();
         s.row_source.clear();
+        s.basis = None;
         self.test_keeping_rows(rotation, alpha, warm, hints, seed, s, counts)
     }
 
@@ -407,14 +411,18 @@ impl<'a> Tester<'a> {
             // cubes before their other lenses are built); later rounds cut the worst few.
             self.add_cuts(s, if all { CUTS_PER_ROUND } else { HINTS });
             counts.lps += 1;
-            let ans = lp::solve_warm(
+            // Restarted from the last LP's basis: its rows are a prefix of these (rows are
+            // only added, and the kept rows of `test_keeping_rows` come with their basis).
+            let ans = lp::solve_warm_from(
                 &s.rows,
                 self.t_max,
                 self.margin,
                 t,
+                s.basis.as_ref(),
                 seed.wrapping_add(round as u64),
                 &mut s.lp,
             );
+            s.basis = ans.basis;
             if !ans.feasible {
                 let certificate = ans
                     .certificate

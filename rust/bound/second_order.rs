@@ -80,8 +80,10 @@
 //! make the relaxation weaker, never invalid.
 //!
 //! **The test.** The LP `min s` over `(t, ω, s)` subject to rows (4) `− s`, `t` in its box and
-//! `|ω_i| ≤ ρ` (seven unknowns, [`crate::active_set`] from the last witness) with rows added by
-//! cutting planes as in [`crate::feasibility`]. The cube is *infeasible* only where the
+//! `|ω_i| ≤ ρ` (seven unknowns) with rows added by cutting planes as in [`crate::feasibility`],
+//! each round's LP by the dual simplex method ([`crate::lp::dual`]) from the last round's
+//! basis (the first from a cold basis of box sides; the primal method of [`crate::active_set`]
+//! from the last point where it fails), as are the translation box's LPs. The cube is *infeasible* only where the
 //! Lagrangian bound of the LP's multipliers ([`active_set::dual_bound`], valid for any
 //! non-negative multipliers) exceeds the margin; every other outcome keeps the cube. The
 //! translation box comes from the rows of §3 at `α = ε + δ` ([`SecondOrder::translation_box`]):
@@ -96,6 +98,7 @@
 use crate::active_set;
 use crate::bound::MotionRows;
 use crate::lens::{Lens, LensAngle};
+use crate::lp::dual;
 use crate::problem::Problem;
 use nalgebra::{Matrix3, Vector3};
 
@@ -716,15 +719,38 @@ impl<'a> SecondOrder<'a> {
                 let mut c = [0.0; 3];
                 c[j] = sign;
                 let mut bound = f64::NEG_INFINITY;
+                // The dual method, first from the box's vertex that minimises `c · u` (dual
+                // feasible without rows: the side of `u_j` against `c` with multiplier 1, the
+                // sides nearest the start for the others), then from the last round's basis;
+                // the primal method from the start where it fails.
+                let mut basis = std::array::from_fn(|v| {
+                    let lower = if v == j { sign > 0.0 } else { start[v] <= 0.0 };
+                    active_set::BOX_SIDE + 2 * v + usize::from(!lower)
+                });
                 for _round in 0..BOX_ROUNDS {
                     counts.lps += 1;
-                    let Some(ans) =
-                        active_set::solve_with(&s.box_work, &c, &lo, &hi, &start, &mut s.buf)
-                    else {
-                        break;
+                    let ans = match dual::resolve(&s.box_work, &c, &lo, &hi, &basis, f64::INFINITY)
+                    {
+                        Some(d) => d.into_answer(),
+                        None => {
+                            let Some(ans) = active_set::solve_with(
+                                &s.box_work,
+                                &c,
+                                &lo,
+                                &hi,
+                                &start,
+                                &mut s.buf,
+                            ) else {
+                                break;
+                            };
+                            ans
+                        }
                     };
                     if !ans.optimal {
                         break;
+                    }
+                    if let Some(b) = ans.basis {
+                        basis = b;
                     }
                     // min sign·u_j ≥ bound over the working set, hence over every row
                     // (weak duality).
@@ -992,6 +1018,7 @@ impl<'a> SecondOrder<'a> {
             c[j] = sign;
             c[sl] = TIGHTEN_K;
         }
+        let mut basis = None;
         for _round in 0..self.max_rounds {
             let t = t_ref + wv.component_mul(&Vector3::new(x[0], x[1], x[2]));
             let om = Vector3::new(x[3], x[4], x[5]) * rho;
@@ -1035,12 +1062,38 @@ impl<'a> SecondOrder<'a> {
             }
             x[sl] = (s0 * (1.0 + 1e-12) + 1e-15).min(hi[sl]);
             counts.lps += 1;
-            let Some(ans) = active_set::solve_with(rows, &c, &lo, &hi, &x, &mut s.buf) else {
-                return (false, best);
+            // The dual method from the last round's basis (still dual feasible: only rows were
+            // added), the first round from the slack's cold basis (the test; tightening keeps
+            // the primal method, whose objective is not the slack alone); where it fails, the
+            // primal method from `x`. The test stops it once its objective passes the margin:
+            // its multipliers then bound the LP from below all the same (checked below).
+            let stop = if coord.is_none() {
+                margin
+            } else {
+                f64::INFINITY
             };
-            if !ans.optimal {
+            let restarted = match (basis, coord) {
+                (Some(b), _) => dual::resolve(rows, &c, &lo, &hi, &b, stop),
+                (None, None) => {
+                    dual::resolve(rows, &c, &lo, &hi, &dual::slack_basis(&x, &lo, &hi), stop)
+                }
+                (None, Some(_)) => None,
+            };
+            let above = restarted.is_some_and(|d| d.stop == dual::Stop::Above);
+            let ans = match restarted {
+                Some(d) => d.into_answer(),
+                None => {
+                    let Some(ans) = active_set::solve_with(rows, &c, &lo, &hi, &x, &mut s.buf)
+                    else {
+                        return (false, best);
+                    };
+                    ans
+                }
+            };
+            if !ans.optimal && !above {
                 return (false, best);
             }
+            basis = ans.basis;
             let bound = active_set::dual_bound(
                 rows,
                 &c,
@@ -1062,6 +1115,9 @@ impl<'a> SecondOrder<'a> {
             if !lifted && lifted_bound(bound, n_fixed, &ans, s, rho, &wv, scale) > margin {
                 counts.lifted_bounds += 1;
                 return (true, best);
+            }
+            if above {
+                return (false, best); // above the margin only to rounding: kept
             }
             x = ans.x;
             if x[sl] > margin {

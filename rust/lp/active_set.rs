@@ -23,6 +23,9 @@ use nalgebra::SVector;
 const MAX_STEPS: usize = 400;
 /// Relative tolerance of the sign tests (of `a · p` and of multipliers).
 const EPS: f64 = 1e-12;
+/// Ids of box sides in [`Answer::basis`] (and [`crate::lp::dual`]): `BOX_SIDE + 2v` is
+/// `x_v ≥ lo_v`, `BOX_SIDE + 2v + 1` is `x_v ≤ hi_v`; smaller ids are rows.
+pub const BOX_SIDE: usize = 1 << 40;
 
 /// The constraint `id`: rows first, then `−x_v ≤ −lo_v` (`m + 2v`) and `x_v ≤ hi_v` (`m + 2v + 1`).
 fn constraint<const N: usize>(
@@ -105,6 +108,9 @@ pub struct Answer<const N: usize> {
     /// When optimal: the multiplier `λ ≥ 0` of each active row in `c + Σ λ_i a_i = 0` (with
     /// the box sides' multipliers), a dual certificate of the optimum; else zeros.
     pub multipliers: [f64; N],
+    /// When optimal: the vertex's working set (rows, and box sides as [`BOX_SIDE`]), a dual
+    /// feasible basis from which [`crate::lp::dual::resolve`] restarts after rows are added.
+    pub basis: Option<[usize; N]>,
 }
 
 impl<const N: usize> Answer<N> {
@@ -193,6 +199,16 @@ pub fn solve_with<const N: usize>(
             active: [0; N],
             n_active: 0,
             multipliers: [0.0; N],
+            basis: (lambda.is_some() && ws.len == N).then(|| {
+                std::array::from_fn(|k| {
+                    let id = ws.ids[k];
+                    if id < m {
+                        id
+                    } else {
+                        BOX_SIDE + (id - m)
+                    }
+                })
+            }),
         };
         for k in 0..ws.len {
             if ws.ids[k] < m {

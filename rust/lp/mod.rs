@@ -28,11 +28,15 @@
 //! (the optimal basis at the moment of stopping, checked, else the processed rows).
 //! [`solve_warm`] answers the same question from a start point by the active-set method of
 //! [`crate::active_set`] (cheaper when the start is near the optimum), keeping Seidel's method
-//! as the check of its certificates and its fallback.
+//! as the check of its certificates and its fallback; [`solve_warm_from`] first runs the dual
+//! simplex method of [`dual`], from the last LP's optimal basis where a cutting-plane loop
+//! only added rows, else from a cold basis of box sides (issue 10: case 16's first-order LPs
+//! went from 90 M to 52 M instructions).
 //! All buffers live in a [`Workspace`] that is reused across calls: no allocation per solve once
 //! the buffers have grown.
 
 pub mod active_set;
+pub mod dual;
 
 /// One constraint row `a · t ≤ b` (for the bound: `a = (R_B − I)ᵀ n`, `b = −n · t_B`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -55,6 +59,10 @@ pub struct LpAnswer {
     pub residual: f64,
     /// When infeasible: indices of rows whose LP with the box alone is infeasible at the margin.
     pub certificate: Vec<usize>,
+    /// When feasible and proven optimal by [`solve_warm_from`]: the optimal basis
+    /// ([`active_set::Answer::basis`]), from which the next LP over these rows and more
+    /// restarts.
+    pub basis: Option<[usize; DIM]>,
 }
 
 const DIM: usize = 4;
@@ -386,6 +394,7 @@ pub fn solve(
             t: [x[0] * scale, x[1] * scale, x[2] * scale],
             residual: x[3] * scale,
             certificate: Vec::new(),
+            basis: None,
         },
         other => {
             // Stopped above the margin (with the point reached) or infeasible outright.
@@ -409,6 +418,7 @@ pub fn solve(
                     &mut ws.levels,
                     margin_scaled,
                 ),
+                basis: None,
             }
         }
     };
@@ -455,6 +465,27 @@ pub fn solve_warm(
     seed: u64,
     ws: &mut Workspace,
 ) -> LpAnswer {
+    solve_warm_from(rows, t_max, margin, start, None, seed, ws)
+}
+
+/// [`solve_warm`] that first restarts from `basis`, the optimal basis of an earlier answer
+/// ([`LpAnswer::basis`]) over a prefix of `rows` with the same `t_max` (e.g. the last round's
+/// LP of a cutting-plane loop, which only adds rows), by the dual simplex method
+/// ([`dual::resolve`]; that basis stays dual feasible when rows are added). Same answer and
+/// guarantees: *infeasible* only where the dual bound of the multipliers of the rows of the
+/// basis ([`active_set::dual_bound`], weak duality: valid for any non-negative multipliers)
+/// exceeds the margin, those rows the certificate; *feasible* with the witness `t` of a
+/// dual optimum and its residual evaluated again over every row. Where the restart fails or
+/// proves neither, the answer is [`solve_warm`]'s.
+pub fn solve_warm_from(
+    rows: &[LpRow],
+    t_max: f64,
+    margin: f64,
+    start: [f64; 3],
+    basis: Option<&[usize; DIM]>,
+    seed: u64,
+    ws: &mut Workspace,
+) -> LpAnswer {
     assert!(t_max > 0.0 && t_max.is_finite(), "t_max must be positive");
     assert!(rows.len() < BOX as usize, "too many rows");
     let scale = t_max;
@@ -475,6 +506,28 @@ pub fn solve_warm(
     let c = [0.0, 0.0, 0.0, 1.0];
     let margin_scaled = margin / scale;
     let x0 = [t0[0], t0[1], t0[2], s0.min(bound)];
+    let cold: [usize; DIM] = std::array::from_fn(|v| {
+        use active_set::BOX_SIDE;
+        if v == 3 {
+            BOX_SIDE + 6
+        } else if t0[v] < 0.0 {
+            BOX_SIDE + 2 * v
+        } else {
+            BOX_SIDE + 2 * v + 1
+        }
+    });
+    if let Some(ans) = restart(
+        &ws.dense,
+        &c,
+        &lo,
+        &hi,
+        basis.unwrap_or(&cold),
+        margin_scaled,
+        bound,
+        scale,
+    ) {
+        return ans;
+    }
     if let Some(ans) = active_set::solve_with(&ws.dense, &c, &lo, &hi, &x0, &mut ws.active) {
         let x = ans.x;
         let t = [x[0] * scale, x[1] * scale, x[2] * scale];
@@ -485,6 +538,7 @@ pub fn solve_warm(
                 t,
                 residual: x[3] * scale,
                 certificate: Vec::new(),
+                basis: ans.basis,
             };
         }
         if ans.optimal {
@@ -512,6 +566,7 @@ pub fn solve_warm(
                     t,
                     residual: lb * scale,
                     certificate,
+                    basis: None,
                 };
             }
             let box_ids = top_box_ids();
@@ -544,11 +599,69 @@ pub fn solve_warm(
                     t,
                     residual: x[3] * scale,
                     certificate,
+                    basis: None,
                 };
             }
         }
     }
     solve(rows, t_max, margin, &[], seed, ws)
+}
+
+/// The dual restart of [`solve_warm_from`] over the scaled rows `dense` (`[a, −1] · (u, s) ≤
+/// g`, box `lo..hi`): `Some` answer only where it proves one. *Infeasible* where the dual
+/// bound of its multipliers exceeds the margin (with room for its rounding, as
+/// [`solve_warm`]); *feasible* at a dual optimum whose `u` has the largest row residual
+/// `max_k (a_k · u − g_k)` (evaluated again, so exact to rounding) within the margin.
+#[allow(clippy::too_many_arguments)]
+fn restart(
+    dense: &[([f64; DIM], f64)],
+    c: &[f64; DIM],
+    lo: &[f64; DIM],
+    hi: &[f64; DIM],
+    basis: &[usize; DIM],
+    margin_scaled: f64,
+    bound: f64,
+    scale: f64,
+) -> Option<LpAnswer> {
+    let tol = 1e-12 * bound;
+    let ans = dual::resolve(dense, c, lo, hi, basis, margin_scaled + 2.0 * tol)?;
+    let x = ans.x;
+    let t = [x[0] * scale, x[1] * scale, x[2] * scale];
+    let lb = active_set::dual_bound(dense, c, lo, hi, ans.active_rows(), ans.row_multipliers());
+    if lb > margin_scaled + tol {
+        let mut certificate: Vec<usize> = ans
+            .active_rows()
+            .iter()
+            .zip(ans.row_multipliers())
+            .filter(|(_, &l)| l > 0.0)
+            .map(|(&k, _)| k)
+            .collect();
+        certificate.sort_unstable();
+        return Some(LpAnswer {
+            feasible: false,
+            t,
+            residual: lb * scale,
+            certificate,
+            basis: None,
+        });
+    }
+    if ans.stop != dual::Stop::Optimal {
+        return None;
+    }
+    // In the box (a vertex is, to rounding).
+    let x: [f64; DIM] = std::array::from_fn(|v| x[v].clamp(lo[v], hi[v]));
+    let t = [x[0] * scale, x[1] * scale, x[2] * scale];
+    let s = dense
+        .iter()
+        .map(|(h, g)| h[0] * x[0] + h[1] * x[1] + h[2] * x[2] - g)
+        .fold(lo[3], f64::max);
+    (s <= margin_scaled).then(|| LpAnswer {
+        feasible: true,
+        t,
+        residual: s * scale,
+        certificate: Vec::new(),
+        basis: Some(ans.basis),
+    })
 }
 
 /// The rows of `basis` if their LP alone (with the box) is infeasible at the margin, else every
