@@ -181,7 +181,8 @@ pub fn corner_at(
     rbt: &Matrix3<f64>,
 ) -> Option<Matrix3<f64>> {
     let (u1, v1, u2, d) = corner_factors(n0, p, q, rbt)?;
-    let at = (u1 * v1.transpose() + u2 * u1.transpose()) / d;
+    // (One division; the matrix formed is the one `valid` then checks.)
+    let at = (u1 * v1.transpose() + u2 * u1.transpose()) * (1.0 / d);
     at.iter().all(|v| v.is_finite()).then_some(at)
 }
 
@@ -222,19 +223,44 @@ fn corner_norm(
     a.is_finite().then_some(a)
 }
 
-/// The two corners of the lens `Λ(p, q, θ)` from `sin θ` alone (unit up to rounding; the
-/// formulas of [`Lens::with_angle`] without its trigonometry), or `None` where the lens has
-/// no corners (`2 sin θ ≥ |p − q|`, i.e. `γ ≤ 2θ`, or `p`, `q` (anti)parallel).
+/// The angle-independent products of a lens's rays `p`, `q` ([`lens_corners`]).
+struct Chord {
+    cross: Vector3<f64>,
+    cross_norm: f64,
+    diff: Vector3<f64>,
+    d2: f64,
+}
+
+impl Chord {
+    #[inline]
+    fn new(p: &Vector3<f64>, q: &Vector3<f64>) -> Chord {
+        let cross = p.cross(q);
+        let diff = p - q;
+        Chord {
+            cross,
+            cross_norm: cross.norm(),
+            diff,
+            d2: diff.norm_squared(),
+        }
+    }
+}
+
+/// The two corners of the lens `Λ(p, q, θ)` of the chord of `p`, `q` from `sin θ` alone (unit
+/// up to rounding; the formulas of [`Lens::with_angle`] without its trigonometry), or `None`
+/// where the lens has no corners (`2 sin θ ≥ |p − q|`, i.e. `γ ≤ 2θ`, or `p`, `q`
+/// (anti)parallel).
 #[inline]
-fn lens_corners(p: &Vector3<f64>, q: &Vector3<f64>, sin_theta: f64) -> Option<[Vector3<f64>; 2]> {
-    let cross = p.cross(q);
-    let cross_norm = cross.norm();
+fn lens_corners(chord: &Chord, sin_theta: f64) -> Option<[Vector3<f64>; 2]> {
+    let Chord {
+        cross,
+        cross_norm,
+        diff,
+        d2,
+    } = *chord;
     // (Written so that NaN gives None.)
     if cross_norm.is_nan() || cross_norm <= 1e-12 || sin_theta.is_nan() || sin_theta >= 1.0 {
         return None;
     }
-    let diff = p - q;
-    let d2 = diff.norm_squared();
     let cy = -2.0 * sin_theta / d2;
     let z2 = 1.0 - cy * cy * d2;
     if z2.is_nan() || z2 <= 0.0 {
@@ -282,12 +308,14 @@ fn corner_rows_fixed(
     let mut out = [(Vector3::zeros(), Matrix3::zeros()); 2];
     // First the corners at ε itself, only for their ‖At‖ (they have no slack): the norm in
     // closed form, no matrix.
-    let Some(corners) = lens_corners(p, q, sin_eps) else {
+    let chord = Chord::new(p, q);
+    let Some(corners) = lens_corners(&chord, sin_eps) else {
         return (out, 0);
     };
     let mut a_max = 0.0f64;
     for c in corners {
-        let Some(a) = corner_norm(&c.normalize(), p, q, rbt) else {
+        // (Unit to rounding: an estimate needs no normalisation.)
+        let Some(a) = corner_norm(&c, p, q, rbt) else {
             return (out, 0);
         };
         a_max = a_max.max(a);
@@ -295,7 +323,7 @@ fn corner_rows_fixed(
     let mut s = corner_sin(sin_eps, a_max * 1.02, rho).max(sin_eps * (1.0 + 1e-9));
     let mut n = 0;
     for _pass in 1..3 {
-        let Some(corners) = lens_corners(p, q, s) else {
+        let Some(corners) = lens_corners(&chord, s) else {
             return (out, 0);
         };
         n = 0;
@@ -1234,8 +1262,9 @@ fn column_form(c: &Matrix3<f64>, w: &Vector3<f64>) -> f64 {
 
 /// Rows (4) and (5) of `(n₀, At)` for a correspondence of motion data `M = R_B − I`, `t_B`, at
 /// the reference baseline `tau_ref = M t_ref + t_B` and box half-widths `w`: `c = At M`
-/// multiplies `z = ω (t − t_ref)ᵀ`, and `β = ρ Σ_ij |c_ij| w_j` (or the 2-norm or column
-/// form where smaller, [`column_form`]) bounds `|Σ c_ij z_ij|`.
+/// multiplies `z = ω (t − t_ref)ᵀ`, and `β = ρ Σ_j |c_j| w_j` ([`column_form`], at most the
+/// box form `ρ Σ_ij |c_ij| w_j`, kept as `beta_box`, and the Frobenius form) bounds
+/// `|Σ c_ij z_ij|`.
 fn make_row(
     n0: &Vector3<f64>,
     at: &Matrix3<f64>,
@@ -1252,14 +1281,14 @@ fn make_row(
             beta += c[(i, j)].abs() * w[j];
         }
     }
+    // The column form is at most the box and Frobenius forms (`|c_j| ≤ Σ_i |c_ij|`;
+    // Cauchy-Schwarz), so it alone is `β`.
     Row {
         beta_box: rho * beta,
         a_t: m.transpose() * n0,
         a_w: at * tau_ref,
         c,
-        beta: (rho * beta)
-            .min(rho * frobenius(&c) * w.norm())
-            .min(rho * column_form(&c, w)),
+        beta: rho * column_form(&c, w),
         b: -n0.dot(tb),
     }
 }
@@ -1399,10 +1428,14 @@ mod tests {
             let q = rng.unit_vector();
             let theta = rng.uniform(0.0, 0.3);
             let Some(lens) = Lens::new(&p, &q, theta) else {
-                assert!(lens_corners(&p, &q, theta.sin()).is_none() || angle_gap(&p, &q, theta));
+                assert!(
+                    lens_corners(&Chord::new(&p, &q), theta.sin()).is_none()
+                        || angle_gap(&p, &q, theta)
+                );
                 continue;
             };
-            let (Some(k), Some(c)) = (lens.corners, lens_corners(&p, &q, theta.sin())) else {
+            let (Some(k), Some(c)) = (lens.corners, lens_corners(&Chord::new(&p, &q), theta.sin()))
+            else {
                 continue;
             };
             for i in 0..2 {
