@@ -80,7 +80,8 @@ impl std::ops::AddAssign for TestCounts {
 pub struct Scratch {
     lp: Workspace,
     rb_r: Vec<Matrix3<f64>>,
-    lenses: Vec<(u32, Lens)>,
+    /// The lenses built: (correspondence, its motion, lens).
+    lenses: Vec<(u32, u32, Lens)>,
     rows: Vec<LpRow>,
     row_source: Vec<(u32, Vector3<f64>)>,
     taus: Vec<Vector3<f64>>,
@@ -105,7 +106,7 @@ impl Scratch {
         self.lenses
             .iter()
             .zip(&self.values)
-            .map(|(&(k, _), &v)| (v, k as usize))
+            .map(|(&(k, _, _), &v)| (v, k as usize))
     }
 
     /// The correspondences whose lenses the last [`Tester::test_with_hints`] cut most recently
@@ -124,7 +125,7 @@ impl Scratch {
         // Too few cut (e.g. a witness hit): the lenses nearest to cutting the witness.
         if h.n < RESIDUAL_HINTS {
             let mut top = [(f64::NEG_INFINITY, 0u32); RESIDUAL_HINTS];
-            for (&(k, _), &v) in self.lenses.iter().zip(&self.values) {
+            for (&(k, _, _), &v) in self.lenses.iter().zip(&self.values) {
                 if v > top[RESIDUAL_HINTS - 1].0 && v.is_finite() {
                     let mut i = RESIDUAL_HINTS - 1;
                     while i > 0 && top[i - 1].0 < v {
@@ -244,7 +245,7 @@ impl<'a> Tester<'a> {
             // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data).
             let q = (s.rb_r[c.motion] * c.ray_j).normalize();
             if let Some(lens) = Lens::with_angle(&p, &q, angle) {
-                s.lenses.push((k as u32, lens));
+                s.lenses.push((k as u32, c.motion as u32, lens));
             }
         };
         match only {
@@ -272,8 +273,8 @@ impl<'a> Tester<'a> {
         s.values_at = *t;
         s.violated.clear();
         let mut worst = f64::NEG_INFINITY;
-        for (l, &(k, ref lens)) in s.lenses.iter().enumerate() {
-            let motion = self.problem.correspondences[k as usize].motion;
+        for (l, &(k, motion, ref lens)) in s.lenses.iter().enumerate() {
+            let motion = motion as usize;
             let bound = s.values[l] + s.drift[motion];
             if bound <= self.margin {
                 s.values[l] = bound;
@@ -307,8 +308,8 @@ impl<'a> Tester<'a> {
         }
         for i in 0..s.violated.len() {
             let (_, k, l) = s.violated[i];
-            let motion = self.problem.correspondences[k as usize].motion;
-            let lens = &s.lenses[l as usize].1;
+            let (_, motion, lens) = &s.lenses[l as usize];
+            let motion = *motion as usize;
             // The maximiser, only for the lenses cut.
             let (_, n) = lens.support(&s.taus[motion]);
             // The maximiser and the two corners (the corners stand for the whole lens boundary
