@@ -729,8 +729,15 @@ impl<'a> Search<'a> {
                             return Tested::Pruned;
                         };
                         warm = Some(t);
-                        // Hints in the full problem's numbering.
-                        let hints = s.hints().map(|i| Some(c.full_of[i as usize]));
+                        // Hints in the full problem's numbering: the cube's own where the
+                        // subsets' tests are its last (`only_subset`), and the second-order
+                        // box's seed; both only on problems of `coarse_subset` (elsewhere
+                        // the full test's hints are the cube's, and these are not formed).
+                        let hints = if self.coarse_subset {
+                            s.hints().map(|i| Some(c.full_of[i as usize]))
+                        } else {
+                            Hints::default()
+                        };
                         subset = Some((verdict, hints, c));
                     }
                     times[0] = clock.elapsed().as_secs_f64();
