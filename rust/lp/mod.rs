@@ -490,22 +490,21 @@ pub fn solve_warm_from(
     assert!(rows.len() < BOX as usize, "too many rows");
     let scale = t_max;
     let t0: [f64; 3] = std::array::from_fn(|i| (start[i] / scale).clamp(-1.0, 1.0));
-    // One pass: the scaled rows, the slack's box ([`slack_bound`]) and the start's residual.
+    // One pass: the scaled rows and the slack's box ([`slack_bound`]).
     ws.dense.clear();
-    let (mut bound, mut s0) = (1.0f64, f64::NEG_INFINITY);
+    let mut bound = 1.0f64;
     for r in rows {
         let h = [r.a[0], r.a[1], r.a[2], -1.0];
         let g = r.b / scale;
         bound = bound.max(row_slack_bound(r, scale));
-        s0 = s0.max(r.a[0] * t0[0] + r.a[1] * t0[1] + r.a[2] * t0[2] - g);
         ws.dense.push((h, g));
     }
-    let s0 = s0.max(-bound);
     let lo = [-1.0, -1.0, -1.0, -bound];
     let hi = [1.0, 1.0, 1.0, bound];
     let c = [0.0, 0.0, 0.0, 1.0];
     let margin_scaled = margin / scale;
-    let x0 = [t0[0], t0[1], t0[2], s0.min(bound)];
+    // Without a basis, the dual method's cold start: the slack's lower side and the box sides
+    // nearest the start (dual feasible without rows; as [`dual::slack_basis`], ties upper).
     let cold: [usize; DIM] = std::array::from_fn(|v| {
         use active_set::BOX_SIDE;
         if v == 3 {
@@ -528,6 +527,14 @@ pub fn solve_warm_from(
     ) {
         return ans;
     }
+    // The primal method from the start, with the slack at its largest residual.
+    let s0 = ws
+        .dense
+        .iter()
+        .map(|(h, g)| h[0] * t0[0] + h[1] * t0[1] + h[2] * t0[2] - g)
+        .fold(f64::NEG_INFINITY, f64::max)
+        .max(-bound);
+    let x0 = [t0[0], t0[1], t0[2], s0.min(bound)];
     if let Some(ans) = active_set::solve_with(&ws.dense, &c, &lo, &hi, &x0, &mut ws.active) {
         let x = ans.x;
         let t = [x[0] * scale, x[1] * scale, x[2] * scale];
