@@ -187,3 +187,25 @@ def test_as_transform():
         as_transform(np.eye(3))
     with pytest.raises(bbhec.InputError, match="rigid"):
         as_transform(np.diag([1.0, 1.0, -1.0, 1.0]))
+
+
+def test_summary_times_every_stage_of_the_solve(problem):
+    sol = _solution(problem, raw_result(problem), "none")
+    sol.stats.update(search_time_s=0.61, refine_time_s=2.5, presolve_time_s=0.001,
+                     total_time_s=3.2)
+    line = sol.summary().splitlines()[-1]
+    # The whole solve's time, then the stages that took any (the core's search alone is 0.50 s).
+    assert line.startswith("  time 3.20 s (search 0.61 s, refinement 2.50 s), 1000 cubes"), line
+    assert "presolve" not in line
+
+
+def test_solve_reports_the_wall_time_of_its_stages():
+    pb = make_problem(seed=2, motions=4, points=20, noise_px=0.5)
+    sol = bbhec.solve(pb, {"rel_tol": 0.1})
+    st = sol.stats
+    for k in ("search_time_s", "refine_time_s", "total_time_s"):
+        assert st[k] >= 0, k
+    assert "board_time_s" not in st and "outlier_time_s" not in st
+    assert st["total_time_s"] >= st["search_time_s"] + st["refine_time_s"] - 1e-9
+    assert st["search_time_s"] >= st["wall_time_s"] - 1e-3
+    json.dumps(sol.to_dict()["stats"])

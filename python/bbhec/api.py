@@ -456,10 +456,19 @@ def solve(
     started = time.perf_counter()
     trajectory = Trajectory(progress, start=started)  # U and L against time: stats.trajectory
     progress = trajectory
+    stages: dict[str, float] = {}     # wall seconds per stage: Solution.stats *_time_s
+    mark = [started]
+
+    def stage(name: str) -> None:
+        now = time.perf_counter()
+        stages[name] = stages.get(name, 0.0) + now - mark[0]
+        mark[0] = now
+
     if prior_rotation is None and opts.presolve:
         pre, how = _presolve(problem, c, core_opts, prior, opts.seed)
         if pre is not None:
             prior, prior_label = pre, f"{how} (seeded from {prior_label})"
+        stage("presolve_time_s")
     inliers = np.ones(problem.n_corr, dtype=bool)
     removal = None
     if thr is not None:
@@ -478,6 +487,7 @@ def solve(
                                   seed=opts.seed, prior=prior, progress=round_progress)
         inliers = removal.inliers.copy()
         prior = np.ascontiguousarray(removal.X_fit[:3, :3])
+        stage("outlier_time_s")
 
     def certified(mask: np.ndarray, prior_R) -> Mapping[str, Any]:
         sub = problem if mask.all() else problem.select(corr=mask)
@@ -500,6 +510,7 @@ def solve(
     if removal is not None:
         raw = finish_removal(problem, removal, raw, certified, lambda X: _errors(c, problem, X))
         inliers = removal.inliers.copy()
+    stage("search_time_s")
     linf_X = _X_of(raw)
     linf = LinfOptimum(X=linf_X, error_rad=float(raw["error"]),
                        lower_bound_rad=max(0.0, float(raw["lower_bound"])),
@@ -532,9 +543,11 @@ def solve(
             refinement.pose_noise = fit(problem, refinement.X, inliers)
             refinement.X = refinement.pose_noise.X
         X = refinement.X
+        stage("refine_time_s")
     board, board_note = _board(problem, opts, X)
     if board is not None:
         X = board.X
+        stage("board_time_s")
     errors = _errors(c, problem, X)
     if board is not None:
         from .refine.uncertainty import from_covariance
@@ -557,6 +570,8 @@ def solve(
     warnings = (tuple(sol.warnings) + ((board_note,) if board_note else ())
                 + (tuple(board.warnings(problem.units)) if board is not None else ()))
     sol.options["board"] = opts.board if board is not None else "off"
+    sol.stats.update({k: float(v) for k, v in stages.items()},
+                     total_time_s=float(time.perf_counter() - started))
     return replace(sol, trajectory=trajectory.to_dict(), board=board, warnings=warnings)
 
 

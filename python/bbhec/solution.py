@@ -26,6 +26,10 @@ RESULT_KEYS = (
     "status", "per_motion", "support", "stats", "options", "input",
 )
 #: Keys written after RESULT_KEYS: the first two always, the others when the solve made them.
+#: The stages a solve times (summary label, ``stats`` key), in the order they run.
+_STAGES = (("presolve", "presolve_time_s"), ("outlier rounds", "outlier_time_s"),
+           ("search", "search_time_s"), ("refinement", "refine_time_s"),
+           ("board", "board_time_s"))
 ROBUST_KEYS = ("inlier_threshold_deg", "outliers", "outlier_rounds", "linf", "refined",
                "uncertainty", "warnings")
 
@@ -190,7 +194,10 @@ class Solution:
     #: The translation bound t_max the certificate holds for (robot units).
     max_translation: float
     #: Search statistics from the core (cubes_visited, cubes_pruned, lps, max_depth,
-    #: wall_time_s, threads, ...).
+    #: wall_time_s: the final certified search, threads, ...), and from :func:`bbhec.solve` the
+    #: wall seconds of each stage that ran: presolve_time_s, outlier_time_s (the outlier
+    #: rounds), search_time_s (the final search and its bookkeeping), refine_time_s,
+    #: board_time_s, and total_time_s (the whole solve).
     stats: dict
     #: Every solver option used, resolved (plus ``prior``: what seeded the upper bound).
     options: dict
@@ -415,7 +422,13 @@ class Solution:
             if w not in shown:
                 lines.append(f"  warning: {w}")
         extra = []
-        if wall is not None:
+        total = self.stats.get("total_time_s")
+        if total is not None:
+            parts = [(lab, self.stats.get(key)) for lab, key in _STAGES]
+            parts = [f"{lab} {float(v):.2f} s" for lab, v in parts
+                     if v is not None and math.isfinite(float(v)) and float(v) >= 0.005]
+            extra.append(f"time {float(total):.2f} s" + (f" ({', '.join(parts)})" if parts else ""))
+        elif wall is not None:
             extra.append(f"time {float(wall):.2f} s")
         if cubes is not None:
             extra.append(f"{int(cubes)} cubes")
