@@ -209,3 +209,9 @@ def test_solve_reports_the_wall_time_of_its_stages():
     assert st["total_time_s"] >= st["search_time_s"] + st["refine_time_s"] - 1e-9
     assert st["search_time_s"] >= st["wall_time_s"] - 1e-3
     json.dumps(sol.to_dict()["stats"])
+    # The stages after the search say what they do, to the progress line and the trajectory.
+    seen = []
+    bbhec.solve(pb, {"rel_tol": 0.1}, progress=seen.append)
+    messages = [u["message"] for u in seen if "message" in u]
+    assert any(m.startswith("refining X from the L∞ optimum") for m in messages), messages
+    assert any("refining X" in m for _, m in sol.trajectory["events"]), sol.trajectory["events"]

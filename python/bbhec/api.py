@@ -520,6 +520,7 @@ def solve(
     loss, f_scale = "linear", 1.0
     if opts.refine:
         loss = opts.refine_loss or ("huber" if thr is not None else "cauchy")
+        progress({"message": f"refining X from the L∞ optimum ({loss} loss)"})
         refinement = refine(problem, linf_X, inliers, loss=loss)
         f_scale = refinement.f_scale_rad
         n_motions = np.unique(problem.pair_index[inliers]).size
@@ -527,11 +528,13 @@ def solve(
         if model == "auto" and n_motions >= POSE_NOISE_MIN_MOTIONS:
             from .refine.select import choose_model
 
+            progress({"message": "choosing the noise model (cross-validation over the motions)"})
             refinement.model_choice = choose_model(problem, refinement.X, inliers, loss=loss)
             model = refinement.model_choice.chosen
         if model == "tracks":
             from .refine.tracks import refine_tracks
 
+            progress({"message": "refining X with the tracks model"})
             refinement.tracks = refine_tracks(problem, refinement.X, inliers)
             refinement.X = refinement.tracks.X
         if (model in ("pose-noise", "view-noise", "tracks-view-noise")
@@ -540,10 +543,13 @@ def solve(
 
             fit = {"pose-noise": refine_pose_noise, "view-noise": refine_view_noise,
                    "tracks-view-noise": refine_tracks_view_noise}[model]
+            progress({"message": f"refining X with the {model} model"})
             refinement.pose_noise = fit(problem, refinement.X, inliers)
             refinement.X = refinement.pose_noise.X
         X = refinement.X
         stage("refine_time_s")
+    if problem.has_board and opts.board != "off":
+        progress({"message": "target-based solve from the board"})
     board, board_note = _board(problem, opts, X)
     if board is not None:
         X = board.X
