@@ -59,7 +59,8 @@
 //!   exceeds its error (on kuka_1, `E` = 0.0012 rad: until depth ~11), so a cube that the
 //!   second-order test keeps is also tested by it at a staged level,
 //!   [`Search::second_order_level`] (in the translation box of its pruning test, which holds
-//!   every `t` of error at most the threshold, hence at any lower level).
+//!   every `t` of error at most the threshold, hence at any lower level). Neither staged test
+//!   runs in the first [`STAGED_AFTER_CUBES`] cubes (a short search needs no anytime bound).
 //! * Best-first on that bound, in two buckets ([`DEFER_STAGE`]): the children of a kept cube
 //!   whose bound reaches `DEFER_STAGE` of the threshold wait until every other open cube is
 //!   done, so the search spends no time refining cubes that do not hold `L` down until `L`
@@ -113,6 +114,15 @@ const BOUND_STAGE: f64 = 1.25;
 /// rel_tol 0.1, +1.8% instructions for every other level, +2.8% for every level, which doubles
 /// how often `L` rises).
 const BOUND_LAG: f64 = 1.5;
+/// No staged tests (first- or second-order) in the batches that start before this many cubes
+/// have been visited. They only raise the anytime bound `L` (and order the open cubes); a
+/// search that ends within these cubes certifies `L = U − tol` without them, and one stopped
+/// by a limit bounds its open cubes one by one ([`Search::bound_cubes`]). They cost 9% of the
+/// instructions of the golden cases (3,500-5,200 cubes, 40-75 ms), and on a longer search the
+/// bound of every cube is due again at its next level, so it is lost for these cubes only.
+/// The count is taken at the batch's start, so the schedule is the same for any number of
+/// threads.
+const STAGED_AFTER_CUBES: u64 = 8192;
 /// The first level of the second-order staged test, a fraction of the threshold
 /// ([`Search::second_order_level`]). Above 0.9 by more than the default tolerance, so that
 /// the bound it proves, `0.92 (1 − rel_tol) U`, is at least `0.9 E` (0.9 gave 0.8991 E).
@@ -682,6 +692,8 @@ impl<'a> Search<'a> {
     /// ([`Search::bound_level`]) where that is due.
     fn test_batch(&self, batch: &[Node], eps: f64) -> Vec<(Tested, Work)> {
         let seed = self.options.seed;
+        // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
+        let staged_due = self.stats.cubes_visited >= STAGED_AFTER_CUBES;
         batch
             .par_iter()
             .map(|node| {
@@ -856,8 +868,8 @@ impl<'a> Search<'a> {
                     // Decision mode needs no bound below its target (its answer is the target
                     // reached or refuted), so the staged tests are skipped there.
                     let staged_level = match self.options.target_error {
-                        None => Self::bound_level(eps, node),
-                        Some(_) => None,
+                        None if staged_due => Self::bound_level(eps, node),
+                        _ => None,
                     };
                     if let Some(level) = staged_level {
                         staged = true;
@@ -885,7 +897,9 @@ impl<'a> Search<'a> {
                     // (its slack is second order in the cube's size): a kept cube it applies
                     // to is also tested at its second-order stage.
                     let level2 = match (self.options.target_error, kept_box) {
-                        (None, Some(tbox)) => Self::second_order_level(eps, lb).map(|l| (l, tbox)),
+                        (None, Some(tbox)) if staged_due => {
+                            Self::second_order_level(eps, lb).map(|l| (l, tbox))
+                        }
                         _ => None,
                     };
                     if let Some((level, tbox)) = level2 {
