@@ -51,7 +51,9 @@ pub struct Options {
     pub max_cut_rounds: usize,
     /// Kept cubes of at most this half-side (radians) also get the second-order test
     /// ([`crate::second_order`]), which prunes where the first-order one cannot; `0` turns it
-    /// off (the plain search of ALGORITHM.md §3–§4). Default `0.03`.
+    /// off (the plain search of ALGORITHM.md §3–§4). Default `0.03`. On problems of at most
+    /// `second_order_prefilter` correspondences a quarter of it is used (two levels finer,
+    /// where the test pays there; see `SMALL_SECOND_ORDER_DIVISOR` in `search/bnb.rs`).
     pub second_order_half_side: f64,
     /// Where the second-order test keeps a cube, test it again with the products `ω_i t_j` as
     /// shared LP unknowns (sixteen instead of seven; [`crate::second_order`]): fewer cubes, more

@@ -36,7 +36,8 @@ def solve(
       min_half_side (1e-9 rad), lp_margin (1e-9, relative to the largest |t_B|),
       polish (True), sfm_seed (True: estimate R_A per motion from the rays when no prior),
       second_order_half_side (0.03 rad: kept cubes of at most this half-side also get the
-      second-order test; 0 = the plain search), second_order_lifted (False: also the
+      second-order test, a quarter of it on problems of at most second_order_prefilter
+      correspondences; 0 = the plain search), second_order_lifted (False: also the
       sixteen-unknown LP where the second-order test keeps a cube),
       second_order_max_correspondences (16384: the most a second-order test uses, those nearest
       to cutting the cube's first-order witness), second_order_prefilter (256: on larger

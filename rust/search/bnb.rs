@@ -6,7 +6,8 @@
 //!   promising feasible cubes of every batch.
 //! * A cube is discarded when its feasibility test ([`crate::feasibility`]) at `ε = U − tol` with
 //!   `α = ε + √3 σ` is infeasible: no rotation in it can reach an error below `U − tol`.
-//!   Otherwise, if its half-side is at most `second_order_half_side`, the second-order test
+//!   Otherwise, if its half-side is at most `second_order_half_side` (a quarter of it on small
+//!   problems, [`SMALL_SECOND_ORDER_DIVISOR`]), the second-order test
 //!   ([`crate::second_order`]) at the same `ε` may still discard it (both tests are valid, so
 //!   either one failing discards the cube); else it is split into 8 (children outside the ball
 //!   are dropped).
@@ -123,6 +124,20 @@ const BOUND_LAG: f64 = 1.5;
 /// The count is taken at the batch's start, so the schedule is the same for any number of
 /// threads.
 const STAGED_AFTER_CUBES: u64 = 8192;
+/// On problems of at most `second_order_prefilter` correspondences (no prefilter: each
+/// second-order test builds the rows of every correspondence, after the full first-order
+/// test), the second-order test starts at cubes of `second_order_half_side` divided by this,
+/// two levels finer (0.03 -> 0.0075 rad: depth 7 of the search instead of 5). There a test
+/// costs several first-order tests and prunes few cubes of the coarser levels (case 16 at
+/// depth 5: 7 of 31), fewer than it costs in first-order tests of their children. Callgrind,
+/// 1 thread (golden cases at rel_tol 0.1, the README sample at 1e-2), M instructions with the
+/// test from depth 5 / 6 / 7 / 8 / 9: case 16 381 / 363 / 344 / 324 / 331, case 17 386 / 375 /
+/// 361 / 350 / 342, case 9 550 / 525 / 499 / 479 / 485; sample 10,390 / 8,747 / 7,497 / 7,940
+/// (70,549 / 73,005 / 81,565 / 97,125 cubes). Depth 7 is the balance (depth 8: golden -4%,
+/// sample +6% and +19% cubes). Larger problems keep the divisor 1 (CS_synthetic_2 at 1e-2:
+/// 2,281 / 2,199 / 2,322 M from depth 5 / 6 / 7; koide_calib_a at rel_tol 0.1: 35,716 /
+/// 45,028 / 59,076 cubes). Both tests are valid at any size, so this only moves work.
+const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
 /// The first level of the second-order staged test, a fraction of the threshold
 /// ([`Search::second_order_level`]). Above 0.9 by more than the default tolerance, so that
 /// the bound it proves, `0.92 (1 − rel_tol) U`, is at least `0.9 E` (0.9 gave 0.8991 E).
@@ -379,7 +394,10 @@ struct Search<'a> {
     coarse_subset: bool,
     /// The tester of the staged tests (fewer cutting-plane rounds).
     bound_tester: Tester<'a>,
-    /// The second-order test of the kept cubes of at most `second_order_half_side`.
+    /// The half-side of the cubes that get the second-order test: `second_order_half_side`,
+    /// an eighth of it on small problems (see [`SMALL_SECOND_ORDER_DIVISOR`]).
+    second_half_side: f64,
+    /// The second-order test of the kept cubes of at most `second_half_side`.
     second: SecondOrder<'a>,
     /// Its first pass over a subset, on problems of more than `second_order_prefilter`.
     second_pre: Option<SecondOrder<'a>>,
@@ -434,6 +452,11 @@ impl<'a> Search<'a> {
         let second_pre = (n > options.second_order_prefilter
             && options.second_order_prefilter < options.second_order_max_correspondences)
             .then(|| second_order(options.second_order_prefilter));
+        let second_half_side = if n <= options.second_order_prefilter {
+            options.second_order_half_side / SMALL_SECOND_ORDER_DIVISOR
+        } else {
+            options.second_order_half_side
+        };
         let mid = options.second_order_prefilter.saturating_mul(MID_FACTOR);
         let second_mid = (second_pre.is_some()
             && n >= mid.saturating_mul(2)
@@ -461,6 +484,7 @@ impl<'a> Search<'a> {
             coarse,
             coarse_subset: n > options.coarse_max_correspondences,
             bound_tester,
+            second_half_side,
             second,
             second_pre,
             second_mid,
@@ -709,7 +733,7 @@ impl<'a> Search<'a> {
                 // full test only where they keep the cube (see `CoarseSubset`).
                 let only_subset =
                     self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
-                let second_order = node.cube.half_side <= self.options.second_order_half_side;
+                let second_order = node.cube.half_side <= self.second_half_side;
                 // The full second-order test after the middle tier only where it pays: once the
                 // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), and in decision mode.
                 let full = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
