@@ -42,6 +42,31 @@ pub fn correspondence_error(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f6
     proven_candidate(b, c, tau).unwrap_or_else(|| correspondence_error_bisection(b, c, tau))
 }
 
+/// `e(b, c, tau)` for finite differences only (the polish's derivatives, which choose a step
+/// that the exact `E` then accepts or rejects): the smallest candidate of [`error_candidates`]
+/// whose cone holds `tau`, without the second membership test that proves nothing smaller
+/// does. Where that proof would pass (almost always) it is the value of
+/// [`correspondence_error`], bit for bit, at one membership test less; else the bisection's.
+pub fn correspondence_error_unproven(
+    b: &Vector3<f64>,
+    c: &Vector3<f64>,
+    tau: &Vector3<f64>,
+) -> f64 {
+    if tau.norm() == 0.0 || in_cone(b, c, 0.0, tau) {
+        return 0.0;
+    }
+    let half = angle_between(b, c) / 2.0;
+    let mut cands = error_candidates(b, c, &tau.normalize(), half);
+    cands.sort_unstable_by(f64::total_cmp);
+    for &e in &cands {
+        let hi = (e + 0.5 * ERROR_TOL).min(half);
+        if hi >= half || in_cone(b, c, hi, tau) {
+            return hi;
+        }
+    }
+    correspondence_error_bisection(b, c, tau)
+}
+
 /// The smallest candidate of [`error_candidates`] that two membership tests prove to be `e`
 /// (to [`ERROR_TOL`]), for `tau` not in the cone at `ε = 0`; `None` when none is proven.
 fn proven_candidate(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> Option<f64> {
@@ -222,6 +247,11 @@ mod tests {
             if exact > 0.0 {
                 total += 1;
                 proven += proven_candidate(&b, &c, &tau).is_some() as usize;
+            }
+            // The polish's unproven value is the proven one wherever the proof passes.
+            if exact == 0.0 || proven_candidate(&b, &c, &tau).is_some() {
+                let guess = correspondence_error_unproven(&b, &c, &tau);
+                assert_eq!(guess.to_bits(), fast.to_bits(), "trial {trial}");
             }
         }
         eprintln!("{proven} of {total} proven without bisection");

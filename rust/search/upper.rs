@@ -7,7 +7,7 @@
 //! §2 at the returned `t` ([`crate::error::max_error`]), evaluated independently of the test.
 
 use crate::active_set;
-use crate::error::{correspondence_error, errors, max_error};
+use crate::error::{correspondence_error_unproven, errors, max_error};
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
 use crate::problem::Problem;
 use crate::so3;
@@ -120,7 +120,7 @@ pub fn polish(
         let c = &problem.correspondences[k];
         let (rb, tb) = motions[c.motion];
         let tau = (rb - Matrix3::identity()) * t + tb;
-        correspondence_error(&(r * c.ray_i), &(rb * (r * c.ray_j)).normalize(), &tau)
+        correspondence_error_unproven(&(r * c.ray_i), &(rb * (r * c.ray_j)).normalize(), &tau)
     };
     let mut errs = errors(problem, &best.rotation, &best.translation);
     for _ in 0..max_iterations {
