@@ -560,19 +560,11 @@ pub fn solve_warm_from(
                 ans.row_multipliers(),
             );
             if lb > margin_scaled + 1e-12 * bound {
-                let mut certificate: Vec<usize> = ans
-                    .active_rows()
-                    .iter()
-                    .zip(ans.row_multipliers())
-                    .filter(|(_, &l)| l > 0.0)
-                    .map(|(&k, _)| k)
-                    .collect();
-                certificate.sort_unstable();
                 return LpAnswer {
                     feasible: false,
                     t,
                     residual: lb * scale,
-                    certificate,
+                    certificate: multiplier_rows(ans.active_rows(), ans.row_multipliers()),
                     basis: None,
                 };
             }
@@ -614,6 +606,19 @@ pub fn solve_warm_from(
     solve(rows, t_max, margin, &[], seed, ws)
 }
 
+/// The certificate of an infeasible answer proven by its multipliers' dual bound: the active
+/// rows with a positive multiplier (the bound involves those alone), sorted.
+fn multiplier_rows(active: &[usize], multipliers: &[f64]) -> Vec<usize> {
+    let mut rows: Vec<usize> = active
+        .iter()
+        .zip(multipliers)
+        .filter(|(_, &l)| l > 0.0)
+        .map(|(&k, _)| k)
+        .collect();
+    rows.sort_unstable();
+    rows
+}
+
 /// The dual restart of [`solve_warm_from`] over the scaled rows `dense` (`[a, −1] · (u, s) ≤
 /// g`, box `lo..hi`): `Some` answer only where it proves one. *Infeasible* where the dual
 /// bound of its multipliers exceeds the margin (with room for its rounding, as
@@ -636,19 +641,11 @@ fn restart(
     let t = [x[0] * scale, x[1] * scale, x[2] * scale];
     let lb = active_set::dual_bound(dense, c, lo, hi, ans.active_rows(), ans.row_multipliers());
     if lb > margin_scaled + tol {
-        let mut certificate: Vec<usize> = ans
-            .active_rows()
-            .iter()
-            .zip(ans.row_multipliers())
-            .filter(|(_, &l)| l > 0.0)
-            .map(|(&k, _)| k)
-            .collect();
-        certificate.sort_unstable();
         return Some(LpAnswer {
             feasible: false,
             t,
             residual: lb * scale,
-            certificate,
+            certificate: multiplier_rows(ans.active_rows(), ans.row_multipliers()),
             basis: None,
         });
     }
