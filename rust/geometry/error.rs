@@ -55,34 +55,29 @@ pub fn correspondence_error_unproven(
     if tau.norm() == 0.0 || in_cone(b, c, 0.0, tau) {
         return 0.0;
     }
+    first_candidate(b, c, tau).unwrap_or_else(|| correspondence_error_bisection(b, c, tau))
+}
+
+/// The smallest candidate of [`error_candidates`] (raised by half of [`ERROR_TOL`], at most
+/// `γ/2`) whose cone holds `tau`; at `γ/2` the cone is taken as all of space, as by the
+/// bisection. `None` only where the candidates are not numbers.
+fn first_candidate(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> Option<f64> {
     let half = angle_between(b, c) / 2.0;
     let mut cands = error_candidates(b, c, &tau.normalize(), half);
     cands.sort_unstable_by(f64::total_cmp);
-    for &e in &cands {
-        let hi = (e + 0.5 * ERROR_TOL).min(half);
-        if hi >= half || in_cone(b, c, hi, tau) {
-            return hi;
-        }
-    }
-    correspondence_error_bisection(b, c, tau)
+    cands
+        .into_iter()
+        .map(|e| (e + 0.5 * ERROR_TOL).min(half))
+        .find(|&hi| hi >= half || in_cone(b, c, hi, tau))
 }
 
 /// The smallest candidate of [`error_candidates`] that two membership tests prove to be `e`
 /// (to [`ERROR_TOL`]), for `tau` not in the cone at `ε = 0`; `None` when none is proven.
 fn proven_candidate(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> Option<f64> {
-    let half = angle_between(b, c) / 2.0;
-    let mut cands = error_candidates(b, c, &tau.normalize(), half);
-    cands.sort_unstable_by(f64::total_cmp);
-    for &e in &cands {
-        let hi = (e + 0.5 * ERROR_TOL).min(half);
-        // The first candidate in the cone is the smallest; it is e if just below it is not.
-        // (At γ/2 itself the cone is taken as all of space, as by the bisection.)
-        if hi >= half || in_cone(b, c, hi, tau) {
-            let lo = hi - ERROR_TOL;
-            return (lo <= 0.0 || !in_cone(b, c, lo, tau)).then_some(hi);
-        }
-    }
-    None
+    // The first candidate in the cone is the smallest; it is e if just below it is not.
+    let hi = first_candidate(b, c, tau)?;
+    let lo = hi - ERROR_TOL;
+    (lo <= 0.0 || !in_cone(b, c, lo, tau)).then_some(hi)
 }
 
 /// Where `e` can be (radians, each at most `half = γ/2`), for unit `u = tau/|tau|` not in the
