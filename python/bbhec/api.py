@@ -461,7 +461,7 @@ def solve(
 
     def stage(name: str) -> None:
         now = time.perf_counter()
-        stages[name] = stages.get(name, 0.0) + now - mark[0]
+        stages[name] = now - mark[0]
         mark[0] = now
 
     if prior_rotation is None and opts.presolve:
@@ -551,9 +551,10 @@ def solve(
     if problem.has_board and opts.board != "off":
         progress({"message": "target-based solve from the board"})
     board, board_note = _board(problem, opts, X)
+    if problem.has_board and opts.board != "off":
+        stage("board_time_s")
     if board is not None:
         X = board.X
-        stage("board_time_s")
     errors = _errors(c, problem, X)
     if board is not None:
         from .refine.uncertainty import from_covariance

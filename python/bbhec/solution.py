@@ -26,12 +26,12 @@ RESULT_KEYS = (
     "status", "per_motion", "support", "stats", "options", "input",
 )
 #: Keys written after RESULT_KEYS: the first two always, the others when the solve made them.
+ROBUST_KEYS = ("inlier_threshold_deg", "outliers", "outlier_rounds", "linf", "refined",
+               "uncertainty", "warnings")
 #: The stages a solve times (summary label, ``stats`` key), in the order they run.
 _STAGES = (("presolve", "presolve_time_s"), ("outlier rounds", "outlier_time_s"),
            ("search", "search_time_s"), ("refinement", "refine_time_s"),
            ("board", "board_time_s"))
-ROBUST_KEYS = ("inlier_threshold_deg", "outliers", "outlier_rounds", "linf", "refined",
-               "uncertainty", "warnings")
 
 
 def jsonable(value: Any) -> Any:
