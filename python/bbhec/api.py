@@ -548,10 +548,10 @@ def solve(
             refinement.X = refinement.pose_noise.X
         X = refinement.X
         stage("refine_time_s")
+    board, board_note = None, None
     if problem.has_board and opts.board != "off":
         progress({"message": "target-based solve from the board"})
-    board, board_note = _board(problem, opts, X)
-    if problem.has_board and opts.board != "off":
+        board, board_note = _board(problem, opts, X)
         stage("board_time_s")
     if board is not None:
         X = board.X
