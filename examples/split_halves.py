@@ -13,6 +13,12 @@ the robot rotation errors the bundle adjustment estimates correlate +0.39 betwee
 
     python examples/split_halves.py [--random N | --blocks] BOARD.npz [BOARD.npz ...]
 
+The last line checks bbhec's stated uncertainty on the same splits: the mean over the splits of
+``z² = dᵀ (Σ_a + Σ_b)⁻¹ d`` for the halves' X difference ``d`` (rotation about the camera axes,
+translation), 3 where the stated 1-sigma is right, with the stated covariance (the bundle
+adjustment's sized by the block jackknife, :mod:`bbhec.target.jackknife`) and with the model's
+alone.
+
 Three splits give a mean with a large scatter; with ``--random N`` each method's line also says
 how much larger its halves' rotation and translation differences are than bbhec's on the same
 splits (mean and standard error of the paired difference), which tells a real gap from noise.
@@ -45,8 +51,13 @@ def half(problem: bbhec.Problem, keep: np.ndarray) -> bbhec.Problem:
     return replace(problem, board_uv=uv)
 
 
-def fits(problem: bbhec.Problem) -> dict:
-    out = {"bbhec": solve_target(problem).X}
+def fits(problem: bbhec.Problem, covs: list | None = None) -> dict:
+    """X per method on ``problem``; appends bbhec's (X, stated covariance, model covariance) to
+    ``covs`` (rotation in radians about the camera axes, translation)."""
+    sol = solve_target(problem)
+    out = {"bbhec": sol.X}
+    if covs is not None:
+        covs.append((sol.X, sol.covariance_X, sol.bundle.covariance_X))
     poses = opencv.board_poses(problem)
     for m in opencv.HAND_EYE_METHODS:
         try:
@@ -67,6 +78,21 @@ def random_splits(n_views: int, n: int, seed: int = 0) -> dict:
     return out
 
 
+def coverage(pairs: list) -> dict:
+    """Mean z² (rotation, translation) of the halves' X difference under the sum of their
+    stated and of their model covariances (see the module doc); ``pairs``: per split the two
+    halves' (X, stated, model)."""
+    from bbhec.geometry import rotvec_from_R
+
+    z = {"stated": [], "model": []}
+    for (Xa, Sa, Ma), (Xb, Sb, Mb) in pairs:
+        d = np.concatenate([rotvec_from_R(Xa[:3, :3].T @ Xb[:3, :3]), Xb[:3, 3] - Xa[:3, 3]])
+        for name, C in (("stated", Sa + Sb), ("model", Ma + Mb)):
+            z[name].append([float(d[:3] @ np.linalg.solve(C[:3, :3], d[:3])),
+                            float(d[3:] @ np.linalg.solve(C[3:, 3:], d[3:]))])
+    return {k: np.mean(v, axis=0) for k, v in z.items()}
+
+
 def paired(d: np.ndarray, ref: np.ndarray) -> str:
     """Mean ± standard error of (d - ref) per axis, over the splits."""
     x = d - ref
@@ -83,8 +109,11 @@ def main(paths: list[str], random: int = 0, blocks: bool = False) -> None:
         splits = (random_splits(views.size, random) if random
                   else {name: rule(views) for name, rule in rules.items()})
         rows: dict = {}
+        pairs: list = []
         for name, keep in splits.items():
-            a, b = fits(half(p, keep)), fits(half(p, ~keep))
+            ca: list = []
+            a, b = fits(half(p, keep), ca), fits(half(p, ~keep), ca)
+            pairs.append(ca)
             for m in a.keys() & b.keys():
                 rows.setdefault(m, {})[name] = truth_errors(a[m], b[m])
         # Keep only splits every method finished, so the paired differences are paired.
@@ -98,6 +127,10 @@ def main(paths: list[str], random: int = 0, blocks: bool = False) -> None:
             extra = (f"   {paired(d, rows['bbhec'])}" if (random or blocks) and m != "bbhec"
                      and "bbhec" in rows else "")
             print(f"  {m:18s} {per}mean {d[:, 0].mean():.4f} / {d[:, 1].mean():.4g}{extra}")
+        z = coverage(pairs)
+        print(f"  1-sigma-check of bbhec: mean z² of the halves' difference (3 if right) stated "
+              f"{z['stated'][0]:.3g} rotation / {z['stated'][1]:.3g} translation; the model's "
+              f"alone {z['model'][0]:.3g} / {z['model'][1]:.3g}")
 
 
 if __name__ == "__main__":

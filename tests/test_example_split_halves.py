@@ -26,6 +26,13 @@ def test_split_halves_reports_every_method(tmp_path, capsys):
     # Two halves of a good synthetic rig agree within a few hundredths of a degree.
     mean_rot = float(lines["bbhec"].split("mean")[1].split("/")[0])
     assert 0 < mean_rot < 0.1, lines["bbhec"]
+    # The stated 1-sigma is checked on the same splits: z² under the stated covariance is
+    # never above the model's (the jackknife only widens it), both finite.
+    chk = lines["1-sigma-check"]
+    nums = [float(x) for x in chk.split("stated")[1].replace("rotation", " ").replace(
+        "translation;", " ").replace("the model's alone", " ").replace("/", " ").split()]
+    assert len(nums) == 4 and all(np.isfinite(nums)), chk
+    assert nums[0] <= nums[2] + 1e-9 and nums[1] <= nums[3] + 1e-9, chk
 
 
 def test_random_splits_pair_every_method_with_bbhec(tmp_path, capsys):

@@ -31,7 +31,8 @@ REFINE_MODELS = ("auto", "tracks-view-noise", "tracks", "view-noise", "pose-nois
 
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
 PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
-               "board", "board_robot_noise", "board_intrinsics", "board_robot_rotation")
+               "board", "board_robot_noise", "board_intrinsics", "board_robot_rotation",
+               "board_jackknife_blocks")
 #: The search's tuning options (None: the core's default), by kind: counts (integers >= 1),
 #: half-sides of rotation cubes (radians >= 0) and switches.
 CORE_COUNTS = ("max_cut_rounds", "second_order_max_correspondences", "second_order_prefilter",
@@ -41,6 +42,10 @@ CORE_FLAGS = ("second_order_lifted", "second_order_tighten")
 #: How the uncertainty of a target-based X is estimated (result.json uncertainty.method).
 BOARD_UNCERTAINTY = ("board bundle adjustment: Gauss-Newton covariance at the estimated noise "
                      "(pixels, robot poses, intrinsics), marginalised over Z and the pose errors")
+#: ... and sized by the block jackknife over runs of consecutive views (bbhec.target.jackknife).
+BOARD_UNCERTAINTY_JACKKNIFE = (BOARD_UNCERTAINTY + "; rotation and translation variances sized "
+                               "by a block jackknife over runs of consecutive views "
+                               "(x {k_rot:.3g}, x {k_trans:.3g}; never below the model's)")
 #: Values of Options.board.
 BOARD_MODES = ("auto", "off")
 
@@ -182,6 +187,10 @@ class Options:
     #: covariance about the gripper axes, estimated where the views resolve the robot's
     #: errors) or ``"isotropic"`` (one sigma for the three axes).
     board_robot_rotation: str = "anisotropic"
+    #: Target-based solve: blocks of consecutive views of the jackknife that sizes the stated
+    #: 1-sigma where neighbouring views share the robot's errors (default 6;
+    #: :mod:`bbhec.target.jackknife`); 0: the bundle adjustment's covariance alone.
+    board_jackknife_blocks: int = 6
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> "Options":
@@ -286,6 +295,9 @@ class Options:
             raise bad("board_intrinsics", f"must be one of {', '.join(INTRINSICS)}")
         if self.board_robot_rotation not in ROBOT_ROTATION:
             raise bad("board_robot_rotation", f"must be one of {', '.join(ROBOT_ROTATION)}")
+        if isinstance(self.board_jackknife_blocks, bool) or \
+                not isinstance(self.board_jackknife_blocks, int) or self.board_jackknife_blocks < 0:
+            raise bad("board_jackknife_blocks", "must be an integer >= 0 (0: no jackknife)")
         return self
 
     def threshold_rad(self, problem: Problem) -> Optional[float]:
@@ -559,9 +571,12 @@ def solve(
     if board is not None:
         from .refine.uncertainty import from_covariance
 
-        unc = from_covariance(board.bundle.covariance_X,
+        j = board.jackknife
+        method = (BOARD_UNCERTAINTY if j is None or j.skipped is not None else
+                  BOARD_UNCERTAINTY_JACKKNIFE.format(k_rot=j.k_rotation, k_trans=j.k_translation))
+        unc = from_covariance(board.covariance_X,
                               scale=float(np.max(np.linalg.norm(problem.t_B, axis=1))),
-                              units=problem.units, method=BOARD_UNCERTAINTY)
+                              units=problem.units, method=method)
         unc.n_used, unc.n_motions = board.bundle.n_points, len(board.bundle.views)
     else:
         cov = None
@@ -637,7 +652,8 @@ def _board(problem: Problem, opts: Options, X_2d2d: np.ndarray):
     try:
         return solve_target(problem, TargetOptions(robot_noise=opts.board_robot_noise,
                                                    intrinsics=opts.board_intrinsics,
-                                                   robot_rotation=opts.board_robot_rotation),
+                                                   robot_rotation=opts.board_robot_rotation,
+                                                   jackknife_blocks=opts.board_jackknife_blocks),
                             X_start=X_2d2d), None
     except TargetError as exc:
         return None, f"board keys present but the target-based solve did not run: {exc}; X is the 2D-2D answer"

@@ -79,7 +79,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
@@ -842,6 +842,9 @@ def crossval(
     else:
         opts = _as_options(options)
     opts.check()
+    # A fold's solve is scored by its X alone: the jackknife that sizes a stated 1-sigma would
+    # only cost the fold its time (6 more bundle adjustments each).
+    opts = replace(opts, board_jackknife_blocks=0)
     if opencv_poses not in OPENCV_POSES:
         raise InputError(f"opencv_poses must be one of {', '.join(OPENCV_POSES)}, got "
                          f"{opencv_poses!r}", key="opencv_poses")

@@ -81,6 +81,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="target-based solve: the robot's rotation error 'anisotropic' "
                         "(default: a 3x3 covariance about the gripper axes, estimated where the "
                         "views resolve the robot's errors) or 'isotropic'")
+    p.add_argument("--board-jackknife-blocks", type=int, default=None, metavar="N",
+                   help="target-based solve: blocks of consecutive views of the jackknife that "
+                        "sizes the stated 1-sigma (default 6; 0: the bundle adjustment's "
+                        "covariance alone)")
     p.add_argument("--no-board-robot-noise", action="store_true",
                    help="target-based solve: take the robot poses as exact (default: each "
                         "pose's error is estimated, with its sigma)")
@@ -160,6 +164,8 @@ def options_from_args(args) -> "Options":
         o.board_intrinsics = args.board_intrinsics
     if getattr(args, "board_robot_rotation", None) is not None:
         o.board_robot_rotation = args.board_robot_rotation
+    if getattr(args, "board_jackknife_blocks", None) is not None:
+        o.board_jackknife_blocks = args.board_jackknife_blocks
     if getattr(args, "no_board_robot_noise", False):
         o.board_robot_noise = False
     for key in ("max_open_cubes", "second_order_prefilter"):

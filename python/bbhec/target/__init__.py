@@ -11,7 +11,9 @@ in every camera, hence metric scale and each view's absolute pose.  :func:`solve
 3. **bundle adjustment** of X and Z on the pixel reprojection with a robust loss, each robot
    pose's error a 6-dof unknown with a prior, every sigma estimated from the data, and the
    intrinsics refined where a likelihood-ratio test rejects the given ones
-   (:mod:`bbhec.target.bundle`).
+   (:mod:`bbhec.target.bundle`);
+4. **a block jackknife** of X over runs of consecutive views, which sizes the stated 1-sigma
+   where the robot's errors are shared by neighbouring views (:mod:`bbhec.target.jackknife`).
 
 Frames: eye-in-hand ``X = T_gripper_cam``, ``Z = T_base_board``; eye-to-hand ``X = T_base_cam``,
 ``Z = T_gripper_board`` (FORMAT.md).  :func:`bbhec.solve` runs this when the input has board
@@ -28,6 +30,7 @@ import numpy as np
 from ..geometry import inv_T, quat_wxyz_from_R
 from .bundle import (INTRINSICS, LOSSES, ROBOT_ROTATION, BundleOptions, BundleResult,
                      bundle_adjust, rotation_whitening)
+from .jackknife import JACKKNIFE_BLOCKS, JackknifeResult, block_jackknife, inflate
 from .relaxation import RelaxationResult, solve_relaxation
 
 __all__ = ["TargetOptions", "TargetSolution", "solve_target", "TargetError", "INTRINSICS",
@@ -56,6 +59,9 @@ class TargetOptions:
     #: The robot's rotation error: ``"anisotropic"`` (default; a 3x3 covariance about the
     #: gripper axes, estimated) or ``"isotropic"`` (:mod:`bbhec.target.bundle`).
     robot_rotation: str = "anisotropic"
+    #: Blocks of consecutive views of the jackknife that sizes the stated 1-sigma
+    #: (:mod:`bbhec.target.jackknife`; default 6); 0: the bundle adjustment's covariance alone.
+    jackknife_blocks: int = JACKKNIFE_BLOCKS
 
     def bundle_options(self) -> BundleOptions:
         return BundleOptions(robot_noise=self.robot_noise, intrinsics=self.intrinsics,
@@ -63,6 +69,10 @@ class TargetOptions:
 
     def check(self) -> "TargetOptions":
         self.bundle_options().check()
+        if isinstance(self.jackknife_blocks, bool) or not isinstance(self.jackknife_blocks, int) \
+                or self.jackknife_blocks < 0:
+            raise ValueError("jackknife_blocks must be an integer >= 0, got "
+                             f"{self.jackknife_blocks!r}")
         return self
 
 
@@ -90,6 +100,27 @@ class TargetSolution:
     robot_pose_outliers: list = field(default_factory=list)
     #: Options used.
     options: TargetOptions = field(default_factory=TargetOptions)
+    #: The block jackknife that sized the stated 1-sigma (None when ``jackknife_blocks`` is 0).
+    jackknife: Optional[JackknifeResult] = None
+
+    @property
+    def covariance_X(self) -> np.ndarray:
+        """The stated (6, 6) covariance of X: (ω about the camera axes [rad], δt along the
+        gripper axes [robot units]); the bundle adjustment's, its rotation and translation
+        blocks scaled by the jackknife's factors (:mod:`bbhec.target.jackknife`)."""
+        C = self.bundle.covariance_X
+        j = self.jackknife
+        return C.copy() if j is None else inflate(C, j.k_rotation, j.k_translation)
+
+    @property
+    def rotation_sigma_deg(self) -> np.ndarray:
+        """Stated 1-sigma of X's rotation about the camera x/y/z axes, degrees."""
+        return np.degrees(np.sqrt(np.maximum(np.diag(self.covariance_X)[:3], 0.0)))
+
+    @property
+    def translation_sigma(self) -> np.ndarray:
+        """Stated 1-sigma of X's translation along the gripper x/y/z axes, robot units."""
+        return np.sqrt(np.maximum(np.diag(self.covariance_X)[3:], 0.0))
 
     @property
     def reprojection_rms_px(self) -> float:
@@ -109,6 +140,11 @@ class TargetSolution:
             "translation": self.X[:3, 3].tolist(),
         }
         out.update(b.to_dict())
+        model = dict(out["uncertainty"])
+        out["uncertainty"] = dict(model, rotation_deg=self.rotation_sigma_deg.tolist(),
+                                  translation=self.translation_sigma.tolist(),
+                                  method=self._uncertainty_method(), model=model)
+        out["jackknife"] = None if self.jackknife is None else self.jackknife.to_dict()
         out["relaxation"] = {"X": self.relaxation.X.tolist(), "Z": self.relaxation.Z.tolist(),
                              **self.relaxation.to_dict()}
         out["pnp"] = {"views": self.pnp_views.tolist(), "rms_px": self.pnp_rms.tolist(),
@@ -116,10 +152,22 @@ class TargetSolution:
         out["robot_pose_outliers"] = self.robot_pose_outliers
         out["options"] = {"robot_noise": self.options.robot_noise,
                           "intrinsics": self.options.intrinsics, "loss": self.options.loss,
-                          "robot_rotation": self.options.robot_rotation}
+                          "robot_rotation": self.options.robot_rotation,
+                          "jackknife_blocks": self.options.jackknife_blocks}
         out["method"] = ("PnP -> convex relaxation (Clarabel SDP) -> bundle adjustment with "
                          "robot-pose errors and variance component estimation")
         return out
+
+    def _uncertainty_method(self) -> str:
+        j = self.jackknife
+        base = "bundle adjustment covariance at the estimated noise"
+        if j is None:
+            return base
+        if j.skipped is not None:
+            return f"{base} (block jackknife skipped: {j.skipped})"
+        return (f"{base}, rotation variance x {j.k_rotation:.3g} and translation variance x "
+                f"{j.k_translation:.3g} from a block jackknife over {len(j.blocks)} runs of "
+                "consecutive views (never below the model's)")
 
     def warnings(self, units: Optional[str] = None) -> list[str]:
         """One line per view left out for a gross robot-pose error."""
@@ -168,9 +216,18 @@ class TargetSolution:
             elif b.intrinsics == "free":
                 lines.append(f"  intrinsics refined: {k}")
         lines += [f"  warning: {w}" for w in self.warnings(units)]
-        s, t = b.rotation_sigma_deg, b.translation_sigma
+        s, t = self.rotation_sigma_deg, self.translation_sigma
         lines.append(f"  board 1-sigma rotation about camera x/y/z: {s[0]:.3g}°, {s[1]:.3g}°, "
                      f"{s[2]:.3g}°; translation x/y/z: {t[0]:.3g}, {t[1]:.3g}, {t[2]:.3g} {u}")
+        j = self.jackknife
+        if j is not None and j.skipped is None:
+            lines.append(f"    sized by a block jackknife over {len(j.blocks)} runs of consecutive "
+                         f"views: the model's variance x {j.k_rotation:.3g} (rotation), x "
+                         f"{j.k_translation:.3g} (translation); the views' errors are "
+                         + ("shared by neighbouring views" if max(j.k_rotation, j.k_translation)
+                            > 1.5 else "consistent with independent views"))
+        elif j is not None:
+            lines.append(f"    block jackknife skipped: {j.skipped}")
         return lines
 
 
@@ -215,9 +272,11 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
         outliers.append(worst)
         views = views[views != worst["view"]]
         ba = bundle_adjust(problem, ba.X, ba.Z, views, bopts)
+    jack = (block_jackknife(problem, ba, opts.loss, opts.jackknife_blocks)
+            if opts.jackknife_blocks > 0 else None)
     return TargetSolution(X=ba.X, Z=ba.Z, bundle=ba, relaxation=relax, pnp_views=poses.views,
                           pnp_rms=poses.rms, pnp_failed=list(poses.failed), options=opts,
-                          robot_pose_outliers=outliers)
+                          robot_pose_outliers=outliers, jackknife=jack)
 
 
 #: Family-wise false-alarm rate of the pose-outlier test: the chance that a set whose robot

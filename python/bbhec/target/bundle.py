@@ -144,6 +144,9 @@ class BundleOptions:
     #: Most rounds of variance component estimation (0: keep the starting sigmas); the rounds
     #: stop when no sigma changes by more than 2 %.
     vce_rounds: int = 10
+    #: Most Levenberg-Marquardt iterations of the last solve (it stops earlier once the cost
+    #: settles to a relative 1e-12 or the step is negligible).
+    max_iterations: int = 50
     #: Starting pixel sigma (pixels; normalised units for normalised input).  None: from the
     #: reprojection RMS of the start.
     sigma_px: Optional[float] = None
@@ -169,6 +172,8 @@ class BundleOptions:
                                  f"matrix, got {C!r}")
         if self.vce_rounds < 0:
             raise ValueError(f"vce_rounds must be >= 0, got {self.vce_rounds}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
         for name in ("sigma_px", "sigma_translation"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -708,7 +713,8 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
     while True:
         last = budget == 0
         # Between sigma updates a few warm-started steps suffice; the last solve converges.
-        p, f, J, w, n = _levenberg_marquardt(model, p, opts.loss, max_iter=50 if last else 4)
+        p, f, J, w, n = _levenberg_marquardt(model, p, opts.loss,
+                                             max_iter=opts.max_iterations if last else 4)
         nfev += n
         if last:
             break
@@ -735,7 +741,7 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
                 model.set_rotation_shape(_rotation_shape(model, p, Hinv))
                 anisotropic, changed, budget = True, True, opts.vce_rounds
         if not changed:
-            p, f, J, w, n = _levenberg_marquardt(model, p, opts.loss)
+            p, f, J, w, n = _levenberg_marquardt(model, p, opts.loss, opts.max_iterations)
             nfev += n
             break
     f = model.residuals(p)
