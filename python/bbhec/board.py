@@ -242,8 +242,7 @@ def grid_points(cols: int = 8, rows: int = 6, square: float = 0.03) -> np.ndarra
 
 def synthetic_views(seed: int = 0, views: int = 12, *, cols: int = 8, rows: int = 6,
                     square: float = 0.03, noise_px: float = 0.0, pose_noise_deg=0.0,
-                    pose_noise_m: float = 0.0, pose_noise_run: int = 1,
-                    K: Optional[np.ndarray] = None,
+                    pose_noise_m: float = 0.0, K: Optional[np.ndarray] = None,
                     dist: Optional[np.ndarray] = None, distance: tuple[float, float] = (0.45, 0.7),
                     tilt_deg: tuple[float, float] = (10.0, 40.0),
                     image_size: tuple[int, int] = (1280, 960)) -> dict[str, Any]:
@@ -255,8 +254,7 @@ def synthetic_views(seed: int = 0, views: int = 12, *, cols: int = 8, rows: int 
     axis; the robot poses are ``T_base_cam @ inv(X_true)`` for a random ``X_true`` (rotation
     uniform, translation 5-15 cm), then perturbed by ``pose_noise_deg`` / ``pose_noise_m``
     (Gaussian per axis; ``pose_noise_deg`` may be three sigmas, about the gripper x/y/z axes)
-    when given; ``pose_noise_run`` consecutive views share one draw of that error (a robot whose
-    error depends on its configuration, which neighbouring views share; default 1: independent).  Corners are projected through ``K``/``dist`` (default:
+    when given.  Corners are projected through ``K``/``dist`` (default:
     f = 900 px, centred; no distortion) with Gaussian pixel noise ``noise_px``; every view sees
     every point inside the image.  Deterministic from ``seed``.  Extra keys: ``X_gt_gripper_cam``
     (X_true), ``T_base_board`` and ``T_cam_board_true`` (V, 4, 4).
@@ -307,15 +305,11 @@ def synthetic_views(seed: int = 0, views: int = 12, *, cols: int = 8, rows: int 
         uv = uv + rng.normal(scale=noise_px, size=uv.shape)
     T_base_cam = Z[None] @ T_board_cam
     T_bg = T_base_cam @ inv_T(X)[None]
-    if int(pose_noise_run) < 1:
-        raise ValueError(f"pose_noise_run must be >= 1, got {pose_noise_run!r}")
     if np.any(np.asarray(pose_noise_deg) > 0) or pose_noise_m > 0:
         for v in range(views):
-            if v % int(pose_noise_run) == 0:
-                dR = R_from_rotvec(np.radians(rng.normal(scale=pose_noise_deg, size=3)))
-                dt = rng.normal(scale=pose_noise_m, size=3)
+            dR = R_from_rotvec(np.radians(rng.normal(scale=pose_noise_deg, size=3)))
             T_bg[v, :3, :3] = T_bg[v, :3, :3] @ dR
-            T_bg[v, :3, 3] += dt
+            T_bg[v, :3, 3] += rng.normal(scale=pose_noise_m, size=3)
     norm, _ = undistort_points(uv.reshape(-1, 2), Kp, dp)
     return {
         "name": np.array(f"synthetic_board_{seed}"),
