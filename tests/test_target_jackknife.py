@@ -104,6 +104,11 @@ def test_result_json_summary_and_cli(cli, tmp_path):
     assert np.allclose(d["uncertainty"]["rotation_deg"], u["rotation_deg"])
     assert "block jackknife" in d["uncertainty"]["method"]
     assert "sized by a block jackknife over 6 runs of consecutive views" in out
+    big = j["largest_shift"]
+    off = np.array(j["offsets"])
+    assert big["rotation_deg"] == pytest.approx(np.linalg.norm(off[:, :3], axis=1).max())
+    assert big["views"] in j["blocks"]
+    assert f"leaving out views {big['views'][0]}-{big['views'][-1]} moves X most" in out
     code, out, err = cli("solve", "--corr", prob.path, "--tol", "0.3", "--time-limit", "5",
                          "--out", res, "--no-convention-check", "--board-jackknife-blocks", "0")
     assert code in (0, 4), err

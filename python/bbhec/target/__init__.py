@@ -226,6 +226,10 @@ class TargetSolution:
                          f"{j.k_translation:.3g} (translation); the views' errors are "
                          + ("shared by neighbouring views" if max(j.k_rotation, j.k_translation)
                             > 1.5 else "consistent with independent views"))
+            big = j.largest_shift()
+            v = big["views"]
+            lines.append(f"    leaving out views {v[0]}-{v[-1]} moves X most: "
+                         f"{big['rotation_deg']:.3g}° / {big['translation']:.3g} {u}")
         elif j is not None:
             lines.append(f"    block jackknife skipped: {j.skipped}")
         return lines

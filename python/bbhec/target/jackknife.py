@@ -76,6 +76,17 @@ class JackknifeResult:
     #: Why the jackknife did not run (None when it ran).
     skipped: Optional[str] = None
 
+    def largest_shift(self) -> Optional[dict]:
+        """The block whose leaving out moves X most (by the rotation angle, then the
+        translation): ``{views, rotation_deg, translation}``; None when skipped."""
+        if self.offsets.shape[0] == 0:
+            return None
+        rot = np.linalg.norm(self.offsets[:, :3], axis=1)
+        tr = np.linalg.norm(self.offsets[:, 3:], axis=1)
+        k = int(np.lexsort((tr, rot))[-1])
+        return {"views": [int(v) for v in self.blocks[k]], "rotation_deg": float(rot[k]),
+                "translation": float(tr[k])}
+
     def to_dict(self) -> dict:
         return {"method": "delete-a-block jackknife over runs of consecutive views, sigmas and "
                           "intrinsics held (module bbhec.target.jackknife)",
@@ -85,6 +96,7 @@ class JackknifeResult:
                 "k_rotation": self.k_rotation, "k_translation": self.k_translation,
                 "ratio_rotation": self.ratio_rotation,
                 "ratio_translation": self.ratio_translation,
+                "largest_shift": self.largest_shift(),
                 "skipped": self.skipped}
 
 
