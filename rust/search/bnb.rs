@@ -79,6 +79,7 @@ use crate::error::errors;
 use crate::feasibility::{Hints, Scratch, TestCounts, Tester, Verdict};
 use crate::options::Options;
 use crate::problem::Problem;
+use crate::search::schedule::Schedule;
 use crate::second_order::{self, SecondOrder, SecondOrderCounts, SecondQuery};
 use crate::seed::seed_rotation;
 use crate::so3::{initial_cubes, Cube};
@@ -211,6 +212,8 @@ struct Work {
     second: SecondOrderCounts,
     staged: bool,
     times: [f64; 3],
+    /// Seconds of the cube's whole test (for the schedule model, [`Schedule`]).
+    whole_s: f64,
 }
 
 // Transient (one per cube of a batch): the size of the feasible variant does not matter.
@@ -411,6 +414,8 @@ struct Search<'a> {
     last_progress: Instant,
     /// The largest certified lower bound so far (every one is valid, so their maximum is).
     lower: f64,
+    /// The thread-scaling model (`BBHEC_SCHEDULE`).
+    schedule: Schedule,
 }
 
 impl<'a> Search<'a> {
@@ -502,6 +507,7 @@ impl<'a> Search<'a> {
             start: Instant::now(),
             last_progress: Instant::now(),
             lower: 0.0,
+            schedule: Schedule::new(),
         }
     }
 
@@ -565,6 +571,7 @@ impl<'a> Search<'a> {
         pending: &[Pending],
         u: f64,
     ) -> Vec<(Tested, Work)> {
+        let wall = Instant::now();
         let (results, probed) = {
             let this = &*self;
             rayon::join(
@@ -572,12 +579,22 @@ impl<'a> Search<'a> {
                 || {
                     pending
                         .par_iter()
-                        .map(|c| this.probe_candidate(c, u))
+                        .map(|c| {
+                            let clock = Instant::now();
+                            let (cand, counts) = this.probe_candidate(c, u);
+                            (cand, counts, clock.elapsed().as_secs_f64())
+                        })
                         .collect::<Vec<_>>()
                 },
             )
         };
-        for (c, (cand, counts)) in pending.iter().zip(probed) {
+        if self.schedule.on {
+            let items: Vec<f64> = (results.iter().map(|(_, w)| w.whole_s))
+                .chain(probed.iter().map(|p| p.2))
+                .collect();
+            self.schedule.batch(&items, wall.elapsed().as_secs_f64());
+        }
+        for (c, (cand, counts, _)) in pending.iter().zip(probed) {
             self.counts += counts;
             self.accept(cand, c.step);
         }
@@ -951,6 +968,7 @@ impl<'a> Search<'a> {
                     second,
                     staged,
                     times,
+                    whole_s: clock.elapsed().as_secs_f64(),
                 };
                 (tested, work)
             })
@@ -1410,6 +1428,7 @@ impl<'a> Search<'a> {
         self.stats.second_order_pruned = self.second_counts.pruned;
         self.stats.second_order_lps = self.second_counts.lps;
         self.stats.wall_time_s = self.elapsed();
+        self.schedule.print(self.elapsed());
         let lower = lower.min(e);
         Solution {
             rotation: best.rotation,
