@@ -40,9 +40,11 @@ fn main() {
         let t0 = std::time::Instant::now();
         let sol = solve(&problem, &options).expect("valid options");
         println!(
-            "E = {:.7}° L = {:.7}° {} cubes {} lps {} in {:.4} s",
+            "E = {:.7}° L = {:.7}° ({:?} / {:?} rad) {} cubes {} lps {} in {:.4} s",
             sol.error.to_degrees(),
             sol.lower_bound.to_degrees(),
+            sol.error,
+            sol.lower_bound,
             sol.status,
             sol.stats.cubes_visited,
             sol.stats.lps,

@@ -14,7 +14,7 @@
 //! bisection on `[0, γ/2]` gives `e` to [`ERROR_TOL`]. A zero baseline gives `e = 0`.
 
 use crate::lens::{angle_between, Lens};
-use crate::problem::Problem;
+use crate::problem::{Correspondence, Problem};
 use nalgebra::{Matrix3, Vector3};
 
 /// Accuracy of the bisection of [`correspondence_error`], radians.
@@ -129,22 +129,53 @@ pub fn correspondence_error_bisection(
 /// The exact error of every correspondence of `problem` under `gripper_from_camera = (R, t)`,
 /// radians, in input order.
 pub fn errors(problem: &Problem, rotation: &Matrix3<f64>, translation: &Vector3<f64>) -> Vec<f64> {
-    let taus: Vec<Vector3<f64>> = problem
-        .motions
-        .iter()
-        .map(|m| (m.rotation - Matrix3::identity()) * translation + m.translation)
-        .collect();
+    let taus = motion_taus(problem, translation);
     problem
         .correspondences
         .iter()
-        .map(|c| {
-            let m = &problem.motions[c.motion];
-            let b = rotation * c.ray_i;
-            let cc = (m.rotation * (rotation * c.ray_j)).normalize();
-            correspondence_error(&b, &cc, &taus[c.motion])
-        })
+        .map(|c| error_at(problem, rotation, &taus, c))
         .collect()
 }
+
+/// Each motion's `τ = (R_B − I) t + t_B` for translation `t`.
+fn motion_taus(problem: &Problem, translation: &Vector3<f64>) -> Vec<Vector3<f64>> {
+    problem
+        .motions
+        .iter()
+        .map(|m| (m.rotation - Matrix3::identity()) * translation + m.translation)
+        .collect()
+}
+
+/// The exact error of correspondence `c` at `rotation`, with its motion's `τ` from `taus`.
+fn error_at(problem: &Problem, rotation: &Matrix3<f64>, taus: &[Vector3<f64>], c: &Correspondence) -> f64 {
+    let m = &problem.motions[c.motion];
+    let b = rotation * c.ray_i;
+    let cc = (m.rotation * (rotation * c.ray_j)).normalize();
+    correspondence_error(&b, &cc, &taus[c.motion])
+}
+
+/// [`errors`] computed in parallel on the current rayon pool (chunks of
+/// [`PARALLEL_CHUNK`] correspondences; the same function of each, so the same values bit for
+/// bit). For the search's serial sections (the polish, the final answer), which run inside its
+/// pool; elsewhere use [`errors`], which starts no threads.
+pub fn errors_parallel(
+    problem: &Problem,
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+) -> Vec<f64> {
+    use rayon::prelude::*;
+    let taus = motion_taus(problem, translation);
+    problem
+        .correspondences
+        .par_iter()
+        .with_min_len(PARALLEL_CHUNK)
+        .map(|c| error_at(problem, rotation, &taus, c))
+        .collect()
+}
+
+/// The fewest correspondences of one task of [`errors_parallel`] (one error costs about a
+/// microsecond; a task costs a few).
+pub const PARALLEL_CHUNK: usize = 64;
 
 /// `E(R, t)`, the largest exact error over all correspondences (radians).
 pub fn max_error(problem: &Problem, rotation: &Matrix3<f64>, translation: &Vector3<f64>) -> f64 {

@@ -75,7 +75,7 @@
 //!   A search stopped by a limit then bisects the cubes that hold `L` down, lowest first,
 //!   within a budget of a tenth of the time limit (at most 5 s; none after a cancel).
 
-use crate::error::errors;
+use crate::error::errors_parallel;
 use crate::feasibility::{Hints, Scratch, TestCounts, Tester, Verdict};
 use crate::options::Options;
 use crate::problem::Problem;
@@ -1416,7 +1416,7 @@ impl<'a> Search<'a> {
 
     fn finish(mut self, lower: f64, tol: f64, status: Status) -> Solution {
         let best = self.best;
-        let errs = errors(self.problem, &best.rotation, &best.translation);
+        let errs = errors_parallel(self.problem, &best.rotation, &best.translation);
         let e = errs.iter().copied().fold(0.0, f64::max);
         let support: Vec<usize> = (0..errs.len())
             .filter(|&k| errs[k] >= e - (1e-9 * e).max(1e-12))

@@ -7,11 +7,18 @@
 //! §2 at the returned `t` ([`crate::error::max_error`]), evaluated independently of the test.
 
 use crate::active_set;
-use crate::error::{correspondence_error_unproven, errors, max_error};
+use crate::error::{correspondence_error_unproven, errors_parallel, max_error};
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
 use crate::problem::Problem;
 use crate::so3;
 use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+/// The most correspondences linearised in one step of the polish.
+const ACTIVE_MAX: usize = 400;
+/// The fewest rows of the polish's linear model built by one parallel task (a row is 12
+/// errors, a few microseconds).
+const POLISH_ROWS_PER_TASK: usize = 8;
 
 /// A candidate hand-eye transform with its exact error.
 #[derive(Clone, Copy, Debug)]
@@ -98,7 +105,9 @@ pub fn probe(
 /// case for L∞) the steps converge fast. Only the exact `E` decides, so the result is never worse
 /// than `start`. It stops at `E ≤ good_enough` (radians; the search passes its absolute
 /// tolerance, below which a smaller `E` changes no decision and the answer is already certified
-/// within tolerance), when the model predicts no descent, or after `max_iterations`.
+/// within tolerance), when the model predicts no descent, or after `max_iterations`. The
+/// rows and the exact errors are computed in parallel on the current rayon pool (the search's:
+/// the polish is one of its serial sections), the same values bit for bit as one by one.
 pub fn polish(
     problem: &Problem,
     start: Candidate,
@@ -122,21 +131,28 @@ pub fn polish(
         let tau = (rb - Matrix3::identity()) * t + tb;
         correspondence_error_unproven(&(r * c.ray_i), &(rb * (r * c.ray_j)).normalize(), &tau)
     };
-    let mut errs = errors(problem, &best.rotation, &best.translation);
+    let mut errs = errors_parallel(problem, &best.rotation, &best.translation);
     for _ in 0..max_iterations {
         let e = best.error;
         if e <= good_enough || rho < 1e-11 {
             break;
         }
         // Correspondences that the step could make the maximum.
+        // (The first `ACTIVE_MAX` in the order of a stable sort by decreasing error: selected,
+        // then sorted, with the index breaking ties as the stable sort does.)
+        let by_error = |a: &usize, b: &usize| errs[*b].total_cmp(&errs[*a]).then(a.cmp(b));
         let mut order: Vec<usize> = (0..errs.len()).collect();
-        order.sort_by(|&a, &b| errs[b].total_cmp(&errs[a]));
+        if order.len() > ACTIVE_MAX {
+            order.select_nth_unstable_by(ACTIVE_MAX - 1, by_error);
+            order.truncate(ACTIVE_MAX);
+        }
+        order.sort_unstable_by(by_error);
         let band = e - 4.0 * rho.max(1e-9);
         let active: Vec<usize> = order
             .iter()
             .copied()
             .enumerate()
-            .take_while(|&(i, k)| i < 24 || (errs[k] >= band && i < 400))
+            .take_while(|&(i, k)| i < 24 || (errs[k] >= band && i < ACTIVE_MAX))
             .map(|(_, k)| k)
             .collect();
         let h = 1e-7f64;
@@ -147,23 +163,28 @@ pub fn polish(
             w[i] = h;
             [so3::exp(&w) * best.rotation, so3::exp(&-w) * best.rotation]
         });
-        let mut rows: Vec<([f64; 7], f64)> = Vec::with_capacity(active.len());
-        for &k in &active {
-            let mut g = [0.0; 7];
-            for i in 0..3 {
-                let plus = err_k(k, &turned[i][0], &best.translation);
-                let minus = err_k(k, &turned[i][1], &best.translation);
-                g[i] = (plus - minus) / (2.0 * h);
-                let mut d = Vector3::zeros();
-                d[i] = ht;
-                let plus = err_k(k, &best.rotation, &(best.translation + d));
-                let minus = err_k(k, &best.rotation, &(best.translation - d));
-                // Unknown u = Δt / scale keeps the LP's unknowns of one size.
-                g[3 + i] = (plus - minus) / (2.0 * ht) * scale;
-            }
-            g[6] = -1.0;
-            rows.push((g, -errs[k]));
-        }
+        // Each row on its own (in parallel on the search's pool: the polish is a serial
+        // section of the search, and the rows are most of its cost on small problems).
+        let rows: Vec<([f64; 7], f64)> = active
+            .par_iter()
+            .with_min_len(POLISH_ROWS_PER_TASK)
+            .map(|&k| {
+                let mut g = [0.0; 7];
+                for i in 0..3 {
+                    let plus = err_k(k, &turned[i][0], &best.translation);
+                    let minus = err_k(k, &turned[i][1], &best.translation);
+                    g[i] = (plus - minus) / (2.0 * h);
+                    let mut d = Vector3::zeros();
+                    d[i] = ht;
+                    let plus = err_k(k, &best.rotation, &(best.translation + d));
+                    let minus = err_k(k, &best.rotation, &(best.translation - d));
+                    // Unknown u = Δt / scale keeps the LP's unknowns of one size.
+                    g[3 + i] = (plus - minus) / (2.0 * ht) * scale;
+                }
+                g[6] = -1.0;
+                (g, -errs[k])
+            })
+            .collect();
         let mut lo = [0.0; 7];
         let mut hi = [0.0; 7];
         for i in 0..3 {
@@ -191,7 +212,7 @@ pub fn polish(
         }
         let rot = so3::exp(&Vector3::new(x[0], x[1], x[2])) * best.rotation;
         let t = best.translation + Vector3::new(x[3], x[4], x[5]) * scale;
-        let new_errs = errors(problem, &rot, &t);
+        let new_errs = errors_parallel(problem, &rot, &t);
         let e_new = new_errs.iter().copied().fold(0.0, f64::max);
         if e_new < e {
             let ratio = (e - e_new) / (e - predicted).max(1e-300);
