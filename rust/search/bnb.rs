@@ -546,6 +546,7 @@ impl<'a> Search<'a> {
     fn accept(&mut self, cand: Option<Candidate>, step: f64) {
         if let Some(c) = cand {
             if self.offer(c) && self.options.polish {
+                let clock = Instant::now();
                 let c = polish(
                     self.problem,
                     self.best,
@@ -554,6 +555,7 @@ impl<'a> Search<'a> {
                     POLISH_ITERATIONS,
                     self.options.abs_tol,
                 );
+                self.schedule.polish(clock.elapsed().as_secs_f64());
                 self.offer(c);
             }
         }
@@ -629,6 +631,7 @@ impl<'a> Search<'a> {
             if let Some(c) = cand {
                 self.offer(c);
                 if self.options.polish {
+                    let clock = Instant::now();
                     let c = polish(
                         self.problem,
                         self.best,
@@ -637,6 +640,7 @@ impl<'a> Search<'a> {
                         POLISH_ITERATIONS,
                         self.options.abs_tol,
                     );
+                    self.schedule.polish(clock.elapsed().as_secs_f64());
                     self.offer(c);
                 }
             }

@@ -3,7 +3,9 @@
 //! every probe is timed on its own (on one thread these times are those of the work alone),
 //! the serial sections are the rest of the search's wall time, and each batch is scheduled on
 //! `p` model threads greedily in its order (each item to the thread free first, as work
-//! stealing does at the grain of one cube). The ratio of the one-thread total to the model's
+//! stealing does at the grain of one cube), and the polish (a serial section whose rows and
+//! errors are computed in parallel, [`crate::upper::polish`]) takes `1/p` of its one-thread
+//! time (its LP and sort, under a tenth of it, left out). The ratio of the one-thread total to the model's
 //! `p`-thread total is the speedup the schedule allows; what it leaves out (memory bandwidth,
 //! wake-ups) only lowers the real one. Printed to stderr where `BBHEC_SCHEDULE` is set.
 
@@ -25,6 +27,8 @@ pub(crate) struct Schedule {
     batches: u64,
     /// Batches of fewer than 256 items (the ends of levels).
     short_batches: u64,
+    /// Seconds in the polish (of the seed and of new incumbents).
+    polish_s: f64,
 }
 
 impl Schedule {
@@ -54,6 +58,11 @@ impl Schedule {
         }
     }
 
+    /// Adds the seconds of one polish.
+    pub fn polish(&mut self, seconds: f64) {
+        self.polish_s += seconds;
+    }
+
     /// Prints the model for a search of `total_s` wall seconds (batches included).
     pub fn print(&self, total_s: f64) {
         if !self.on {
@@ -61,6 +70,8 @@ impl Schedule {
         }
         let serial = (total_s - self.batches_wall_s).max(0.0);
         let one = serial + self.items_s;
+        // The serial sections on `p` threads: the polish split between them.
+        let serial_on = |p: usize| serial - self.polish_s + self.polish_s / p as f64;
         let speedups: Vec<String> = self
             .makespan_s
             .iter()
@@ -68,19 +79,20 @@ impl Schedule {
             .map(|(m, p)| {
                 format!(
                     "{p} threads {:.3}x (batches alone {:.3}x)",
-                    one / (serial + m),
+                    one / (serial_on(*p) + m),
                     self.items_s / m
                 )
             })
             .collect();
         eprintln!(
-            "schedule: {} batches ({} short), items {:.4} s, batch overhead {:.4} s, serial {:.4} s ({:.1}%); model: {}",
+            "schedule: {} batches ({} short), items {:.4} s, batch overhead {:.4} s, serial {:.4} s ({:.1}%, polish {:.4} s); model: {}",
             self.batches,
             self.short_batches,
             self.items_s,
             self.batches_wall_s - self.items_s,
             serial,
             100.0 * serial / one,
+            self.polish_s,
             speedups.join(", ")
         );
     }
