@@ -139,6 +139,22 @@ const STAGED_AFTER_CUBES: u64 = 8192;
 /// 2,281 / 2,199 / 2,322 M from depth 5 / 6 / 7; koide_calib_a at rel_tol 0.1: 35,716 /
 /// 45,028 / 59,076 cubes). Both tests are valid at any size, so this only moves work.
 const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
+/// On problems of at most `second_order_prefilter` correspondences (and at least
+/// `SMALL_PREFILTER_MIN_FACTOR` times this), the second-order test first runs over this many,
+/// those nearest to cutting the full first-order test's witness (its lens residuals,
+/// [`SecondOrder::choose`]; a subset of the rows: valid, weaker), with a translation box of
+/// their own; the full test runs only where that keeps the cube, in a box from all of its
+/// rows (in the prefilter's box it pruned fewer cubes: golden 16/17/9 at rel_tol 0.1, 4,224 /
+/// 3,622 / 5,491 cubes instead of 4,200 / 3,598 / 5,483). Both are valid, so this only moves
+/// work: the full test's cost is mostly its rows of every correspondence, and the prefilter
+/// prunes most cubes that it prunes. Callgrind, 1 thread, M instructions (the same cubes):
+/// golden 16/17/9 337.4 / 350.9 / 490.3 without it, 307.5 / 327.8 / 447.8 with 24, 307.3 /
+/// 329.9 / 450.6 with 32, 314.1 / 334.0 / 457.1 with 48; the README sample at 1e-2 7,450 ->
+/// 6,315 M with 32 (6,380 M with 48, 81,557 cubes).
+const SMALL_PREFILTER: usize = 32;
+/// The fewest correspondences, in multiples of [`SMALL_PREFILTER`], of a problem that gets
+/// that prefilter (not measured below the golden cases' 160).
+const SMALL_PREFILTER_MIN_FACTOR: usize = 4;
 /// The first level of the second-order staged test, a fraction of the threshold
 /// ([`Search::second_order_level`]). Above 0.9 by more than the default tolerance, so that
 /// the bound it proves, `0.92 (1 − rel_tol) U`, is at least `0.9 E` (0.9 gave 0.8991 E).
@@ -402,8 +418,13 @@ struct Search<'a> {
     second_half_side: f64,
     /// The second-order test of the kept cubes of at most `second_half_side`.
     second: SecondOrder<'a>,
-    /// Its first pass over a subset, on problems of more than `second_order_prefilter`.
+    /// Its first pass over a subset, on problems of more than `second_order_prefilter`, and
+    /// over `SMALL_PREFILTER` on the smaller ones of at least `SMALL_PREFILTER_MIN_FACTOR`
+    /// times that.
     second_pre: Option<SecondOrder<'a>>,
+    /// Whether `second_pre` is the small problems' prefilter (`SMALL_PREFILTER`): where it
+    /// keeps a cube, the full test forms its own translation box.
+    small_pre: bool,
     /// Its second pass, over `MID_FACTOR` times as many, on problems of at least twice that.
     second_mid: Option<SecondOrder<'a>>,
     second_counts: SecondOrderCounts,
@@ -454,9 +475,17 @@ impl<'a> Search<'a> {
         };
         let second = second_order(options.second_order_max_correspondences);
         let n = problem.correspondences.len();
-        let second_pre = (n > options.second_order_prefilter
-            && options.second_order_prefilter < options.second_order_max_correspondences)
-            .then(|| second_order(options.second_order_prefilter));
+        // The small problems' prefilter (see `SMALL_PREFILTER`) where the other is not used.
+        let small_pre = n <= options.second_order_prefilter
+            && n >= SMALL_PREFILTER_MIN_FACTOR * SMALL_PREFILTER
+            && SMALL_PREFILTER < options.second_order_max_correspondences;
+        let second_pre = if small_pre {
+            Some(second_order(SMALL_PREFILTER))
+        } else {
+            (n > options.second_order_prefilter
+                && options.second_order_prefilter < options.second_order_max_correspondences)
+                .then(|| second_order(options.second_order_prefilter))
+        };
         let second_half_side = if n <= options.second_order_prefilter {
             options.second_order_half_side / SMALL_SECOND_ORDER_DIVISOR
         } else {
@@ -492,6 +521,7 @@ impl<'a> Search<'a> {
             second_half_side,
             second,
             second_pre,
+            small_pre,
             second_mid,
             second_counts: SecondOrderCounts::default(),
             stats: Stats {
@@ -1007,8 +1037,15 @@ impl<'a> Search<'a> {
         let scored = first
             .filter(|_| self.second_pre.is_some())
             .map(|fs| fs.lens_values());
-        let (tbox, pre_pruned) =
+        let (mut tbox, pre_pruned) =
             self.prefilter_step(test, rotation, delta, eps, t, scored, seed, counts);
+        // The small problems' full test in its own box (see `SMALL_PREFILTER`).
+        if !pre_pruned && self.small_pre {
+            tbox = self.with_full_scratch(|s| {
+                self.second.seed_box(seed, s);
+                self.second.translation_box(rotation, eps + delta, t, s, counts)
+            });
+        }
         let pruned = pre_pruned
             || (self.second_pre.is_some()
                 && self.second_order_infeasible(
