@@ -860,7 +860,7 @@ impl<'a> Search<'a> {
                         }
                     }
                     let (verdict, hints) = match subset {
-                        Some((v, hints, _)) if only_subset => (v, hints),
+                        Some((v, hints, _)) if only_subset => (v, Some(hints)),
                         _ => {
                             let before = clock.elapsed().as_secs_f64();
                             // After a subset's test (same cube, same alpha) its rows are kept.
@@ -889,12 +889,15 @@ impl<'a> Search<'a> {
                                 &mut counts,
                             );
                             times[0] += clock.elapsed().as_secs_f64() - before;
-                            (v, s.hints())
+                            (v, None)
                         }
                     };
                     let Verdict::Feasible { t, residual, .. } = verdict else {
                         return Tested::Pruned;
                     };
+                    // The full test's hints for the children, formed only for a cube it kept
+                    // (from its cut lenses, still in `s`).
+                    let hints = hints.unwrap_or_else(|| s.hints());
                     // The translation box of a second-order test that kept the cube.
                     let mut kept_box = None;
                     if second_order {
