@@ -58,11 +58,55 @@ pub fn correspondence_error_unproven(
     first_candidate(b, c, tau).unwrap_or_else(|| correspondence_error_bisection(b, c, tau))
 }
 
+/// A pair of rays prepared for [`correspondence_error_unproven`] at many baselines (the
+/// polish's translation differences): the lens at `ε = 0` and `γ/2`, formed once; the same
+/// values bit for bit.
+pub struct RayPair {
+    /// `b`, unit.
+    b: Vector3<f64>,
+    /// `c`, unit.
+    c: Vector3<f64>,
+    /// `Λ(b, c, 0)` (`None`: empty, every baseline is in the cone).
+    lens0: Option<Lens>,
+    /// `γ/2 = ∠(b, c)/2`, radians.
+    half: f64,
+}
+
+impl RayPair {
+    /// The pair of unit rays `b`, `c`.
+    pub fn new(b: Vector3<f64>, c: Vector3<f64>) -> RayPair {
+        RayPair {
+            lens0: Lens::new(&b, &c, 0.0),
+            half: angle_between(&b, &c) / 2.0,
+            b,
+            c,
+        }
+    }
+
+    /// [`correspondence_error_unproven`] of these rays at baseline `tau`.
+    pub fn error_unproven(&self, tau: &Vector3<f64>) -> f64 {
+        if tau.norm() == 0.0 || self.lens0.as_ref().is_none_or(|l| l.support(tau).0 <= 0.0) {
+            return 0.0;
+        }
+        first_candidate_half(&self.b, &self.c, tau, self.half)
+            .unwrap_or_else(|| correspondence_error_bisection(&self.b, &self.c, tau))
+    }
+}
+
 /// The smallest candidate of [`error_candidates`] (raised by half of [`ERROR_TOL`], at most
 /// `γ/2`) whose cone holds `tau`; at `γ/2` the cone is taken as all of space, as by the
 /// bisection. `None` only where the candidates are not numbers.
 fn first_candidate(b: &Vector3<f64>, c: &Vector3<f64>, tau: &Vector3<f64>) -> Option<f64> {
-    let half = angle_between(b, c) / 2.0;
+    first_candidate_half(b, c, tau, angle_between(b, c) / 2.0)
+}
+
+/// [`first_candidate`] with `half = ∠(b, c)/2` given.
+fn first_candidate_half(
+    b: &Vector3<f64>,
+    c: &Vector3<f64>,
+    tau: &Vector3<f64>,
+    half: f64,
+) -> Option<f64> {
     let mut cands = error_candidates(b, c, &tau.normalize(), half);
     cands.sort_unstable_by(f64::total_cmp);
     cands

@@ -7,7 +7,7 @@
 //! §2 at the returned `t` ([`crate::error::max_error`]), evaluated independently of the test.
 
 use crate::active_set;
-use crate::error::{correspondence_error_unproven, errors_parallel, max_error};
+use crate::error::{correspondence_error_unproven, errors_parallel, max_error, RayPair};
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
 use crate::problem::Problem;
 use crate::so3;
@@ -125,11 +125,18 @@ pub fn polish(
         .iter()
         .map(|m| (m.rotation, m.translation))
         .collect();
-    let err_k = |k: usize, r: &Matrix3<f64>, t: &Vector3<f64>| {
+    // Correspondence k's rays at rotation r.
+    let rays_k = |k: usize, r: &Matrix3<f64>| {
         let c = &problem.correspondences[k];
-        let (rb, tb) = motions[c.motion];
-        let tau = (rb - Matrix3::identity()) * t + tb;
-        correspondence_error_unproven(&(r * c.ray_i), &(rb * (r * c.ray_j)).normalize(), &tau)
+        let rb = motions[c.motion].0;
+        (r * c.ray_i, (rb * (r * c.ray_j)).normalize())
+    };
+    // Each motion's baseline (R_B − I) t + t_B at translation t.
+    let taus_at = |t: &Vector3<f64>| -> Vec<Vector3<f64>> {
+        motions
+            .iter()
+            .map(|(rb, tb)| (rb - Matrix3::identity()) * t + tb)
+            .collect()
     };
     let mut errs = errors_parallel(problem, &best.rotation, &best.translation);
     for _ in 0..max_iterations {
@@ -165,19 +172,35 @@ pub fn polish(
         });
         // Each row on its own (in parallel on the search's pool: the polish is a serial
         // section of the search, and the rows are most of its cost on small problems).
+        // The baselines of the differences, per motion: at `t` (for the turned rotations)
+        // and at `t ± ht e_i`; the rays at `R` are shared by the six translation differences.
+        let tau0 = taus_at(&best.translation);
+        let shifted: [[Vec<Vector3<f64>>; 2]; 3] = std::array::from_fn(|i| {
+            let mut d = Vector3::zeros();
+            d[i] = ht;
+            [
+                taus_at(&(best.translation + d)),
+                taus_at(&(best.translation - d)),
+            ]
+        });
         let rows: Vec<([f64; 7], f64)> = active
             .par_iter()
             .with_min_len(POLISH_ROWS_PER_TASK)
             .map(|&k| {
+                let motion = problem.correspondences[k].motion;
+                let turned_err = |r: &Matrix3<f64>| {
+                    let (b, c) = rays_k(k, r);
+                    correspondence_error_unproven(&b, &c, &tau0[motion])
+                };
+                let (b, c) = rays_k(k, &best.rotation);
+                let pair = RayPair::new(b, c);
                 let mut g = [0.0; 7];
                 for i in 0..3 {
-                    let plus = err_k(k, &turned[i][0], &best.translation);
-                    let minus = err_k(k, &turned[i][1], &best.translation);
+                    let plus = turned_err(&turned[i][0]);
+                    let minus = turned_err(&turned[i][1]);
                     g[i] = (plus - minus) / (2.0 * h);
-                    let mut d = Vector3::zeros();
-                    d[i] = ht;
-                    let plus = err_k(k, &best.rotation, &(best.translation + d));
-                    let minus = err_k(k, &best.rotation, &(best.translation - d));
+                    let plus = pair.error_unproven(&shifted[i][0][motion]);
+                    let minus = pair.error_unproven(&shifted[i][1][motion]);
                     // Unknown u = Δt / scale keeps the LP's unknowns of one size.
                     g[3 + i] = (plus - minus) / (2.0 * ht) * scale;
                 }
