@@ -363,6 +363,63 @@ impl<'a> Tester<'a> {
         self.test_keeping_rows(rotation, alpha, warm, hints, seed, s, counts)
     }
 
+    /// The first stage of [`Tester::test_with_hints`] alone: LPs over the rows of the lenses
+    /// of `hints` (their most violated points, as there) until the LP is infeasible — then
+    /// so is the cube (rows of a subset of the lenses: valid, see [`Tester::test`]), and that
+    /// verdict is returned — or its witness satisfies every one of those lenses (or the
+    /// rounds run out): then `Ok` with that witness, and the rows and basis stay in `s` for a
+    /// [`Tester::test_keeping_rows`] of the same cube and `alpha` (by any tester of the same
+    /// motions, box and margin: the rows are points of this cube's lenses).
+    #[allow(clippy::too_many_arguments)]
+    pub fn test_hints_only(
+        &self,
+        rotation: &Matrix3<f64>,
+        alpha: f64,
+        warm: Option<[f64; 3]>,
+        hints: &Hints,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Result<[f64; 3], Verdict> {
+        s.rows.clear();
+        s.row_source.clear();
+        s.basis = None;
+        let angle = LensAngle::new(alpha);
+        self.build_lenses(s, rotation, &angle, Some(hints));
+        let mut t = warm.unwrap_or([0.0; 3]);
+        for round in 0..self.max_rounds {
+            self.separate(s, &t);
+            if s.violated.is_empty() {
+                break;
+            }
+            self.add_cuts(s, HINTS);
+            counts.lps += 1;
+            let ans = lp::solve_warm_from(
+                &s.rows,
+                self.t_max,
+                self.margin,
+                t,
+                s.basis.as_ref(),
+                seed.wrapping_add(round as u64),
+                &mut s.lp,
+            );
+            s.basis = ans.basis;
+            if !ans.feasible {
+                let certificate = ans
+                    .certificate
+                    .iter()
+                    .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].1))
+                    .collect();
+                return Err(Verdict::Infeasible {
+                    residual: ans.residual,
+                    certificate,
+                });
+            }
+            t = ans.t;
+        }
+        Ok(t)
+    }
+
     /// [`Tester::test_with_hints`] whose LPs also keep the rows left in `s` by the last test,
     /// which must have been of the same centre rotation at the same or a larger `alpha` by a
     /// tester of the same motions, box and margin (a subset's test, or the pruning test before

@@ -191,7 +191,12 @@ fn motion_taus(problem: &Problem, translation: &Vector3<f64>) -> Vec<Vector3<f64
 }
 
 /// The exact error of correspondence `c` at `rotation`, with its motion's `τ` from `taus`.
-fn error_at(problem: &Problem, rotation: &Matrix3<f64>, taus: &[Vector3<f64>], c: &Correspondence) -> f64 {
+fn error_at(
+    problem: &Problem,
+    rotation: &Matrix3<f64>,
+    taus: &[Vector3<f64>],
+    c: &Correspondence,
+) -> f64 {
     let m = &problem.motions[c.motion];
     let b = rotation * c.ray_i;
     let cc = (m.rotation * (rotation * c.ray_j)).normalize();

@@ -139,6 +139,20 @@ const STAGED_AFTER_CUBES: u64 = 8192;
 /// 2,281 / 2,199 / 2,322 M from depth 5 / 6 / 7; koide_calib_a at rel_tol 0.1: 35,716 /
 /// 45,028 / 59,076 cubes). Both tests are valid at any size, so this only moves work.
 const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
+/// On problems of at most this many correspondences that have a subset cascade (more than
+/// `coarse_first_correspondences`), a cube's first-order test starts with the LPs over the
+/// lenses of its hints alone, in the full problem's numbering ([`Tester::test_hints_only`]: a
+/// subset of the lenses, so its infeasibility is valid), before the first subset's test,
+/// which keeps its rows and starts from its witness. The subset's own test could use only the
+/// hints in the subset (about half: every k-th correspondence), so more cubes now fall to
+/// their hints before any other lens is built. Same `E` and `L` bit for bit on all 9 dumps;
+/// cubes move by the witnesses (golden 16/17/9 4,200 / 3,598 / 5,483 -> 4,216 / 3,598 /
+/// 5,515; sample 81,565 -> 81,621; CS_synthetic_1 14,188 -> 14,108, koide_calib_a 38,621 ->
+/// 38,597, kuka_1 176,340 -> 176,499 measured with it on every size). Callgrind, 1 thread:
+/// golden 304.7 / 325.5 / 447.7 -> 284.6 / 290.3 / 413.1 M, sample (1e-2) 6.30 -> 5.82 G; but
+/// CS_synthetic_2 (972) 2.183 -> 2.206 G, and CS_synthetic_1, koide_calib_a and kuka_1 within
+/// the timing noise, so the larger problems keep their cascade as it was.
+const HINT_STAGE_MAX_CORRESPONDENCES: usize = 256;
 /// On problems of at most `second_order_prefilter` correspondences (and at least
 /// `SMALL_PREFILTER_MIN_FACTOR` times this), the second-order test first runs over this many,
 /// those nearest to cutting the full first-order test's witness (its lens residuals,
@@ -422,6 +436,9 @@ struct Search<'a> {
     /// over `SMALL_PREFILTER` on the smaller ones of at least `SMALL_PREFILTER_MIN_FACTOR`
     /// times that.
     second_pre: Option<SecondOrder<'a>>,
+    /// Whether the cubes' first-order tests start with the hint stage over the full problem
+    /// (see [`HINT_STAGE_MAX_CORRESPONDENCES`]).
+    hint_stage: bool,
     /// Whether `second_pre` is the small problems' prefilter (`SMALL_PREFILTER`): where it
     /// keeps a cube, the full test forms its own translation box.
     small_pre: bool,
@@ -498,6 +515,7 @@ impl<'a> Search<'a> {
             .then(|| second_order(mid));
         let (r0, t0) = (Matrix3::identity(), Vector3::zeros());
         let e0 = crate::error::max_error(problem, &r0, &t0);
+        let hint_stage = !coarse.is_empty() && n <= HINT_STAGE_MAX_CORRESPONDENCES;
         let coarse = coarse
             .iter()
             .map(|c| Coarse {
@@ -522,6 +540,7 @@ impl<'a> Search<'a> {
             second,
             second_pre,
             small_pre,
+            hint_stage,
             second_mid,
             second_counts: SecondOrderCounts::default(),
             stats: Stats {
@@ -791,22 +810,51 @@ impl<'a> Search<'a> {
                 let tested = with_scratch(|s| {
                     let mut warm = node.warm;
                     let mut subset = None;
+                    // The hint stage (see `HINT_STAGE_MAX_CORRESPONDENCES`): its rows and
+                    // witness start the subset's test, which then needs no hints of its own
+                    // (the witness satisfies their lenses).
+                    let mut hint_rows = false;
+                    if self.hint_stage && !node.hints.as_slice().is_empty() {
+                        match self.tester.test_hints_only(
+                            &rotation,
+                            eps + delta,
+                            warm,
+                            &node.hints,
+                            lp_seed,
+                            s,
+                            &mut counts,
+                        ) {
+                            Err(_) => {
+                                times[0] = clock.elapsed().as_secs_f64();
+                                return Tested::Pruned;
+                            }
+                            Ok(t) => {
+                                warm = Some(t);
+                                hint_rows = true;
+                            }
+                        }
+                    }
                     for c in &self.coarse {
                         // The subset's test (valid: see `CoarseSubset`), its hints renumbered;
-                        // after a smaller subset's test of this cube it keeps that test's rows.
-                        let test = if subset.is_some() {
+                        // after a smaller subset's test of this cube, or the hint stage, it
+                        // keeps that test's rows.
+                        let test = if subset.is_some() || hint_rows {
                             Tester::test_keeping_rows
                         } else {
                             Tester::test_with_hints
+                        };
+                        let sub_hints = if hint_rows {
+                            Hints::default()
+                        } else {
+                            node.hints
+                                .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX))
                         };
                         let verdict = test(
                             &c.tester,
                             &rotation,
                             eps + delta,
                             warm,
-                            &node
-                                .hints
-                                .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX)),
+                            &sub_hints,
                             lp_seed,
                             s,
                             &mut counts,
@@ -1046,7 +1094,8 @@ impl<'a> Search<'a> {
         if !pre_pruned && self.small_pre {
             tbox = self.with_full_scratch(|s| {
                 self.second.seed_box(seed, s);
-                self.second.translation_box(rotation, eps + delta, t, s, counts)
+                self.second
+                    .translation_box(rotation, eps + delta, t, s, counts)
             });
         }
         let pruned = pre_pruned
