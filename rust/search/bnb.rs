@@ -38,7 +38,10 @@
 //!   depth 5 took 36 s in full tests; with the cascade 8 s. On problems of at least
 //!   `2 MID_FACTOR` times `second_order_prefilter` correspondences a middle tier of the
 //!   second-order test follows the prefilter, and the full test runs only on cubes whose
-//!   bound reaches `DEFER_STAGE` (see [`MID_FACTOR`]).
+//!   bound reaches `DEFER_STAGE` (see [`MID_FACTOR`]). On the small problems (at most
+//!   `second_order_prefilter` correspondences) a cube's hints are first tested alone over the
+//!   full problem ([`HINT_STAGE_MAX_CORRESPONDENCES`]), and the second-order test has a
+//!   prefilter of its own ([`SMALL_PREFILTER`]).
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
 //!   per call so the library is fork-safe); `U` is updated between batches, so every batch
 //!   prunes with the newest `U`, and the result does not depend on the number of threads.
