@@ -245,7 +245,7 @@ struct Work {
     second: SecondOrderCounts,
     staged: bool,
     times: [f64; 3],
-    /// Seconds of the cube's whole test (for the schedule model, [`Schedule`]).
+    /// CPU seconds of the cube's whole test (for the schedule model, [`Schedule`]).
     whole_s: f64,
 }
 
@@ -598,7 +598,7 @@ impl<'a> Search<'a> {
     fn accept(&mut self, cand: Option<Candidate>, step: f64) {
         if let Some(c) = cand {
             if self.offer(c) && self.options.polish {
-                let clock = Instant::now();
+                let cpu = self.schedule.now();
                 let c = polish(
                     self.problem,
                     self.best,
@@ -607,7 +607,7 @@ impl<'a> Search<'a> {
                     POLISH_ITERATIONS,
                     self.options.abs_tol,
                 );
-                self.schedule.polish(clock.elapsed().as_secs_f64());
+                self.schedule.polish(self.schedule.now() - cpu);
                 self.offer(c);
             }
         }
@@ -625,7 +625,6 @@ impl<'a> Search<'a> {
         pending: &[Pending],
         u: f64,
     ) -> Vec<(Tested, Work)> {
-        let wall = Instant::now();
         let (results, probed) = {
             let this = &*self;
             rayon::join(
@@ -634,9 +633,9 @@ impl<'a> Search<'a> {
                     pending
                         .par_iter()
                         .map(|c| {
-                            let clock = Instant::now();
+                            let cpu = this.schedule.now();
                             let (cand, counts) = this.probe_candidate(c, u);
-                            (cand, counts, clock.elapsed().as_secs_f64())
+                            (cand, counts, this.schedule.now() - cpu)
                         })
                         .collect::<Vec<_>>()
                 },
@@ -646,7 +645,7 @@ impl<'a> Search<'a> {
             let items: Vec<f64> = (results.iter().map(|(_, w)| w.whole_s))
                 .chain(probed.iter().map(|p| p.2))
                 .collect();
-            self.schedule.batch(&items, wall.elapsed().as_secs_f64());
+            self.schedule.batch(&items);
         }
         for (c, (cand, counts, _)) in pending.iter().zip(probed) {
             self.counts += counts;
@@ -683,7 +682,7 @@ impl<'a> Search<'a> {
             if let Some(c) = cand {
                 self.offer(c);
                 if self.options.polish {
-                    let clock = Instant::now();
+                    let cpu = self.schedule.now();
                     let c = polish(
                         self.problem,
                         self.best,
@@ -692,7 +691,7 @@ impl<'a> Search<'a> {
                         POLISH_ITERATIONS,
                         self.options.abs_tol,
                     );
-                    self.schedule.polish(clock.elapsed().as_secs_f64());
+                    self.schedule.polish(self.schedule.now() - cpu);
                     self.offer(c);
                 }
             }
@@ -798,6 +797,7 @@ impl<'a> Search<'a> {
                 let mut second = SecondOrderCounts::default();
                 let mut times = [0.0; 3];
                 let clock = Instant::now();
+                let cpu = self.schedule.now();
                 let delta = node.cube.uncertainty_angle();
                 let rotation = node.cube.centre_rotation();
                 let lp_seed = node.lp_seed(seed);
@@ -1056,7 +1056,7 @@ impl<'a> Search<'a> {
                     second,
                     staged,
                     times,
-                    whole_s: clock.elapsed().as_secs_f64(),
+                    whole_s: self.schedule.now() - cpu,
                 };
                 (tested, work)
             })
@@ -1524,7 +1524,7 @@ impl<'a> Search<'a> {
         self.stats.second_order_pruned = self.second_counts.pruned;
         self.stats.second_order_lps = self.second_counts.lps;
         self.stats.wall_time_s = self.elapsed();
-        self.schedule.print(self.elapsed());
+        self.schedule.print();
         let lower = lower.min(e);
         Solution {
             rotation: best.rotation,

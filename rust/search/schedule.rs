@@ -1,7 +1,8 @@
 //! A model of the search's thread scaling (issue 10 item 4), for measuring it on a machine
-//! whose timings with several threads are unreliable (shared cores): every cube's test and
-//! every probe is timed on its own (on one thread these times are those of the work alone),
-//! the serial sections are the rest of the search's wall time, and each batch is scheduled on
+//! whose timings with several threads are unreliable (shared cores): on a search of one
+//! thread, every cube's test and every probe is timed on its own in the thread's CPU time
+//! (not wall time: a thread the machine's other jobs preempt is not charged for it), the
+//! serial sections are the rest of the search thread's CPU time, and each batch is scheduled on
 //! `p` model threads greedily in its order (each item to the thread free first, as work
 //! stealing does at the grain of one cube), and the polish (a serial section whose rows and
 //! errors are computed in parallel, [`crate::upper::polish`]) takes `1/p` of its one-thread
@@ -9,6 +10,10 @@
 //! `p`-thread total is the speedup the schedule allows; what it leaves out (memory bandwidth,
 //! wake-ups) only lowers the real one. Printed to stderr where `BBHEC_SCHEDULE` is set.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Readings of the clock that measure its cost.
+const CALIBRATION_READINGS: usize = 1000;
 /// The model threads of the report.
 const THREADS: [usize; 3] = [2, 4, 8];
 
@@ -19,10 +24,17 @@ pub(crate) struct Schedule {
     pub on: bool,
     /// Seconds of the items (cube tests and probes) of all batches, summed.
     items_s: f64,
+    /// The items of all batches.
+    items: u64,
     /// Seconds of each batch on each model thread count (`THREADS`), summed over batches.
     makespan_s: [f64; THREADS.len()],
-    /// Wall seconds of the batches (tests and probes with their join), summed.
-    batches_wall_s: f64,
+    /// The thread's CPU seconds when the search started.
+    start_s: f64,
+    /// CPU seconds of one reading of the clock (a system call, a few microseconds here: taken
+    /// out of the items, each of which holds about one, and of the serial part).
+    reading_s: f64,
+    /// Readings of the clock.
+    readings: AtomicU64,
     /// Batches.
     batches: u64,
     /// Batches of fewer than 256 items (the ends of levels).
@@ -33,21 +45,49 @@ pub(crate) struct Schedule {
 
 impl Schedule {
     pub fn new() -> Schedule {
+        let on = std::env::var_os("BBHEC_SCHEDULE").is_some();
+        let reading_s = if on {
+            let t0 = thread_cpu_s();
+            (0..CALIBRATION_READINGS).for_each(|_| {
+                thread_cpu_s();
+            });
+            (thread_cpu_s() - t0) / (CALIBRATION_READINGS + 1) as f64
+        } else {
+            0.0
+        };
         Schedule {
-            on: std::env::var_os("BBHEC_SCHEDULE").is_some(),
+            on,
+            start_s: if on { thread_cpu_s() } else { 0.0 },
+            reading_s,
             ..Default::default()
         }
     }
 
-    /// Adds one batch: the seconds of its items in their order, and its wall seconds.
-    pub fn batch(&mut self, items: &[f64], wall_s: f64) {
+    /// The calling thread's CPU seconds where the model is kept, else 0.
+    pub fn now(&self) -> f64 {
+        if self.on {
+            self.readings.fetch_add(1, Ordering::Relaxed);
+            thread_cpu_s()
+        } else {
+            0.0
+        }
+    }
+
+    /// Adds one batch: the CPU seconds of its items in their order.
+    pub fn batch(&mut self, items: &[f64]) {
         if !self.on {
             return;
         }
         self.batches += 1;
         self.short_batches += (items.len() < 256) as u64;
-        self.batches_wall_s += wall_s;
+        // (Less the reading of the clock each holds.)
+        let items: Vec<f64> = items
+            .iter()
+            .map(|x| (x - self.reading_s).max(0.0))
+            .collect();
+        let items = &items[..];
         self.items_s += items.iter().sum::<f64>();
+        self.items += items.len() as u64;
         for (m, &p) in self.makespan_s.iter_mut().zip(&THREADS) {
             let mut load = vec![0.0f64; p];
             for &x in items {
@@ -63,13 +103,17 @@ impl Schedule {
         self.polish_s += seconds;
     }
 
-    /// Prints the model for a search of `total_s` wall seconds (batches included).
-    pub fn print(&self, total_s: f64) {
+    /// Prints the model (at the end of a search of one thread, on its thread).
+    pub fn print(&self) {
         if !self.on {
             return;
         }
-        let serial = (total_s - self.batches_wall_s).max(0.0);
-        let one = serial + self.items_s;
+        // (The items are counted without their readings of the clock: all are taken out.)
+        let total_s = thread_cpu_s() - self.start_s;
+        let readings = self.readings.load(Ordering::Relaxed) as f64;
+        let items = self.items_s;
+        let serial = (total_s - items - readings * self.reading_s).max(0.0);
+        let one = serial + items;
         // The serial sections on `p` threads: the polish split between them.
         let serial_on = |p: usize| serial - self.polish_s + self.polish_s / p as f64;
         let speedups: Vec<String> = self
@@ -80,20 +124,55 @@ impl Schedule {
                 format!(
                     "{p} threads {:.3}x (batches alone {:.3}x)",
                     one / (serial_on(*p) + m),
-                    self.items_s / m
+                    items / m
                 )
             })
             .collect();
         eprintln!(
-            "schedule: {} batches ({} short), items {:.4} s, batch overhead {:.4} s, serial {:.4} s ({:.1}%, polish {:.4} s); model: {}",
+            "schedule: {} batches ({} short), items {:.4} s, serial {:.4} s ({:.1}%, polish {:.4} s); model: {}",
             self.batches,
             self.short_batches,
-            self.items_s,
-            self.batches_wall_s - self.items_s,
+            items,
             serial,
             100.0 * serial / one,
             self.polish_s,
             speedups.join(", ")
         );
     }
+}
+
+/// The calling thread's CPU time, seconds (`CLOCK_THREAD_CPUTIME_ID`; wall time elsewhere
+/// than on Linux).
+#[cfg(target_os = "linux")]
+fn thread_cpu_s() -> f64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut t = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid, writable timespec (two 64-bit fields on 64-bit Linux).
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    if rc != 0 {
+        return 0.0;
+    }
+    t.tv_sec as f64 + 1e-9 * t.tv_nsec as f64
+}
+
+/// The calling thread's CPU time, seconds (wall time here).
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_s() -> f64 {
+    use std::sync::OnceLock;
+    static START: OnceLock<std::time::Instant> = OnceLock::new();
+    START
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_secs_f64()
 }
