@@ -555,4 +555,70 @@ mod tests {
         );
         assert!(!ans.feasible);
     }
+
+    /// The hint stage ([`Tester::test_hints_only`]) never prunes a cube that holds a solution
+    /// (10⁵ random cubes around the true rotation, random hints, at `ε = E(X_true)`), nor
+    /// does the test that keeps its rows and starts from its witness; far from the solution
+    /// it prunes most cubes by their hints alone.
+    #[test]
+    fn hint_stage_keeps_every_cube_that_holds_a_solution() {
+        let mut rng = crate::testutil::Rng::new(41);
+        let (mut kept, mut pruned_far) = (0usize, 0usize);
+        let mut s = Scratch::default();
+        let mut c = TestCounts::default();
+        for seed in 0..10u64 {
+            let (problem, rx, tx) = synth(&Synth {
+                seed,
+                motions: 3 + seed as usize % 4,
+                points: 40,
+                noise_px: 0.5 + (seed % 3) as f64,
+                ..Default::default()
+            });
+            let e = max_error(&problem, &rx, &tx);
+            let n = problem.correspondences.len();
+            let scale = problem.translation_scale();
+            let tester = Tester::new(&problem, 10.0 * scale, 1e-9 * scale, 50);
+            let r = crate::so3::log(&rx);
+            for trial in 0..10_000 {
+                let sigma = [0.3, 0.05, 0.01, 1e-3][trial % 4];
+                let mut hints = Hints::default();
+                while hints.n < 1 + trial % HINTS {
+                    let k = rng.below(n) as u32;
+                    if !hints.as_slice().contains(&k) {
+                        hints.k[hints.n] = k;
+                        hints.n += 1;
+                    }
+                }
+                let cube = crate::so3::Cube {
+                    centre: std::array::from_fn(|i| r[i] + rng.uniform(-sigma, sigma)),
+                    half_side: sigma,
+                };
+                let rc = cube.centre_rotation();
+                let alpha = e + cube.uncertainty_angle();
+                let staged = tester.test_hints_only(&rc, alpha, None, &hints, 7, &mut s, &mut c);
+                let Ok(t) = staged else {
+                    panic!("seed {seed} trial {trial}: the hint stage pruned E = {e}");
+                };
+                let v = tester.test_keeping_rows(
+                    &rc,
+                    alpha,
+                    Some(t),
+                    &Hints::default(),
+                    7,
+                    &mut s,
+                    &mut c,
+                );
+                assert!(v.is_feasible(), "seed {seed} trial {trial}");
+                kept += 1;
+                // Far from the solution, at a small angle: hints alone often prune.
+                let far = crate::so3::exp(&Vector3::new(0.2, -0.1, 0.15)) * rx;
+                pruned_far += tester
+                    .test_hints_only(&far, 0.5 * e, None, &hints, 7, &mut s, &mut c)
+                    .is_err() as usize;
+            }
+        }
+        eprintln!("{kept} kept, {pruned_far} far cubes pruned by their hints");
+        assert!(kept == 100_000);
+        assert!(pruned_far > 1000, "only {pruned_far} pruned by hints");
+    }
 }

@@ -337,6 +337,52 @@ mod tests {
         );
     }
 
+    /// A prepared pair of rays ([`RayPair`]) gives the unproven error of the rays bit for bit
+    /// at any baseline (random, small and zero baselines, rays behind each other), and
+    /// [`errors_parallel`] the errors of [`errors`].
+    #[test]
+    fn prepared_pairs_and_parallel_errors_give_the_same_bits() {
+        let mut rng = Rng::new(23);
+        for trial in 0..20000 {
+            let b = rng.unit_vector();
+            let c = match trial % 5 {
+                0 => -b,
+                1 => b,
+                _ => (b + rng.unit_vector() * rng.uniform(0.0, 2.0)).normalize(),
+            };
+            let pair = RayPair::new(b, c);
+            for k in 0..4 {
+                let tau = match k {
+                    0 => Vector3::zeros(),
+                    _ => rng.unit_vector() * 10f64.powf(rng.uniform(-6.0, 1.0)),
+                };
+                let a = correspondence_error_unproven(&b, &c, &tau);
+                assert_eq!(
+                    pair.error_unproven(&tau).to_bits(),
+                    a.to_bits(),
+                    "trial {trial}"
+                );
+            }
+        }
+        let (problem, r, t) = crate::testutil::synth(&crate::testutil::Synth {
+            seed: 3,
+            motions: 5,
+            points: 60,
+            noise_px: 1.0,
+            ..Default::default()
+        });
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let par = pool.install(|| errors_parallel(&problem, &r, &t));
+        let one: Vec<u64> = errors(&problem, &r, &t)
+            .iter()
+            .map(|e| e.to_bits())
+            .collect();
+        assert_eq!(par.iter().map(|e| e.to_bits()).collect::<Vec<_>>(), one);
+    }
+
     #[test]
     fn degenerate_cases() {
         let b = Vector3::new(0.0, 0.0, 1.0);

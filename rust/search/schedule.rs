@@ -6,9 +6,10 @@
 //! `p` model threads greedily in its order (each item to the thread free first, as work
 //! stealing does at the grain of one cube), and the polish (a serial section whose rows and
 //! errors are computed in parallel, [`crate::upper::polish`]) takes `1/p` of its one-thread
-//! time (its LP and sort, under a tenth of it, left out). The ratio of the one-thread total to the model's
-//! `p`-thread total is the speedup the schedule allows; what it leaves out (memory bandwidth,
-//! wake-ups) only lowers the real one. Printed to stderr where `BBHEC_SCHEDULE` is set.
+//! time (its LP and sort, under a tenth of it, left out). The ratio of the one-thread total to
+//! the model's `p`-thread total is the speedup the schedule allows; what it leaves out (memory
+//! bandwidth, wake-ups) only lowers the real one. Printed to stderr where `BBHEC_SCHEDULE` is
+//! set.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
