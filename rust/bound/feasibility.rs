@@ -394,30 +394,37 @@ impl<'a> Tester<'a> {
             }
             self.add_cuts(s, HINTS);
             counts.lps += 1;
-            let ans = lp::solve_warm_from(
-                &s.rows,
-                self.t_max,
-                self.margin,
-                t,
-                s.basis.as_ref(),
-                seed.wrapping_add(round as u64),
-                &mut s.lp,
-            );
-            s.basis = ans.basis;
-            if !ans.feasible {
-                let certificate = ans
-                    .certificate
-                    .iter()
-                    .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].1))
-                    .collect();
-                return Err(Verdict::Infeasible {
-                    residual: ans.residual,
-                    certificate,
-                });
-            }
-            t = ans.t;
+            t = self.lp_round(s, t, seed.wrapping_add(round as u64))?;
         }
         Ok(t)
+    }
+
+    /// One LP over the rows in `s`, restarted from the basis the last one left there (which it
+    /// replaces): its witness, or the infeasible verdict with its certificate's correspondences
+    /// and lens sides.
+    fn lp_round(&self, s: &mut Scratch, t: [f64; 3], seed: u64) -> Result<[f64; 3], Verdict> {
+        let ans = lp::solve_warm_from(
+            &s.rows,
+            self.t_max,
+            self.margin,
+            t,
+            s.basis.as_ref(),
+            seed,
+            &mut s.lp,
+        );
+        s.basis = ans.basis;
+        if !ans.feasible {
+            let certificate = ans
+                .certificate
+                .iter()
+                .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].1))
+                .collect();
+            return Err(Verdict::Infeasible {
+                residual: ans.residual,
+                certificate,
+            });
+        }
+        Ok(ans.t)
     }
 
     /// [`Tester::test_with_hints`] whose LPs also keep the rows left in `s` by the last test,
@@ -471,28 +478,10 @@ impl<'a> Tester<'a> {
             counts.lps += 1;
             // Restarted from the last LP's basis: its rows are a prefix of these (rows are
             // only added, and the kept rows of `test_keeping_rows` come with their basis).
-            let ans = lp::solve_warm_from(
-                &s.rows,
-                self.t_max,
-                self.margin,
-                t,
-                s.basis.as_ref(),
-                seed.wrapping_add(round as u64),
-                &mut s.lp,
-            );
-            s.basis = ans.basis;
-            if !ans.feasible {
-                let certificate = ans
-                    .certificate
-                    .iter()
-                    .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].1))
-                    .collect();
-                return Verdict::Infeasible {
-                    residual: ans.residual,
-                    certificate,
-                };
-            }
-            t = ans.t;
+            t = match self.lp_round(s, t, seed.wrapping_add(round as u64)) {
+                Ok(t) => t,
+                Err(verdict) => return verdict,
+            };
             if !all {
                 all = true;
                 self.build_lenses(s, rotation, &angle, None);
