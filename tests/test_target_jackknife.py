@@ -64,6 +64,8 @@ def test_the_jackknife_widens_where_the_refits_scatter(tmp_path):
     assert sol.jackknife is None
     assert np.array_equal(sol.covariance_X, sol.bundle.covariance_X)
     j = block_jackknife(prob, sol.bundle)
+    # The refits run on threads; serially they give the same offsets bit for bit.
+    assert np.array_equal(block_jackknife(prob, sol.bundle, workers=1).offsets, j.offsets)
     from dataclasses import replace
     shrunk = block_jackknife(prob, replace(sol.bundle, covariance_X=sol.bundle.covariance_X / 100))
     assert shrunk.ratio_rotation == pytest.approx(100 * j.ratio_rotation, rel=1e-6)
