@@ -39,13 +39,6 @@ CORE_COUNTS = ("max_cut_rounds", "second_order_max_correspondences", "second_ord
                "coarse_max_correspondences", "coarse_first_correspondences", "max_open_cubes")
 CORE_HALF_SIDES = ("second_order_half_side", "coarse_half_side")
 CORE_FLAGS = ("second_order_lifted", "second_order_tighten")
-#: How the uncertainty of a target-based X is estimated (result.json uncertainty.method).
-BOARD_UNCERTAINTY = ("board bundle adjustment: Gauss-Newton covariance at the estimated noise "
-                     "(pixels, robot poses, intrinsics), marginalised over Z and the pose errors")
-#: ... and sized by the block jackknife over runs of consecutive views (bbhec.target.jackknife).
-BOARD_UNCERTAINTY_JACKKNIFE = (BOARD_UNCERTAINTY + "; rotation and translation variances sized "
-                               "by a block jackknife over runs of consecutive views "
-                               "(x {k_rot:.3g}, x {k_trans:.3g}; never below the model's)")
 #: Values of Options.board.
 BOARD_MODES = ("auto", "off")
 
@@ -571,12 +564,9 @@ def solve(
     if board is not None:
         from .refine.uncertainty import from_covariance
 
-        j = board.jackknife
-        method = (BOARD_UNCERTAINTY if j is None or j.skipped is not None else
-                  BOARD_UNCERTAINTY_JACKKNIFE.format(k_rot=j.k_rotation, k_trans=j.k_translation))
         unc = from_covariance(board.covariance_X,
                               scale=float(np.max(np.linalg.norm(problem.t_B, axis=1))),
-                              units=problem.units, method=method)
+                              units=problem.units, method=board.uncertainty_method)
         unc.n_used, unc.n_motions = board.bundle.n_points, len(board.bundle.views)
     else:
         cov = None

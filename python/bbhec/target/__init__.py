@@ -143,7 +143,7 @@ class TargetSolution:
         model = dict(out["uncertainty"])
         out["uncertainty"] = dict(model, rotation_deg=self.rotation_sigma_deg.tolist(),
                                   translation=self.translation_sigma.tolist(),
-                                  method=self._uncertainty_method(), model=model)
+                                  method=self.uncertainty_method, model=model)
         out["jackknife"] = None if self.jackknife is None else self.jackknife.to_dict()
         out["relaxation"] = {"X": self.relaxation.X.tolist(), "Z": self.relaxation.Z.tolist(),
                              **self.relaxation.to_dict()}
@@ -158,14 +158,17 @@ class TargetSolution:
                          "robot-pose errors and variance component estimation")
         return out
 
-    def _uncertainty_method(self) -> str:
+    @property
+    def uncertainty_method(self) -> str:
+        """How the stated covariance was found (result.json ``uncertainty.method``)."""
         j = self.jackknife
-        base = "bundle adjustment covariance at the estimated noise"
+        base = ("board bundle adjustment: Gauss-Newton covariance at the estimated noise "
+                "(pixels, robot poses, intrinsics), marginalised over Z and the pose errors")
         if j is None:
             return base
         if j.skipped is not None:
             return f"{base} (block jackknife skipped: {j.skipped})"
-        return (f"{base}, rotation variance x {j.k_rotation:.3g} and translation variance x "
+        return (f"{base}; rotation variance x {j.k_rotation:.3g} and translation variance x "
                 f"{j.k_translation:.3g} from a block jackknife over {len(j.blocks)} runs of "
                 "consecutive views (never below the model's)")
 
