@@ -21,7 +21,9 @@ def _case(frac: float, seed: int):
     return problem, set(arrays["outlier_index"].tolist())
 
 
-@pytest.mark.parametrize("frac, seed", [(0.1, 0), (0.2, 1)])
+# Seed 7 at 10 %: ranked from the search's fit over everything (131° from the truth: random
+# points set the L∞ optimum), the rounds emptied motion 4 before the robust start was added.
+@pytest.mark.parametrize("frac, seed", [(0.1, 0), (0.2, 1), (0.1, 7)])
 def test_gross_outliers_are_removed_with_a_proof(core, frac, seed):
     p, replaced = _case(frac, seed)
     thr = math.radians(THRESHOLD_DEG)

@@ -19,9 +19,12 @@ its own.  It is kept small (a few to a few dozen correspondences) so that the pr
 
 **The rounds.**  1. Fit the kept set: a decision search at ``ε`` (seeded from the previous
 round's rotation: the warm start; the previous lower bound is not reused, since it bounds a
-larger set), then a Cauchy-loss least-squares refinement from its answer (:mod:`bbhec.refine`)
-to rank the correspondences by error.  Stop when either fits every kept correspondence within
-``ε``.  2. ``S`` = the worst half of those above ``ε`` (at least one).  3. Prove ``S``: decision
+larger set), then Cauchy-loss least-squares refinements (:mod:`bbhec.refine`) from its answer
+and from the last round's ranking fit (in the first round from :mod:`bbhec.robust_start`:
+per-motion RANSAC essential matrices and a least-median hand-eye rotation, which gross outliers
+cannot move where the L∞ fit over everything can be anywhere); the fit leaving the fewest kept
+correspondences above ``ε`` ranks them by error.  Stop when one fits every kept correspondence
+within ``ε``.  2. ``S`` = the worst half of those above ``ε`` (at least one).  3. Prove ``S``: decision
 search on ``S`` alone.  If ``S`` can be fitted within ``ε``, add the worst kept correspondences at
 that fit (``S`` grows by half each time, so a few searches settle it); if that fit fits every kept
 correspondence, the rounds are done.  4. Remove ``S``.  A proof that runs out of its budget removes instead what the robust
@@ -61,6 +64,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .errors import InputError
+from .robust_start import RobustStart, robust_start
 
 __all__ = ["Round", "OutlierRemoval", "remove_outliers", "readmit", "finish_removal"]
 
@@ -119,6 +123,9 @@ class OutlierRemoval:
     X_fit: Optional[np.ndarray] = None
     #: Wall time, seconds.
     wall_time_s: float = 0.0
+    #: The first ranking's robust start (:mod:`bbhec.robust_start`), None where it could not
+    #: be formed.
+    start: Optional[RobustStart] = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -134,6 +141,10 @@ class OutlierRemoval:
                 "rounds": [r.to_dict() for r in self.rounds],
                 "all_rounds_proven": self.all_proven,
                 "readmitted": [int(i) for i in self.readmitted],
+                "ranking_start": None if self.start is None else {
+                    "motions_used": [int(k) for k in self.start.motions_used],
+                    "ransac_inliers_per_motion": [int(c) for c in
+                                                  self.start.inliers_per_motion]},
                 "wall_time_s": float(self.wall_time_s)}
 
 
@@ -229,7 +240,8 @@ def remove_outliers(problem, threshold_rad: float, *, t_max: float, threads: int
     s = _Searcher(problem, t_max, threads, seed)
     result = OutlierRemoval(threshold_rad=thr, inliers=kept)
     R_prev = prior
-    for _ in range(MAX_ROUNDS):
+    X_rank = None
+    for n_round in range(MAX_ROUNDS):
         t_round = time.perf_counter()
         n_search0 = s.count
         _check_motions(problem, kept, thr, allow_empty=True)
@@ -242,14 +254,24 @@ def remove_outliers(problem, threshold_rad: float, *, t_max: float, threads: int
         if err[kept].max() <= thr:
             result.X_fit = X
             break
-        # Rank by a robust fit (the L∞ fit chases the outliers).
-        ref = refine(problem, X, kept, loss="cauchy")
-        err_ref = s.errors(ref.X)
-        if err_ref[kept].max() <= thr:
-            result.X_fit = ref.X
+        # Rank by a robust fit (the L∞ fit chases the outliers): from the search's X and from
+        # the last ranking fit, in the first round the robust start (bbhec.robust_start), which
+        # a minority of outliers per motion cannot move; the fit that leaves the fewest kept
+        # correspondences above the threshold ranks (then the smaller max error).
+        if n_round == 0:
+            result.start = robust_start(problem, thr, seed)
+            X_rank = None if result.start is None else result.start.X
+        fits = [(X, err)]
+        for X0 in (X, X_rank):
+            if X0 is not None:
+                X_r = refine(problem, X0, kept, loss="cauchy").X
+                fits.append((X_r, s.errors(X_r)))
+        fitted = next((f for f in fits[1:] if f[1][kept].max() <= thr), None)
+        if fitted is not None:
+            result.X_fit = fitted[0]
             break
-        if err_ref[kept].max() < err[kept].max() or np.sum(err_ref[kept] > thr) < np.sum(err[kept] > thr):
-            X, err = ref.X, err_ref
+        X, err = min(fits, key=lambda f: (int(np.sum(f[1][kept] > thr)), float(f[1][kept].max())))
+        X_rank = X
         R_prev = np.ascontiguousarray(X[:3, :3])
         idx = np.flatnonzero(kept)
         order = idx[np.argsort(-err[idx], kind="stable")]
