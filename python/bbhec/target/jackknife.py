@@ -109,7 +109,7 @@ def _offset(X: np.ndarray, X_ref: np.ndarray) -> np.ndarray:
 
 def _blocks(views: np.ndarray, n_blocks: int) -> list:
     n = min(n_blocks, views.size // JACKKNIFE_MIN_VIEWS_PER_BLOCK)
-    return [] if n < JACKKNIFE_MIN_BLOCKS else [b for b in np.array_split(views, n)]
+    return [] if n < JACKKNIFE_MIN_BLOCKS else list(np.array_split(views, n))
 
 
 def model_covariance_deg(ba: BundleResult) -> np.ndarray:
@@ -164,6 +164,7 @@ def block_jackknife(problem, ba: BundleResult, loss: str = "soft_l1",
                          sigma_rotation_rad=math.radians(max(ba.sigma_rotation_deg, 1e-12)),
                          sigma_translation=max(ba.sigma_translation or 0.0, 1e-12),
                          rotation_shape=ba.rotation_shape)
+
     def refit(blk: np.ndarray) -> np.ndarray:
         return _offset(bundle_adjust(q, ba.X, ba.Z, np.setdiff1d(views, blk), held).X, ba.X)
 
