@@ -39,10 +39,12 @@ def test_essential_ransac_needs_rays_in_front():
     assert essential_ransac(rays, rays, 1e-3, np.random.default_rng(0)) is None
 
 
-@pytest.mark.parametrize("frac", [0.1, 0.3])
-def test_start_is_near_the_truth_with_gross_outliers(frac):
+@pytest.mark.parametrize("frac, setup", [(0.1, "eye-in-hand"), (0.3, "eye-in-hand"),
+                                         (0.2, "eye-to-hand")])
+def test_start_is_near_the_truth_with_gross_outliers(frac, setup):
     for seed in range(3):
-        p = synth.make_problem(seed=seed, motions=7, points=50, noise_px=0.5, outliers=frac)
+        p = synth.make_problem(seed=seed, motions=7, points=50, noise_px=0.5, outliers=frac,
+                               setup=setup)
         st = robust_start(p, math.radians(0.15), seed=0)
         assert st is not None and st.motions_used.size == 7
         assert _angle_deg(st.X[:3, :3], p.X_true[:3, :3]) < 0.5
