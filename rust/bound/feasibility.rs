@@ -15,7 +15,8 @@
 //! which only costs time (§6).
 //!
 //! Costs saved without changing a verdict: the parent cube's last cut lenses ([`Hints`]) are
-//! separated first, so that many cubes are pruned before their other lenses are built; a lens
+//! separated first, so that many cubes are pruned before their other lenses are built (and a
+//! lens is built once per test, also across the stages of [`Tester::test_growing`]); a lens
 //! whose residual bound plus the witness's move stays within the margin is not re-evaluated
 //! (the residual is 1-Lipschitz in `tau`); the separation uses the scalar
 //! [`Lens::support_value`] and forms maximisers only for the lenses cut.
@@ -82,6 +83,11 @@ pub struct Scratch {
     rb_r: Vec<Matrix3<f64>>,
     /// The lenses built: (correspondence, its motion, lens).
     lenses: Vec<(u32, u32, Lens)>,
+    /// Per correspondence: the `epoch` in which its lens was last built (or found empty).
+    built: Vec<u32>,
+    /// The lens set's generation: bumped whenever the lenses are cleared, so that `built`
+    /// needs no reset (its entries of earlier sets, or of another tester's problem, differ).
+    epoch: u32,
     rows: Vec<LpRow>,
     row_source: Vec<(u32, Vector3<f64>)>,
     taus: Vec<Vector3<f64>>,
@@ -224,36 +230,54 @@ impl<'a> Tester<'a> {
         self.problem
     }
 
-    /// The non-empty lenses at the centre rotation `rotation` and `angle`: of every
-    /// correspondence, or of those in `only`; their residuals become unknown.
-    fn build_lenses(
+    /// Clears the lenses (a new cube, `alpha` or tester) and forms `R_B R` per motion for
+    /// [`Tester::add_lenses`] at the centre rotation `rotation`.
+    fn clear_lenses(&self, s: &mut Scratch, rotation: &Matrix3<f64>) {
+        // q = R_B R x_j with R_B R formed once per motion.
+        s.rb_r.clear();
+        s.rb_r
+            .extend(self.problem.motions.iter().map(|m| m.rotation * rotation));
+        s.lenses.clear();
+        s.values.clear();
+        s.epoch = s.epoch.wrapping_add(1);
+        if s.epoch == 0 {
+            s.built.iter_mut().for_each(|e| *e = 0);
+            s.epoch = 1;
+        }
+        if s.built.len() < self.problem.correspondences.len() {
+            s.built.resize(self.problem.correspondences.len(), 0);
+        }
+    }
+
+    /// Adds the non-empty lenses at `rotation` and `angle` (those of [`Tester::clear_lenses`])
+    /// of the correspondences of `only` (every one where `None`) that are not built yet; their
+    /// residuals are unknown, those of the lenses built before are kept.
+    fn add_lenses(
         &self,
         s: &mut Scratch,
         rotation: &Matrix3<f64>,
         angle: &LensAngle,
-        only: Option<&Hints>,
+        only: Option<&[u32]>,
     ) {
         let problem = self.problem;
-        // q = R_B R x_j with R_B R formed once per motion.
-        s.rb_r.clear();
-        s.rb_r
-            .extend(problem.motions.iter().map(|m| m.rotation * rotation));
-        s.lenses.clear();
         let add = |k: usize, s: &mut Scratch| {
+            if s.built[k] == s.epoch {
+                return;
+            }
+            s.built[k] = s.epoch;
             let c = &problem.correspondences[k];
             let p = rotation * c.ray_i;
             // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data).
             let q = (s.rb_r[c.motion] * c.ray_j).normalize();
             if let Some(lens) = Lens::with_angle(&p, &q, angle) {
                 s.lenses.push((k as u32, c.motion as u32, lens));
+                s.values.push(f64::INFINITY);
             }
         };
         match only {
-            Some(h) => h.as_slice().iter().for_each(|&k| add(k as usize, s)),
+            Some(ks) => ks.iter().for_each(|&k| add(k as usize, s)),
             None => (0..problem.correspondences.len()).for_each(|k| add(k, s)),
         }
-        s.values.clear();
-        s.values.resize(s.lenses.len(), f64::INFINITY);
     }
 
     /// Largest residual at `t` over the current lenses; fills `violated` with the lenses whose
@@ -369,7 +393,8 @@ impl<'a> Tester<'a> {
     /// verdict is returned — or its witness satisfies every one of those lenses (or the
     /// rounds run out): then `Ok` with that witness, and the rows and basis stay in `s` for a
     /// [`Tester::test_keeping_rows`] of the same cube and `alpha` (by any tester of the same
-    /// motions, box and margin: the rows are points of this cube's lenses).
+    /// motions, box and margin: the rows are points of this cube's lenses), with the lenses
+    /// for a [`Tester::test_growing`] of it by this tester.
     #[allow(clippy::too_many_arguments)]
     pub fn test_hints_only(
         &self,
@@ -385,7 +410,8 @@ impl<'a> Tester<'a> {
         s.row_source.clear();
         s.basis = None;
         let angle = LensAngle::new(alpha);
-        self.build_lenses(s, rotation, &angle, Some(hints));
+        self.clear_lenses(s, rotation);
+        self.add_lenses(s, rotation, &angle, Some(hints.as_slice()));
         let mut t = warm.unwrap_or([0.0; 3]);
         for round in 0..self.max_rounds {
             self.separate(s, &t);
@@ -448,15 +474,59 @@ impl<'a> Tester<'a> {
         let angle = LensAngle::new(alpha);
         // With hints, only their lenses are built until an LP over them is feasible: a cube
         // that they prune never needs the others.
-        let mut all = hints.n == 0;
-        self.build_lenses(s, rotation, &angle, (!all).then_some(hints));
+        let all = hints.n == 0;
+        self.clear_lenses(s, rotation);
+        self.add_lenses(s, rotation, &angle, (!all).then_some(hints.as_slice()));
+        self.cut_loop(rotation, &angle, warm, !all, seed, s, counts)
+    }
+
+    /// The test of the cube of the last test by this tester (the same centre `rotation` and
+    /// `alpha`: [`Tester::test_hints_only`], or this one over another `set`) over the lenses
+    /// of that test and those of `set` (every correspondence where `None`): it keeps that
+    /// test's lenses, with their residuals at its last witness, and its rows and basis, and
+    /// builds only the lenses of `set` not built yet. All are lenses of this cube, so an
+    /// *infeasible* verdict is valid (§3, as [`Tester::test`]); *feasible* is proven over the
+    /// lenses built (every lens of the problem where `set` is `None`, or was before). The
+    /// stages of a cube's test (its hints, a subset, every correspondence) so build each lens
+    /// once, and the next stage separates only the lenses that the last witness may violate.
+    #[allow(clippy::too_many_arguments)]
+    pub fn test_growing(
+        &self,
+        rotation: &Matrix3<f64>,
+        alpha: f64,
+        warm: Option<[f64; 3]>,
+        set: Option<&[u32]>,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Verdict {
+        let angle = LensAngle::new(alpha);
+        self.add_lenses(s, rotation, &angle, set);
+        self.cut_loop(rotation, &angle, warm, false, seed, s, counts)
+    }
+
+    /// The cutting-plane loop of [`Tester::test_keeping_rows`] over the lenses in `s` (at
+    /// centre `rotation` and `angle`), from `warm`; where `pending_all`, the lenses of every
+    /// other correspondence are added once those are satisfied or after the first LP.
+    #[allow(clippy::too_many_arguments)]
+    fn cut_loop(
+        &self,
+        rotation: &Matrix3<f64>,
+        angle: &LensAngle,
+        warm: Option<[f64; 3]>,
+        pending_all: bool,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Verdict {
+        let mut all = !pending_all;
         s.cut.clear();
         let mut t = warm.unwrap_or([0.0; 3]);
         for round in 0..self.max_rounds {
             let mut residual = self.separate(s, &t);
             if s.violated.is_empty() && !all {
                 all = true;
-                self.build_lenses(s, rotation, &angle, None);
+                self.add_lenses(s, rotation, angle, None);
                 residual = self.separate(s, &t);
             }
             if s.violated.is_empty() {
@@ -484,7 +554,7 @@ impl<'a> Tester<'a> {
             };
             if !all {
                 all = true;
-                self.build_lenses(s, rotation, &angle, None);
+                self.add_lenses(s, rotation, angle, None);
             }
         }
         let residual = self.separate(s, &t);

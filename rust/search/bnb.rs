@@ -154,7 +154,12 @@ const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
 /// 38,597, kuka_1 176,340 -> 176,499 measured with it on every size). Callgrind, 1 thread:
 /// golden 304.7 / 325.5 / 447.7 -> 284.6 / 290.3 / 413.1 M, sample (1e-2) 6.30 -> 5.82 G; but
 /// CS_synthetic_2 (972) 2.183 -> 2.206 G, and CS_synthetic_1, koide_calib_a and kuka_1 within
-/// the timing noise, so the larger problems keep their cascade as it was.
+/// the timing noise, so the larger problems keep their cascade as it was. The three stages
+/// (hints, subset, all) are tests of the full tester that keep the lenses built before
+/// ([`Tester::test_growing`]: each lens built and evaluated at a witness once per cube, where
+/// the subset's tester built its lenses again and the full test all of them): same `E` and
+/// `L` on golden 16/17/9, cubes 4,216 / 3,598 / 5,515 -> 4,216 / 3,606 / 5,515, callgrind
+/// 285.0 / 290.7 / 413.8 -> 267.1 / 273.1 / 389.8 M.
 const HINT_STAGE_MAX_CORRESPONDENCES: usize = 256;
 /// On problems of at most `second_order_prefilter` correspondences (and at least
 /// `SMALL_PREFILTER_MIN_FACTOR` times this), the second-order test first runs over this many,
@@ -817,7 +822,7 @@ impl<'a> Search<'a> {
                     // witness start the subset's test, which then needs no hints of its own
                     // (the witness satisfies their lenses).
                     let mut hint_rows = false;
-                    if self.hint_stage && !node.hints.as_slice().is_empty() {
+                    if self.hint_stage {
                         match self.tester.test_hints_only(
                             &rotation,
                             eps + delta,
@@ -838,20 +843,38 @@ impl<'a> Search<'a> {
                         }
                     }
                     for c in &self.coarse {
+                        // After the hint stage, the subset's test is the full tester's over
+                        // the subset's correspondences, keeping the lenses, rows and basis of
+                        // the stages before (`Tester::test_growing`; lenses of a subset of the
+                        // correspondences: valid, see `CoarseSubset`).
+                        if hint_rows {
+                            let verdict = self.tester.test_growing(
+                                &rotation,
+                                eps + delta,
+                                warm,
+                                Some(c.full_of),
+                                lp_seed,
+                                s,
+                                &mut counts,
+                            );
+                            let Verdict::Feasible { t, .. } = verdict else {
+                                times[0] = clock.elapsed().as_secs_f64();
+                                return Tested::Pruned;
+                            };
+                            warm = Some(t);
+                            subset = Some((verdict, Hints::default(), c));
+                            continue;
+                        }
                         // The subset's test (valid: see `CoarseSubset`), its hints renumbered;
-                        // after a smaller subset's test of this cube, or the hint stage, it
-                        // keeps that test's rows.
-                        let test = if subset.is_some() || hint_rows {
+                        // after a smaller subset's test of this cube it keeps that test's rows.
+                        let test = if subset.is_some() {
                             Tester::test_keeping_rows
                         } else {
                             Tester::test_with_hints
                         };
-                        let sub_hints = if hint_rows {
-                            Hints::default()
-                        } else {
-                            node.hints
-                                .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX))
-                        };
+                        let sub_hints = node
+                            .hints
+                            .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX));
                         let verdict = test(
                             &c.tester,
                             &rotation,
@@ -924,21 +947,35 @@ impl<'a> Search<'a> {
                                     .map(|k| (c.sub_of[k as usize] == u32::MAX).then_some(k)),
                                 None => node.hints,
                             };
-                            let test = if subset.is_some() {
-                                Tester::test_keeping_rows
+                            let v = if hint_rows {
+                                // The last stage over the lenses of the stages before and
+                                // all the others.
+                                self.tester.test_growing(
+                                    &rotation,
+                                    eps + delta,
+                                    warm,
+                                    None,
+                                    lp_seed,
+                                    s,
+                                    &mut counts,
+                                )
                             } else {
-                                Tester::test_with_hints
+                                let test = if subset.is_some() {
+                                    Tester::test_keeping_rows
+                                } else {
+                                    Tester::test_with_hints
+                                };
+                                test(
+                                    &self.tester,
+                                    &rotation,
+                                    eps + delta,
+                                    warm,
+                                    &hints,
+                                    lp_seed,
+                                    s,
+                                    &mut counts,
+                                )
                             };
-                            let v = test(
-                                &self.tester,
-                                &rotation,
-                                eps + delta,
-                                warm,
-                                &hints,
-                                lp_seed,
-                                s,
-                                &mut counts,
-                            );
                             times[0] += clock.elapsed().as_secs_f64() - before;
                             (v, None)
                         }
