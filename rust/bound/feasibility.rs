@@ -89,7 +89,10 @@ pub struct Scratch {
     /// needs no reset (its entries of earlier sets, or of another tester's problem, differ).
     epoch: u32,
     rows: Vec<LpRow>,
-    row_source: Vec<(u32, Vector3<f64>)>,
+    /// Per row: its motion, correspondence and lens point.
+    row_source: Vec<(u32, u32, Vector3<f64>)>,
+    /// The correspondences of the last infeasible LP's certificate (sorted, distinct).
+    certificate: Vec<u32>,
     taus: Vec<Vector3<f64>>,
     /// Violated lenses: (residual, correspondence, lens index).
     violated: Vec<(f64, u32, u32)>,
@@ -113,6 +116,12 @@ impl Scratch {
             .iter()
             .zip(&self.values)
             .map(|(&(k, _, _), &v)| (v, k as usize))
+    }
+
+    /// The correspondences of the lenses whose rows prove the last infeasible verdict (the
+    /// rows of its LP's certificate), in the numbering of the tester that gave it.
+    pub fn certificate_correspondences(&self) -> &[u32] {
+        &self.certificate
     }
 
     /// The correspondences whose lenses the last [`Tester::test_with_hints`] cut most recently
@@ -184,6 +193,21 @@ impl Hints {
     /// The correspondence indices.
     pub fn as_slice(&self) -> &[u32] {
         &self.k[..self.n]
+    }
+
+    /// The first [`HINTS`] distinct correspondences of `ks`.
+    pub fn from_slice(ks: &[u32]) -> Hints {
+        let mut h = Hints::default();
+        for &k in ks {
+            if h.n == HINTS {
+                break;
+            }
+            if !h.as_slice().contains(&k) {
+                h.k[h.n] = k;
+                h.n += 1;
+            }
+        }
+        h
     }
 
     /// The hints renumbered by `f` (for a test over a subset of the correspondences), those
@@ -341,7 +365,7 @@ impl<'a> Tester<'a> {
             let [c0, c1] = lens.corner_normals();
             for m in [n, c0, c1] {
                 s.rows.push(self.motions.row(motion, &m));
-                s.row_source.push((motion as u32, m));
+                s.row_source.push((motion as u32, k, m));
             }
             s.cut.push(k);
         }
@@ -409,8 +433,26 @@ impl<'a> Tester<'a> {
         s.rows.clear();
         s.row_source.clear();
         s.basis = None;
-        let angle = LensAngle::new(alpha);
         self.clear_lenses(s, rotation);
+        self.test_more_hints(rotation, alpha, warm, hints, seed, s, counts)
+    }
+
+    /// [`Tester::test_hints_only`] after another of the same cube and `alpha` by this tester
+    /// (or a [`Tester::test_growing`] of it): keeps its lenses (with their residuals), rows and
+    /// basis, adds the lenses of `hints` not built yet, and separates over all of them. The
+    /// same answers, with the same validity (every lens is one of this cube's).
+    #[allow(clippy::too_many_arguments)]
+    pub fn test_more_hints(
+        &self,
+        rotation: &Matrix3<f64>,
+        alpha: f64,
+        warm: Option<[f64; 3]>,
+        hints: &Hints,
+        seed: u64,
+        s: &mut Scratch,
+        counts: &mut TestCounts,
+    ) -> Result<[f64; 3], Verdict> {
+        let angle = LensAngle::new(alpha);
         self.add_lenses(s, rotation, &angle, Some(hints.as_slice()));
         let mut t = warm.unwrap_or([0.0; 3]);
         for round in 0..self.max_rounds {
@@ -443,8 +485,13 @@ impl<'a> Tester<'a> {
             let certificate = ans
                 .certificate
                 .iter()
-                .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].1))
+                .map(|&r| (s.row_source[r].0 as usize, s.row_source[r].2))
                 .collect();
+            s.certificate.clear();
+            s.certificate
+                .extend(ans.certificate.iter().map(|&r| s.row_source[r].1));
+            s.certificate.sort_unstable();
+            s.certificate.dedup();
             return Err(Verdict::Infeasible {
                 residual: ans.residual,
                 certificate,
@@ -617,12 +664,14 @@ mod tests {
 
     /// The hint stage ([`Tester::test_hints_only`]) never prunes a cube that holds a solution
     /// (10⁵ random cubes around the true rotation, random hints, at `ε = E(X_true)`), nor
-    /// does the test that keeps its rows and starts from its witness; far from the solution
-    /// it prunes most cubes by their hints alone.
+    /// does the test that keeps its rows and starts from its witness; nor, on 5·10⁴ of them,
+    /// the chain of stages that keeps the lenses (more hints, [`Tester::test_more_hints`];
+    /// a subset, then all, [`Tester::test_growing`]), whose last verdict is proven over every
+    /// lens; far from the solution it prunes most cubes by their hints alone.
     #[test]
     fn hint_stage_keeps_every_cube_that_holds_a_solution() {
         let mut rng = crate::testutil::Rng::new(41);
-        let (mut kept, mut pruned_far) = (0usize, 0usize);
+        let (mut kept, mut pruned_far, mut grown) = (0usize, 0usize, 0usize);
         let mut s = Scratch::default();
         let mut c = TestCounts::default();
         for seed in 0..10u64 {
@@ -669,6 +718,32 @@ mod tests {
                 );
                 assert!(v.is_feasible(), "seed {seed} trial {trial}");
                 kept += 1;
+                if trial % 2 == 0 {
+                    // The growing chain: other hints, every third correspondence, all.
+                    let more = Hints::from_slice(&[rng.below(n) as u32, rng.below(n) as u32]);
+                    let staged =
+                        tester.test_hints_only(&rc, alpha, None, &hints, 7, &mut s, &mut c);
+                    let t = staged.expect("hint stage");
+                    let t = tester
+                        .test_more_hints(&rc, alpha, Some(t), &more, 8, &mut s, &mut c)
+                        .unwrap_or_else(|_| panic!("seed {seed} trial {trial}: more hints"));
+                    let third: Vec<u32> = (0..n as u32).step_by(3).collect();
+                    let v =
+                        tester.test_growing(&rc, alpha, Some(t), Some(&third), 9, &mut s, &mut c);
+                    let Verdict::Feasible { t, .. } = v else {
+                        panic!("seed {seed} trial {trial}: the subset stage pruned E = {e}");
+                    };
+                    let v = tester.test_growing(&rc, alpha, Some(t), None, 10, &mut s, &mut c);
+                    let Verdict::Feasible { t, proven, .. } = v else {
+                        panic!("seed {seed} trial {trial}: the last stage pruned E = {e}");
+                    };
+                    // Proven over every lens: the witness fits every exact cone.
+                    if proven {
+                        let v = tester.test(&rc, alpha, Some(t), 11, &mut s, &mut c);
+                        assert!(matches!(v, Verdict::Feasible { t: t2, .. } if t2 == t));
+                    }
+                    grown += 1;
+                }
                 // Far from the solution, at a small angle: hints alone often prune.
                 let far = crate::so3::exp(&Vector3::new(0.2, -0.1, 0.15)) * rx;
                 pruned_far += tester
@@ -677,7 +752,7 @@ mod tests {
             }
         }
         eprintln!("{kept} kept, {pruned_far} far cubes pruned by their hints");
-        assert!(kept == 100_000);
+        assert!(kept == 100_000 && grown == 50_000);
         assert!(pruned_far > 1000, "only {pruned_far} pruned by hints");
     }
 }

@@ -43,7 +43,8 @@
 //!   full problem ([`HINT_STAGE_MAX_CORRESPONDENCES`]), and the second-order test has a
 //!   prefilter of its own ([`SMALL_PREFILTER`]).
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
-//!   per call so the library is fork-safe); `U` is updated between batches, so every batch
+//!   per call so the library is fork-safe; the siblings of a batch in order by one task,
+//!   [`SIBLING_HINTS`]); `U` is updated between batches, so every batch
 //!   prunes with the newest `U`, and the result does not depend on the number of threads.
 //!   Once more than `max_open_cubes` cubes are open, batches are taken from the newest children
 //!   (depth-first) until the count falls back, which bounds the memory of any search.
@@ -161,6 +162,19 @@ const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
 /// `L` on golden 16/17/9, cubes 4,216 / 3,598 / 5,515 -> 4,216 / 3,606 / 5,515, callgrind
 /// 285.0 / 290.7 / 413.8 -> 267.1 / 273.1 / 389.8 M.
 const HINT_STAGE_MAX_CORRESPONDENCES: usize = 256;
+/// On the problems of the hint stage ([`HINT_STAGE_MAX_CORRESPONDENCES`]), the children of one
+/// cube (consecutive in a batch) are tested in order by one task, and each one's first LPs are
+/// over the lenses of the correspondences whose rows proved the last pruned siblings
+/// infeasible (their LP certificates, the most recent first, at most this many), before its
+/// parent's hints: siblings are mostly pruned by the same few lenses, and an LP over their rows
+/// is small. Lenses of this cube, tested first: valid, and never a verdict changed (the later
+/// stages separate every lens). The schedule depends on the batch alone, so the answer is the
+/// same for any number of threads. Same `E` and `L` on golden 16/17/9 and the README sample;
+/// cubes 4,216 / 3,606 / 5,515 -> 4,208 / 3,590 / 5,515 (sample 81,621 both); callgrind, 1
+/// thread: 267.1 / 273.1 / 389.8 -> 229.3 / 235.2 / 334.0 M, sample (1e-2) 5.42 -> 4.37 G. At
+/// most 4 (the last certificate) case 16 took 235.3 M, 6 233.3 M, 8 231.6 M, 12 and 16
+/// 231.6 M (measured with the count read at run time).
+const SIBLING_HINTS: usize = 8;
 /// On problems of at most `second_order_prefilter` correspondences (and at least
 /// `SMALL_PREFILTER_MIN_FACTOR` times this), the second-order test first runs over this many,
 /// those nearest to cutting the full first-order test's witness (its lens residuals,
@@ -223,6 +237,9 @@ struct Node {
     /// The bound proven for the cube, radians: the largest `ε` at which the test of the cube or
     /// of an ancestor was infeasible (0 if none was): no rotation of the cube has `E < lb`.
     lb: f64,
+    /// Its parent's number (the count of cubes visited before it; an initial cube: its own
+    /// grid index from `u32::MAX` down): siblings share it ([`SIBLING_HINTS`]).
+    family: u32,
 }
 
 impl Node {
@@ -284,6 +301,22 @@ thread_local! {
 
 fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     SCRATCH.with(|s| f(&mut s.borrow_mut()))
+}
+
+/// `siblings` after a cube pruned by the lenses of `certificate`: those first, then the
+/// earlier ones, at most [`SIBLING_HINTS`].
+fn sibling_hints(siblings: &mut Hints, certificate: &[u32]) {
+    let mut ks = [0u32; 2 * SIBLING_HINTS];
+    let mut n = 0;
+    for &k in certificate.iter().chain(siblings.as_slice()) {
+        if n == ks.len() {
+            break;
+        }
+        ks[n] = k;
+        n += 1;
+    }
+    let h = Hints::from_slice(&ks[..n]);
+    *siblings = Hints::from_slice(&h.as_slice()[..h.as_slice().len().min(SIBLING_HINTS)]);
 }
 
 /// `m[i]` = the least bound of `nodes[..=i]`.
@@ -792,312 +825,352 @@ impl<'a> Search<'a> {
     /// Tests every cube of `batch` at threshold `eps`, and each cube kept at its staged level
     /// ([`Search::bound_level`]) where that is due.
     fn test_batch(&self, batch: &[Node], eps: f64) -> Vec<(Tested, Work)> {
-        let seed = self.options.seed;
         // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
         let staged_due = self.stats.cubes_visited >= STAGED_AFTER_CUBES;
-        batch
+        // Siblings (the children of one cube, consecutive in a batch) are tested in order by
+        // one task, each hinted by the lenses that pruned the last one; families in parallel.
+        let families: Vec<&[Node]> = batch.chunk_by(|a, b| a.family == b.family).collect();
+        let results: Vec<Vec<(Tested, Work)>> = families
             .par_iter()
-            .map(|node| {
-                let mut counts = TestCounts::default();
-                let mut second = SecondOrderCounts::default();
-                let mut times = [0.0; 3];
-                let clock = Instant::now();
-                let cpu = self.schedule.now();
-                let delta = node.cube.uncertainty_angle();
-                let rotation = node.cube.centre_rotation();
-                let lp_seed = node.lp_seed(seed);
-                let mut staged = false;
-                // Coarse cubes get the subsets' tests alone; the others get them first and the
-                // full test only where they keep the cube (see `CoarseSubset`).
-                let only_subset =
-                    self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
-                let second_order = node.cube.half_side <= self.second_half_side;
-                // The full second-order test after the middle tier only where it pays: once the
-                // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), and in decision mode.
-                let full = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
-                let tested = with_scratch(|s| {
-                    let mut warm = node.warm;
-                    let mut subset = None;
-                    // The hint stage (see `HINT_STAGE_MAX_CORRESPONDENCES`): its rows and
-                    // witness start the subset's test, which then needs no hints of its own
-                    // (the witness satisfies their lenses).
-                    let mut hint_rows = false;
-                    if self.hint_stage {
-                        match self.tester.test_hints_only(
+            .map(|family| {
+                let mut siblings = Hints::default();
+                family
+                    .iter()
+                    .map(|node| self.test_node(node, eps, staged_due, &mut siblings))
+                    .collect()
+            })
+            .collect();
+        results.into_iter().flatten().collect()
+    }
+
+    /// The tests of one cube of a batch at threshold `eps` (see [`Search::test_batch`]):
+    /// `siblings` holds the correspondences whose lenses proved the last pruned sibling
+    /// infeasible ([`SIBLING_HINTS`]), and is updated where this cube's first-order test
+    /// prunes it.
+    fn test_node(
+        &self,
+        node: &Node,
+        eps: f64,
+        staged_due: bool,
+        siblings: &mut Hints,
+    ) -> (Tested, Work) {
+        let seed = self.options.seed;
+        let mut counts = TestCounts::default();
+        let mut second = SecondOrderCounts::default();
+        let mut times = [0.0; 3];
+        let clock = Instant::now();
+        let cpu = self.schedule.now();
+        let delta = node.cube.uncertainty_angle();
+        let rotation = node.cube.centre_rotation();
+        let lp_seed = node.lp_seed(seed);
+        let mut staged = false;
+        // Coarse cubes get the subsets' tests alone; the others get them first and the
+        // full test only where they keep the cube (see `CoarseSubset`).
+        let only_subset = self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
+        let second_order = node.cube.half_side <= self.second_half_side;
+        // The full second-order test after the middle tier only where it pays: once the
+        // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), and in decision mode.
+        let full = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
+        let tested = with_scratch(|s| {
+            let mut warm = node.warm;
+            let mut subset = None;
+            // The hint stage (see `HINT_STAGE_MAX_CORRESPONDENCES`): its rows and
+            // witness start the subset's test, which then needs no hints of its own
+            // (the witness satisfies their lenses).
+            let mut hint_rows = false;
+            if self.hint_stage {
+                // First the lenses that pruned the last sibling alone (few: a small LP), then
+                // the parent's hints (see `SIBLING_HINTS`), keeping the lenses and rows.
+                let stages = [(*siblings, true), (node.hints, false)];
+                for (hints, first) in stages {
+                    // (The parent's, even none, at least clear the last cube's lenses.)
+                    if hints.as_slice().is_empty() && (first || hint_rows) {
+                        continue;
+                    }
+                    let test = if hint_rows {
+                        Tester::test_more_hints
+                    } else {
+                        Tester::test_hints_only
+                    };
+                    let staged = test(
+                        &self.tester,
+                        &rotation,
+                        eps + delta,
+                        warm,
+                        &hints,
+                        lp_seed,
+                        s,
+                        &mut counts,
+                    );
+                    hint_rows = true;
+                    match staged {
+                        Err(_) => {
+                            sibling_hints(siblings, s.certificate_correspondences());
+                            times[0] = clock.elapsed().as_secs_f64();
+                            return Tested::Pruned;
+                        }
+                        Ok(t) => warm = Some(t),
+                    }
+                }
+            }
+            for c in &self.coarse {
+                // After the hint stage, the subset's test is the full tester's over
+                // the subset's correspondences, keeping the lenses, rows and basis of
+                // the stages before (`Tester::test_growing`; lenses of a subset of the
+                // correspondences: valid, see `CoarseSubset`).
+                if hint_rows {
+                    let verdict = self.tester.test_growing(
+                        &rotation,
+                        eps + delta,
+                        warm,
+                        Some(c.full_of),
+                        lp_seed,
+                        s,
+                        &mut counts,
+                    );
+                    let Verdict::Feasible { t, .. } = verdict else {
+                        sibling_hints(siblings, s.certificate_correspondences());
+                        times[0] = clock.elapsed().as_secs_f64();
+                        return Tested::Pruned;
+                    };
+                    warm = Some(t);
+                    subset = Some((verdict, Hints::default(), c));
+                    continue;
+                }
+                // The subset's test (valid: see `CoarseSubset`), its hints renumbered;
+                // after a smaller subset's test of this cube it keeps that test's rows.
+                let test = if subset.is_some() {
+                    Tester::test_keeping_rows
+                } else {
+                    Tester::test_with_hints
+                };
+                let sub_hints = node
+                    .hints
+                    .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX));
+                let verdict = test(
+                    &c.tester,
+                    &rotation,
+                    eps + delta,
+                    warm,
+                    &sub_hints,
+                    lp_seed,
+                    s,
+                    &mut counts,
+                );
+                let Verdict::Feasible { t, .. } = verdict else {
+                    times[0] = clock.elapsed().as_secs_f64();
+                    return Tested::Pruned;
+                };
+                warm = Some(t);
+                // Hints in the full problem's numbering: the cube's own where the
+                // subsets' tests are its last (`only_subset`), and the second-order
+                // box's seed; both only on problems of `coarse_subset` (elsewhere
+                // the full test's hints are the cube's, and these are not formed).
+                let hints = if self.coarse_subset {
+                    s.hints().map(|i| Some(c.full_of[i as usize]))
+                } else {
+                    Hints::default()
+                };
+                subset = Some((verdict, hints, c));
+            }
+            times[0] = clock.elapsed().as_secs_f64();
+            // A cube of the second-order test that the subsets keep gets its prefilter
+            // next, before the full first-order test (its box and correspondences from
+            // the largest subset's lenses), which costs more and prunes less there.
+            let mut early_box = None;
+            if let (true, false, true, Some((_, seed, c)), Some(pre), Some(t)) = (
+                self.coarse_subset,
+                only_subset,
+                second_order,
+                &subset,
+                &self.second_pre,
+                warm,
+            ) {
+                let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
+                let (tbox, pruned) = self.prefilter_step(
+                    pre,
+                    &rotation,
+                    delta,
+                    eps,
+                    &t,
+                    Some(scored),
+                    seed.as_slice(),
+                    &mut second,
+                );
+                early_box = Some(tbox);
+                times[1] = clock.elapsed().as_secs_f64() - times[0];
+                if pruned {
+                    second.tests += 1;
+                    second.pruned += 1;
+                    return Tested::Pruned;
+                }
+            }
+            let (verdict, hints) = match subset {
+                Some((v, hints, _)) if only_subset => (v, Some(hints)),
+                _ => {
+                    let before = clock.elapsed().as_secs_f64();
+                    // After a subset's test (same cube, same alpha) its rows are kept.
+                    // Its hints in the subset are left out: the subset's witness
+                    // `warm` satisfies their lenses (the same lenses) when proven, so they cut
+                    // nothing before the full separation (hints never change a verdict).
+                    let hints = match &subset {
+                        Some((_, _, c)) => node
+                            .hints
+                            .map(|k| (c.sub_of[k as usize] == u32::MAX).then_some(k)),
+                        None => node.hints,
+                    };
+                    let v = if hint_rows {
+                        // The last stage over the lenses of the stages before and
+                        // all the others.
+                        self.tester.test_growing(
                             &rotation,
                             eps + delta,
                             warm,
-                            &node.hints,
+                            None,
                             lp_seed,
                             s,
                             &mut counts,
-                        ) {
-                            Err(_) => {
-                                times[0] = clock.elapsed().as_secs_f64();
-                                return Tested::Pruned;
-                            }
-                            Ok(t) => {
-                                warm = Some(t);
-                                hint_rows = true;
-                            }
-                        }
-                    }
-                    for c in &self.coarse {
-                        // After the hint stage, the subset's test is the full tester's over
-                        // the subset's correspondences, keeping the lenses, rows and basis of
-                        // the stages before (`Tester::test_growing`; lenses of a subset of the
-                        // correspondences: valid, see `CoarseSubset`).
-                        if hint_rows {
-                            let verdict = self.tester.test_growing(
-                                &rotation,
-                                eps + delta,
-                                warm,
-                                Some(c.full_of),
-                                lp_seed,
-                                s,
-                                &mut counts,
-                            );
-                            let Verdict::Feasible { t, .. } = verdict else {
-                                times[0] = clock.elapsed().as_secs_f64();
-                                return Tested::Pruned;
-                            };
-                            warm = Some(t);
-                            subset = Some((verdict, Hints::default(), c));
-                            continue;
-                        }
-                        // The subset's test (valid: see `CoarseSubset`), its hints renumbered;
-                        // after a smaller subset's test of this cube it keeps that test's rows.
+                        )
+                    } else {
                         let test = if subset.is_some() {
                             Tester::test_keeping_rows
                         } else {
                             Tester::test_with_hints
                         };
-                        let sub_hints = node
-                            .hints
-                            .map(|k| Some(c.sub_of[k as usize]).filter(|&i| i != u32::MAX));
-                        let verdict = test(
-                            &c.tester,
+                        test(
+                            &self.tester,
                             &rotation,
                             eps + delta,
                             warm,
-                            &sub_hints,
+                            &hints,
                             lp_seed,
                             s,
                             &mut counts,
-                        );
-                        let Verdict::Feasible { t, .. } = verdict else {
-                            times[0] = clock.elapsed().as_secs_f64();
-                            return Tested::Pruned;
-                        };
-                        warm = Some(t);
-                        // Hints in the full problem's numbering: the cube's own where the
-                        // subsets' tests are its last (`only_subset`), and the second-order
-                        // box's seed; both only on problems of `coarse_subset` (elsewhere
-                        // the full test's hints are the cube's, and these are not formed).
-                        let hints = if self.coarse_subset {
-                            s.hints().map(|i| Some(c.full_of[i as usize]))
-                        } else {
-                            Hints::default()
-                        };
-                        subset = Some((verdict, hints, c));
+                        )
+                    };
+                    times[0] += clock.elapsed().as_secs_f64() - before;
+                    if hint_rows && !v.is_feasible() {
+                        sibling_hints(siblings, s.certificate_correspondences());
                     }
-                    times[0] = clock.elapsed().as_secs_f64();
-                    // A cube of the second-order test that the subsets keep gets its prefilter
-                    // next, before the full first-order test (its box and correspondences from
-                    // the largest subset's lenses), which costs more and prunes less there.
-                    let mut early_box = None;
-                    if let (true, false, true, Some((_, seed, c)), Some(pre), Some(t)) = (
-                        self.coarse_subset,
-                        only_subset,
-                        second_order,
-                        &subset,
-                        &self.second_pre,
-                        warm,
-                    ) {
-                        let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
-                        let (tbox, pruned) = self.prefilter_step(
-                            pre,
+                    (v, None)
+                }
+            };
+            let Verdict::Feasible { t, residual, .. } = verdict else {
+                return Tested::Pruned;
+            };
+            // The full test's hints for the children, formed only for a cube it kept
+            // (from its cut lenses, still in `s`).
+            let hints = hints.unwrap_or_else(|| s.hints());
+            // The translation box of a second-order test that kept the cube.
+            let mut kept_box = None;
+            if second_order {
+                let before = clock.elapsed().as_secs_f64();
+                let kept = match early_box {
+                    // The prefilter kept it: the middle tier and the full second-order
+                    // test in its box.
+                    Some(tbox) => {
+                        self.choose_after_prefilter(&rotation, s, full);
+                        // (The prefilter already ran in `early_box`'s test.)
+                        let pruned = self.second_order_infeasible(
                             &rotation,
                             delta,
                             eps,
+                            &tbox,
                             &t,
-                            Some(scored),
-                            seed.as_slice(),
+                            self.options.second_order_lifted,
+                            full,
+                            false,
                             &mut second,
                         );
-                        early_box = Some(tbox);
-                        times[1] = clock.elapsed().as_secs_f64() - times[0];
-                        if pruned {
-                            second.tests += 1;
-                            second.pruned += 1;
-                            return Tested::Pruned;
-                        }
+                        second.tests += 1;
+                        second.pruned += pruned as u64;
+                        (!pruned).then_some(tbox)
                     }
-                    let (verdict, hints) = match subset {
-                        Some((v, hints, _)) if only_subset => (v, Some(hints)),
-                        _ => {
-                            let before = clock.elapsed().as_secs_f64();
-                            // After a subset's test (same cube, same alpha) its rows are kept.
-                            // Its hints in the subset are left out: the subset's witness
-                            // `warm` satisfies their lenses (the same lenses) when proven, so they cut
-                            // nothing before the full separation (hints never change a verdict).
-                            let hints = match &subset {
-                                Some((_, _, c)) => node
-                                    .hints
-                                    .map(|k| (c.sub_of[k as usize] == u32::MAX).then_some(k)),
-                                None => node.hints,
-                            };
-                            let v = if hint_rows {
-                                // The last stage over the lenses of the stages before and
-                                // all the others.
-                                self.tester.test_growing(
-                                    &rotation,
-                                    eps + delta,
-                                    warm,
-                                    None,
-                                    lp_seed,
-                                    s,
-                                    &mut counts,
-                                )
-                            } else {
-                                let test = if subset.is_some() {
-                                    Tester::test_keeping_rows
-                                } else {
-                                    Tester::test_with_hints
-                                };
-                                test(
-                                    &self.tester,
-                                    &rotation,
-                                    eps + delta,
-                                    warm,
-                                    &hints,
-                                    lp_seed,
-                                    s,
-                                    &mut counts,
-                                )
-                            };
-                            times[0] += clock.elapsed().as_secs_f64() - before;
-                            (v, None)
-                        }
-                    };
-                    let Verdict::Feasible { t, residual, .. } = verdict else {
-                        return Tested::Pruned;
-                    };
-                    // The full test's hints for the children, formed only for a cube it kept
-                    // (from its cut lenses, still in `s`).
-                    let hints = hints.unwrap_or_else(|| s.hints());
-                    // The translation box of a second-order test that kept the cube.
-                    let mut kept_box = None;
-                    if second_order {
-                        let before = clock.elapsed().as_secs_f64();
-                        let kept = match early_box {
-                            // The prefilter kept it: the middle tier and the full second-order
-                            // test in its box.
-                            Some(tbox) => {
-                                self.choose_after_prefilter(&rotation, s, full);
-                                // (The prefilter already ran in `early_box`'s test.)
-                                let pruned = self.second_order_infeasible(
-                                    &rotation,
-                                    delta,
-                                    eps,
-                                    &tbox,
-                                    &t,
-                                    self.options.second_order_lifted,
-                                    full,
-                                    false,
-                                    &mut second,
-                                );
-                                second.tests += 1;
-                                second.pruned += pruned as u64;
-                                (!pruned).then_some(tbox)
-                            }
-                            // (The full first-order test's lenses choose the prefilter's
-                            // correspondences.)
-                            None => self.second_order_prunes(
-                                &rotation,
-                                delta,
-                                eps,
-                                &t,
-                                (!only_subset || self.coarse.is_empty()).then_some(&*s),
-                                hints.as_slice(),
-                                full,
-                                &mut second,
-                            ),
-                        };
-                        times[1] += clock.elapsed().as_secs_f64() - before;
-                        match kept {
-                            None => return Tested::Pruned,
-                            Some(tbox) => kept_box = Some(tbox),
-                        }
-                    }
-                    let (mut lb, mut better) = (node.lb, None);
-                    // Decision mode needs no bound below its target (its answer is the target
-                    // reached or refuted), so the staged tests are skipped there.
-                    let staged_level = match self.options.target_error {
-                        None if staged_due => Self::bound_level(eps, node),
-                        _ => None,
-                    };
-                    if let Some(level) = staged_level {
-                        staged = true;
-                        let before = clock.elapsed().as_secs_f64();
-                        // Hinted by the lenses this test just cut: they decide most staged tests.
-                        match self.bound_tester.test_with_hints(
-                            &rotation,
-                            level + delta,
-                            Some(t),
-                            &hints,
-                            lp_seed ^ 0x5DEE_CE66_D1CE_4E5B,
-                            s,
-                            &mut counts,
-                        ) {
-                            Verdict::Infeasible { .. } => lb = level,
-                            Verdict::Feasible { t, proven, .. } => {
-                                if proven {
-                                    better = Some(t);
-                                }
-                            }
-                        }
-                        times[2] = clock.elapsed().as_secs_f64() - before;
-                    }
-                    // The second-order test proves bounds long before the first-order one can
-                    // (its slack is second order in the cube's size): a kept cube it applies
-                    // to is also tested at its second-order stage.
-                    let level2 = match (self.options.target_error, kept_box) {
-                        (None, Some(tbox)) if staged_due => {
-                            Self::second_order_level(eps, lb).map(|l| (l, tbox))
-                        }
-                        _ => None,
-                    };
-                    if let Some((level, tbox)) = level2 {
-                        staged = true;
-                        let before = clock.elapsed().as_secs_f64();
-                        let mut c = SecondOrderCounts::default();
-                        if self.second_order_infeasible(
-                            &rotation, delta, level, &tbox, &t, false, full, true, &mut c,
-                        ) {
-                            lb = level;
-                        }
-                        second.lps += c.lps;
-                        times[2] += clock.elapsed().as_secs_f64() - before;
-                    }
-                    Tested::Feasible {
-                        t,
-                        residual,
-                        hints,
-                        lb,
-                        better,
-                    }
-                });
-                let work = Work {
-                    counts,
-                    second,
-                    staged,
-                    times,
-                    whole_s: self.schedule.now() - cpu,
+                    // (The full first-order test's lenses choose the prefilter's
+                    // correspondences.)
+                    None => self.second_order_prunes(
+                        &rotation,
+                        delta,
+                        eps,
+                        &t,
+                        (!only_subset || self.coarse.is_empty()).then_some(&*s),
+                        hints.as_slice(),
+                        full,
+                        &mut second,
+                    ),
                 };
-                (tested, work)
-            })
-            .collect()
+                times[1] += clock.elapsed().as_secs_f64() - before;
+                match kept {
+                    None => return Tested::Pruned,
+                    Some(tbox) => kept_box = Some(tbox),
+                }
+            }
+            let (mut lb, mut better) = (node.lb, None);
+            // Decision mode needs no bound below its target (its answer is the target
+            // reached or refuted), so the staged tests are skipped there.
+            let staged_level = match self.options.target_error {
+                None if staged_due => Self::bound_level(eps, node),
+                _ => None,
+            };
+            if let Some(level) = staged_level {
+                staged = true;
+                let before = clock.elapsed().as_secs_f64();
+                // Hinted by the lenses this test just cut: they decide most staged tests.
+                match self.bound_tester.test_with_hints(
+                    &rotation,
+                    level + delta,
+                    Some(t),
+                    &hints,
+                    lp_seed ^ 0x5DEE_CE66_D1CE_4E5B,
+                    s,
+                    &mut counts,
+                ) {
+                    Verdict::Infeasible { .. } => lb = level,
+                    Verdict::Feasible { t, proven, .. } => {
+                        if proven {
+                            better = Some(t);
+                        }
+                    }
+                }
+                times[2] = clock.elapsed().as_secs_f64() - before;
+            }
+            // The second-order test proves bounds long before the first-order one can
+            // (its slack is second order in the cube's size): a kept cube it applies
+            // to is also tested at its second-order stage.
+            let level2 = match (self.options.target_error, kept_box) {
+                (None, Some(tbox)) if staged_due => {
+                    Self::second_order_level(eps, lb).map(|l| (l, tbox))
+                }
+                _ => None,
+            };
+            if let Some((level, tbox)) = level2 {
+                staged = true;
+                let before = clock.elapsed().as_secs_f64();
+                let mut c = SecondOrderCounts::default();
+                if self.second_order_infeasible(
+                    &rotation, delta, level, &tbox, &t, false, full, true, &mut c,
+                ) {
+                    lb = level;
+                }
+                second.lps += c.lps;
+                times[2] += clock.elapsed().as_secs_f64() - before;
+            }
+            Tested::Feasible {
+                t,
+                residual,
+                hints,
+                lb,
+                better,
+            }
+        });
+        let work = Work {
+            counts,
+            second,
+            staged,
+            times,
+            whole_s: self.schedule.now() - cpu,
+        };
+        (tested, work)
     }
 
     /// The second-order test ([`crate::second_order`]) of a cube whose first-order test at
@@ -1304,12 +1377,14 @@ impl<'a> Search<'a> {
         self.seed_upper_bound();
         let mut frontier: Vec<Node> = initial_cubes(4)
             .into_iter()
-            .map(|cube| Node {
+            .enumerate()
+            .map(|(i, cube)| Node {
                 cube,
                 depth: 0,
                 warm: None,
                 hints: Hints::default(),
                 lb: 0.0,
+                family: u32::MAX - i as u32,
             })
             .collect();
         frontier.reverse(); // popped from the back in grid order
@@ -1412,6 +1487,8 @@ impl<'a> Search<'a> {
                 self.stats.second_order_s += work.times[1];
                 self.stats.staged_s += work.times[2];
                 let node = batch[i];
+                // (Truncated: only consecutive siblings are compared.)
+                let number = self.stats.cubes_visited as u32;
                 self.stats.max_depth = self.stats.max_depth.max(node.depth);
                 let d = node.depth as usize;
                 if self.stats.cubes_per_depth.len() <= d {
@@ -1457,6 +1534,7 @@ impl<'a> Search<'a> {
                                         warm: Some(t),
                                         hints,
                                         lb,
+                                        family: number,
                                     });
                                 }
                             }
