@@ -19,7 +19,8 @@
 //! lens is built once per test, also across the stages of [`Tester::test_growing`]); a lens
 //! whose residual bound plus the witness's move stays within the margin is not re-evaluated
 //! (the residual is 1-Lipschitz in `tau`); the separation uses the scalar
-//! [`Lens::support_value`] and forms maximisers only for the lenses cut.
+//! [`Lens::support_value`] and forms maximisers only for the lenses cut, each for the candidate
+//! that attains its value alone ([`Lens::maximiser_at`]).
 
 use crate::bound::MotionRows;
 use crate::lens::{Lens, LensAngle};
@@ -310,8 +311,8 @@ impl<'a> Tester<'a> {
     /// A lens whose residual `v` is known at `t₀` is skipped when `v + |(R_B − I)(t − t₀)|`
     /// is within the margin: its residual `max_{n ∈ Λ} n · tau` is 1-Lipschitz in `tau`
     /// (`|n| = 1`), so that sum bounds it at `t` (and is kept as its value). Every other lens is
-    /// evaluated exactly ([`Lens::support_value`]; [`Lens::support`] gives the maximiser of the
-    /// lenses cut).
+    /// evaluated exactly ([`Lens::support_value`]; [`Lens::maximiser_at`] gives the maximiser
+    /// of the lenses cut).
     fn separate(&self, s: &mut Scratch, t: &[f64; 3]) -> f64 {
         self.motions.baselines(t, &mut s.taus);
         let dt = Vector3::from(*t) - Vector3::from(s.values_at);
@@ -358,8 +359,10 @@ impl<'a> Tester<'a> {
             let (_, k, l) = s.violated[i];
             let (_, motion, lens) = &s.lenses[l as usize];
             let motion = *motion as usize;
-            // The maximiser, only for the lenses cut.
-            let (_, n) = lens.support(&s.taus[motion]);
+            // The maximiser, only for the lenses cut (formed for the candidate that attains the
+            // support value alone).
+            let tau = &s.taus[motion];
+            let n = lens.maximiser_at(tau, lens.support_value_at(tau).1);
             // The maximiser and the two corners (the corners stand for the whole lens boundary
             // in the LP; the in-plane points of §3 cost more rows than they save rounds here).
             let [c0, c1] = lens.corner_normals();

@@ -19,6 +19,19 @@ use nalgebra::Vector3;
 /// Tolerance of the membership tests of points in caps (cosine units).
 const CAP_TOL: f64 = 1e-14;
 
+/// Which candidate of the module comment attains the support value ([`Lens::support_value_at`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SupportAt {
+    /// Corner `0` or `1`.
+    Corner(usize),
+    /// `tau/|tau|` itself (in the lens).
+    Inside,
+    /// The nearest point of the circle of cap `0` (axis `c1`) or `1` (axis `c2`).
+    Circle(usize),
+    /// A lens without corners (`p = −q`): [`Lens::support`] decides.
+    NoCorners,
+}
+
 /// Geometry of a lens, computed once for a pair of rays and an angle.
 #[derive(Clone, Copy, Debug)]
 pub struct Lens {
@@ -54,6 +67,17 @@ pub struct LensAngle {
 impl LensAngle {
     /// The trigonometry of `theta` (radians).
     pub fn new(theta: f64) -> LensAngle {
+        if theta.to_bits() == 0 {
+            // θ = +0 (the cone test of every exact error, `in_cone` at 0): the values that
+            // the library functions return there, exactly, without calling them.
+            return LensAngle {
+                theta,
+                sin_theta: 0.0,
+                cos_theta: 1.0,
+                cos_two_theta: 1.0,
+                sin_two_theta: 0.0,
+            };
+        }
         let (s, c) = theta.sin_cos();
         LensAngle {
             theta,
@@ -196,12 +220,19 @@ impl Lens {
     /// `cos θ (a_j − a_i g) ≥ sin θ (1 − g) |w_i|`; and the two corners.
     #[inline]
     pub fn support_value(&self, tau: &Vector3<f64>) -> f64 {
+        self.support_value_at(tau).0
+    }
+
+    /// [`Lens::support_value`] and the candidate that attains it (the first of equal values
+    /// in the order corners, circle 1, circle 2).
+    #[inline(always)]
+    pub fn support_value_at(&self, tau: &Vector3<f64>) -> (f64, SupportAt) {
         let Some([k0, k1]) = self.corners else {
-            return self.support(tau).0;
+            return (self.support(tau).0, SupportAt::NoCorners);
         };
         let tt = tau.norm_squared();
         if tt == 0.0 {
-            return 0.0;
+            return (0.0, SupportAt::Corner(0));
         }
         let (st, ct) = (self.sin_theta, self.cos_theta);
         let (a1, a2) = (tau.dot(&self.c1), tau.dot(&self.c2));
@@ -216,9 +247,14 @@ impl Lens {
             }
         };
         if in_cap(a1) && in_cap(a2) {
-            return tt.sqrt();
+            return (tt.sqrt(), SupportAt::Inside);
         }
-        let mut best = tau.dot(&k0).max(tau.dot(&k1));
+        let (v0, v1) = (tau.dot(&k0), tau.dot(&k1));
+        let mut best = if v1 > v0 {
+            (v1, SupportAt::Corner(1))
+        } else {
+            (v0, SupportAt::Corner(0))
+        };
         let g = self.axes_dot;
         let circle = |ai: f64, aj: f64| -> Option<f64> {
             let w2 = tt - ai * ai;
@@ -230,12 +266,35 @@ impl Lens {
             (ct * (aj - ai * g) >= (st * (1.0 - g) - CAP_TOL) * w).then_some(st * ai + ct * w)
         };
         if let Some(v) = circle(a1, a2) {
-            best = best.max(v);
+            if v > best.0 {
+                best = (v, SupportAt::Circle(0));
+            }
         }
         if let Some(v) = circle(a2, a1) {
-            best = best.max(v);
+            if v > best.0 {
+                best = (v, SupportAt::Circle(1));
+            }
         }
         best
+    }
+
+    /// A maximiser of `n · tau` over the lens for the candidate `at` that
+    /// [`Lens::support_value_at`] found for this `tau`: the corner, `tau/|tau|`, or the point
+    /// `sin θ c_i + cos θ w_i/|w_i|` of circle `i` (a lens point to the tolerance of the cap
+    /// tests, as those of [`Lens::support`]); [`Lens::support`]'s where the lens has no
+    /// corners. Any lens point is a valid row (§3): this only saves forming the other
+    /// candidates.
+    pub fn maximiser_at(&self, tau: &Vector3<f64>, at: SupportAt) -> Vector3<f64> {
+        match (at, self.corners) {
+            (SupportAt::Corner(i), Some(c)) => c[i],
+            (SupportAt::Inside, _) => tau / tau.norm(),
+            (SupportAt::Circle(i), _) => {
+                let c = if i == 0 { &self.c1 } else { &self.c2 };
+                let w = tau - tau.dot(c) * c;
+                self.sin_theta * c + self.cos_theta * (w / w.norm())
+            }
+            _ => self.support(tau).1,
+        }
     }
 
     /// The four lens points whose rows ALGORITHM.md §3 asks for, in the order of
@@ -373,6 +432,69 @@ mod tests {
         }
         eprintln!("largest relative difference {worst:.1e}");
         assert!(checked > 50000);
+    }
+
+    /// The maximiser formed for the candidate that attains the support value
+    /// ([`Lens::maximiser_at`]) is a unit lens point of that value (the cutting planes' rows).
+    #[test]
+    fn maximiser_at_is_a_lens_point_of_the_support_value() {
+        let mut rng = Rng::new(44);
+        let mut checked = 0;
+        for trial in 0..100000 {
+            let p = rng.unit_vector();
+            let q = match trial % 3 {
+                0 => rng.unit_vector(),
+                1 => (-p + rng.unit_vector() * rng.uniform(0.0, 0.1)).normalize(),
+                _ => (p + rng.unit_vector() * rng.uniform(0.0, 0.5)).normalize(),
+            };
+            let theta = rng.uniform(0.0, 0.8);
+            let Some(lens) = Lens::new(&p, &q, theta) else {
+                continue;
+            };
+            let scale = rng.uniform(1e-3, 10.0);
+            let tau = match trial % 4 {
+                0 => rng.unit_vector() * scale,
+                1 => {
+                    (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
+                        + rng.unit_vector() * rng.uniform(0.0, 0.2))
+                        * scale
+                }
+                2 => lens.c1 * scale,
+                _ => (lens.c2 + rng.unit_vector() * 1e-9) * scale,
+            };
+            let (v, at) = lens.support_value_at(&tau);
+            let n = lens.maximiser_at(&tau, at);
+            assert!(
+                (n.norm() - 1.0).abs() < 1e-12,
+                "trial {trial}: |n| = {}",
+                n.norm()
+            );
+            assert!(
+                n.dot(&lens.c1) >= lens.sin_theta - 1e-12
+                    && n.dot(&lens.c2) >= lens.sin_theta - 1e-12,
+                "trial {trial}: {at:?} outside the lens"
+            );
+            let rel = (n.dot(&tau) - v).abs() / tau.norm();
+            assert!(
+                rel <= 1e-10,
+                "trial {trial}: {at:?} value {} vs {v}",
+                n.dot(&tau)
+            );
+            assert!((lens.support(&tau).0 - v).abs() / tau.norm() <= 1e-10);
+            checked += 1;
+        }
+        assert!(checked > 50000);
+    }
+
+    /// The shortcut of [`LensAngle::new`] at `θ = 0` gives the library's values bit for bit.
+    #[test]
+    fn lens_angle_at_zero_is_the_library_trigonometry() {
+        let z = 0.0f64;
+        let a = LensAngle::new(z);
+        let (s, c) = z.sin_cos();
+        let b = [s, c, (2.0 * z).cos(), (2.0 * z).sin()];
+        let a = [a.sin_theta, a.cos_theta, a.cos_two_theta, a.sin_two_theta];
+        assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
     }
 
     #[test]
