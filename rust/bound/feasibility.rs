@@ -90,7 +90,7 @@ pub struct Scratch {
     /// needs no reset (its entries of earlier sets, or of another tester's problem, differ).
     epoch: u32,
     rows: Vec<LpRow>,
-    /// Per row: its motion, correspondence and lens point.
+    /// Per row: its motion, correspondence (in the full problem's numbering) and lens point.
     row_source: Vec<(u32, u32, Vector3<f64>)>,
     /// The correspondences of the last infeasible LP's certificate (sorted, distinct).
     certificate: Vec<u32>,
@@ -120,7 +120,7 @@ impl Scratch {
     }
 
     /// The correspondences of the lenses whose rows prove the last infeasible verdict (the
-    /// rows of its LP's certificate), in the numbering of the tester that gave it.
+    /// rows of its LP's certificate), in the full problem's numbering ([`Tester::numbered`]).
     pub fn certificate_correspondences(&self) -> &[u32] {
         &self.certificate
     }
@@ -236,6 +236,9 @@ pub struct Tester<'a> {
     pub margin: f64,
     /// Most LP rounds per test.
     pub max_rounds: usize,
+    /// Index in the full problem of each correspondence of `problem` (the tester of a subset of
+    /// it); `None`: `problem` is the full one. Certificates name correspondences by it.
+    numbering: Option<&'a [u32]>,
 }
 
 impl<'a> Tester<'a> {
@@ -247,6 +250,16 @@ impl<'a> Tester<'a> {
             t_max,
             margin,
             max_rounds,
+            numbering: None,
+        }
+    }
+
+    /// This tester of a subset of a problem, whose correspondence `i` is `full_of[i]` there:
+    /// [`Scratch::certificate_correspondences`] then names them in that numbering.
+    pub fn numbered(self, full_of: &'a [u32]) -> Tester<'a> {
+        Tester {
+            numbering: Some(full_of),
+            ..self
         }
     }
 
@@ -368,7 +381,8 @@ impl<'a> Tester<'a> {
             let [c0, c1] = lens.corner_normals();
             for m in [n, c0, c1] {
                 s.rows.push(self.motions.row(motion, &m));
-                s.row_source.push((motion as u32, k, m));
+                let full = self.numbering.map_or(k, |f| f[k as usize]);
+                s.row_source.push((motion as u32, full, m));
             }
             s.cut.push(k);
         }

@@ -162,18 +162,21 @@ const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
 /// `L` on golden 16/17/9, cubes 4,216 / 3,598 / 5,515 -> 4,216 / 3,606 / 5,515, callgrind
 /// 285.0 / 290.7 / 413.8 -> 267.1 / 273.1 / 389.8 M.
 const HINT_STAGE_MAX_CORRESPONDENCES: usize = 256;
-/// On the problems of the hint stage ([`HINT_STAGE_MAX_CORRESPONDENCES`]), the children of one
-/// cube (consecutive in a batch) are tested in order by one task, and each one's first LPs are
-/// over the lenses of the correspondences whose rows proved the last pruned siblings
-/// infeasible (their LP certificates, the most recent first, at most this many), before its
-/// parent's hints: siblings are mostly pruned by the same few lenses, and an LP over their rows
-/// is small. Lenses of this cube, tested first: valid, and never a verdict changed (the later
+/// The children of one cube (consecutive in a batch) are tested in order by one task, and each
+/// one's first LPs are over the lenses of the correspondences whose rows proved the last pruned
+/// siblings infeasible (their LP certificates in the full problem's numbering,
+/// [`Tester::numbered`], the most recent first, at most this many), before its parent's hints
+/// (the hint stage, [`HINT_STAGE_MAX_CORRESPONDENCES`]) or the subsets' tests, which keep their
+/// rows: siblings are mostly pruned by the same few lenses, and an LP over their rows is
+/// small. Lenses of this cube, tested first: valid, and never a verdict changed (the later
 /// stages separate every lens). The schedule depends on the batch alone, so the answer is the
 /// same for any number of threads. Same `E` and `L` on golden 16/17/9 and the README sample;
 /// cubes 4,216 / 3,606 / 5,515 -> 4,208 / 3,590 / 5,515 (sample 81,621 both); callgrind, 1
 /// thread: 267.1 / 273.1 / 389.8 -> 229.3 / 235.2 / 334.0 M, sample (1e-2) 5.42 -> 4.37 G. At
 /// most 4 (the last certificate) case 16 took 235.3 M, 6 233.3 M, 8 231.6 M, 12 and 16
-/// 231.6 M (measured with the count read at run time).
+/// 231.6 M (measured with the count read at run time). Before the cascade of the larger
+/// problems (without a hint stage): CS_synthetic_2 (972 correspondences, `--tol 1e-2`) 2.160
+/// -> 1.914 G, the same 7,010 cubes, `E` and `L`.
 const SIBLING_HINTS: usize = 8;
 /// On problems of at most `second_order_prefilter` correspondences (and at least
 /// `SMALL_PREFILTER_MIN_FACTOR` times this), the second-order test first runs over this many,
@@ -565,7 +568,8 @@ impl<'a> Search<'a> {
                     t_max,
                     options.lp_margin * scale,
                     options.max_cut_rounds,
-                ),
+                )
+                .numbered(&c.full_of),
                 full_of: &c.full_of,
                 sub_of: &c.sub_of,
             })
@@ -913,6 +917,31 @@ impl<'a> Search<'a> {
                     }
                 }
             }
+            // Without the hint stage, the siblings' lenses alone first all the same (see
+            // `SIBLING_HINTS`), by the full tester; the subset's test keeps its rows (points of
+            // this cube's lenses: valid for any tester of the same motions, box and margin).
+            let mut sib_rows = false;
+            if !self.hint_stage && !siblings.as_slice().is_empty() {
+                match self.tester.test_hints_only(
+                    &rotation,
+                    eps + delta,
+                    warm,
+                    siblings,
+                    lp_seed,
+                    s,
+                    &mut counts,
+                ) {
+                    Err(_) => {
+                        sibling_hints(siblings, s.certificate_correspondences());
+                        times[0] = clock.elapsed().as_secs_f64();
+                        return Tested::Pruned;
+                    }
+                    Ok(t) => {
+                        warm = Some(t);
+                        sib_rows = true;
+                    }
+                }
+            }
             for c in &self.coarse {
                 // After the hint stage, the subset's test is the full tester's over
                 // the subset's correspondences, keeping the lenses, rows and basis of
@@ -939,7 +968,7 @@ impl<'a> Search<'a> {
                 }
                 // The subset's test (valid: see `CoarseSubset`), its hints renumbered;
                 // after a smaller subset's test of this cube it keeps that test's rows.
-                let test = if subset.is_some() {
+                let test = if subset.is_some() || sib_rows {
                     Tester::test_keeping_rows
                 } else {
                     Tester::test_with_hints
@@ -958,6 +987,7 @@ impl<'a> Search<'a> {
                     &mut counts,
                 );
                 let Verdict::Feasible { t, .. } = verdict else {
+                    sibling_hints(siblings, s.certificate_correspondences());
                     times[0] = clock.elapsed().as_secs_f64();
                     return Tested::Pruned;
                 };
@@ -1032,7 +1062,7 @@ impl<'a> Search<'a> {
                             &mut counts,
                         )
                     } else {
-                        let test = if subset.is_some() {
+                        let test = if subset.is_some() || sib_rows {
                             Tester::test_keeping_rows
                         } else {
                             Tester::test_with_hints
@@ -1049,7 +1079,7 @@ impl<'a> Search<'a> {
                         )
                     };
                     times[0] += clock.elapsed().as_secs_f64() - before;
-                    if hint_rows && !v.is_feasible() {
+                    if !v.is_feasible() {
                         sibling_hints(siblings, s.certificate_correspondences());
                     }
                     (v, None)
