@@ -684,9 +684,17 @@ impl<'a> Search<'a> {
             )
         };
         if self.schedule.on {
-            let items: Vec<f64> = (results.iter().map(|(_, w)| w.whole_s))
-                .chain(probed.iter().map(|p| p.2))
-                .collect();
+            // One item per family: its cubes are tested in order by one task.
+            let mut items: Vec<f64> = Vec::new();
+            for (i, (_, w)) in results.iter().enumerate() {
+                match items.last_mut() {
+                    Some(last) if i > 0 && batch[i].family == batch[i - 1].family => {
+                        *last += w.whole_s
+                    }
+                    _ => items.push(w.whole_s),
+                }
+            }
+            items.extend(probed.iter().map(|p| p.2));
             self.schedule.batch(&items);
         }
         for (c, (cand, counts, _)) in pending.iter().zip(probed) {
