@@ -92,7 +92,8 @@ pub struct Scratch {
     rows: Vec<LpRow>,
     /// Per row: its motion, correspondence (in the full problem's numbering) and lens point.
     row_source: Vec<(u32, u32, Vector3<f64>)>,
-    /// The correspondences of the last infeasible LP's certificate (sorted, distinct).
+    /// The correspondences of the last infeasible LP's certificate, in the full problem's
+    /// numbering (sorted, distinct).
     certificate: Vec<u32>,
     taus: Vec<Vector3<f64>>,
     /// Violated lenses: (residual, correspondence, lens index).
