@@ -392,32 +392,40 @@ mod tests {
         }
     }
 
+    /// A random lens of the support tests (axes generic, nearly opposite or close, by
+    /// `trial`) and a direction `tau` to evaluate it at (random, between the axes, on an axis
+    /// line or next to one); None where the lens is empty.
+    fn random_lens_and_direction(rng: &mut Rng, trial: usize) -> Option<(Lens, Vector3<f64>)> {
+        let p = rng.unit_vector();
+        let q = match trial % 3 {
+            0 => rng.unit_vector(),
+            1 => (-p + rng.unit_vector() * rng.uniform(0.0, 0.1)).normalize(),
+            _ => (p + rng.unit_vector() * rng.uniform(0.0, 0.5)).normalize(),
+        };
+        let theta = rng.uniform(0.0, 0.8);
+        let lens = Lens::new(&p, &q, theta)?;
+        let scale = rng.uniform(1e-3, 10.0);
+        let tau = match trial % 4 {
+            0 => rng.unit_vector() * scale,
+            1 => {
+                (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
+                    + rng.unit_vector() * rng.uniform(0.0, 0.2))
+                    * scale
+            }
+            2 => lens.c1 * scale, // on an axis line
+            _ => (lens.c2 + rng.unit_vector() * 1e-9) * scale,
+        };
+        Some((lens, tau))
+    }
+
     /// The scalar support value agrees with the maximiser's value of [`Lens::support`].
     #[test]
     fn support_value_agrees_with_support() {
         let mut rng = Rng::new(43);
         let (mut checked, mut worst) = (0, 0.0f64);
         for trial in 0..100000 {
-            let p = rng.unit_vector();
-            let q = match trial % 3 {
-                0 => rng.unit_vector(),
-                1 => (-p + rng.unit_vector() * rng.uniform(0.0, 0.1)).normalize(),
-                _ => (p + rng.unit_vector() * rng.uniform(0.0, 0.5)).normalize(),
-            };
-            let theta = rng.uniform(0.0, 0.8);
-            let Some(lens) = Lens::new(&p, &q, theta) else {
+            let Some((lens, tau)) = random_lens_and_direction(&mut rng, trial) else {
                 continue;
-            };
-            let scale = rng.uniform(1e-3, 10.0);
-            let tau = match trial % 4 {
-                0 => rng.unit_vector() * scale,
-                1 => {
-                    (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
-                        + rng.unit_vector() * rng.uniform(0.0, 0.2))
-                        * scale
-                }
-                2 => lens.c1 * scale, // on an axis line
-                _ => (lens.c2 + rng.unit_vector() * 1e-9) * scale,
             };
             let (v, _) = lens.support(&tau);
             let w = lens.support_value(&tau);
@@ -441,26 +449,8 @@ mod tests {
         let mut rng = Rng::new(44);
         let mut checked = 0;
         for trial in 0..100000 {
-            let p = rng.unit_vector();
-            let q = match trial % 3 {
-                0 => rng.unit_vector(),
-                1 => (-p + rng.unit_vector() * rng.uniform(0.0, 0.1)).normalize(),
-                _ => (p + rng.unit_vector() * rng.uniform(0.0, 0.5)).normalize(),
-            };
-            let theta = rng.uniform(0.0, 0.8);
-            let Some(lens) = Lens::new(&p, &q, theta) else {
+            let Some((lens, tau)) = random_lens_and_direction(&mut rng, trial) else {
                 continue;
-            };
-            let scale = rng.uniform(1e-3, 10.0);
-            let tau = match trial % 4 {
-                0 => rng.unit_vector() * scale,
-                1 => {
-                    (rng.uniform(0.0, 1.0) * p - rng.uniform(0.0, 1.0) * q
-                        + rng.unit_vector() * rng.uniform(0.0, 0.2))
-                        * scale
-                }
-                2 => lens.c1 * scale,
-                _ => (lens.c2 + rng.unit_vector() * 1e-9) * scale,
             };
             let (v, at) = lens.support_value_at(&tau);
             let n = lens.maximiser_at(&tau, at);
