@@ -12,6 +12,7 @@ import numpy as np
 
 __all__ = [
     "R_from_rotvecs",
+    "sampson_distances",
     "inv_T",
     "make_T",
     "rotation_angle",
@@ -198,3 +199,15 @@ def axis_angle_between(a: np.ndarray, b: np.ndarray) -> float:
     c = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
     s = float(np.linalg.norm(np.cross(a, b))) / (np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.arctan2(s, c))
+
+
+def sampson_distances(E: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
+    """Sampson distances (first-order geometric error, normalised image units) of
+    ``h1ᵀ E h2 = 0`` for (..., 3, 3) matrices E and (n, 3) homogeneous normalised points
+    (third coordinate 1): shape (..., n)."""
+    E = np.asarray(E, dtype=float)
+    Eb = np.einsum("...ij,nj->...ni", E, h2)
+    Ea = np.einsum("...ji,nj->...ni", E, h1)
+    num = np.einsum("ni,...ni->...n", h1, Eb)
+    den = Eb[..., 0] ** 2 + Eb[..., 1] ** 2 + Ea[..., 0] ** 2 + Ea[..., 1] ** 2
+    return np.abs(num) / np.sqrt(np.maximum(den, 1e-300))

@@ -41,7 +41,7 @@ from typing import Optional
 
 import numpy as np
 
-from .geometry import make_T
+from .geometry import make_T, sampson_distances
 
 __all__ = ["RobustStart", "robust_start", "essential_ransac"]
 
@@ -81,16 +81,6 @@ def _project_essential(E: np.ndarray) -> np.ndarray:
     """Nearest essential matrices (singular values (1, 1, 0)) of (..., 3, 3) matrices."""
     U, _, Vt = np.linalg.svd(E)
     return U @ (np.array([1.0, 1.0, 0.0])[:, None] * Vt)
-
-
-def _sampson(E: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
-    """(H, n) Sampson distances of ``h1ᵀ E h2 = 0`` for (H, 3, 3) E and (n, 3) homogeneous
-    normalised points."""
-    Eb = np.einsum("hij,nj->hni", E, h2)
-    Ea = np.einsum("hji,nj->hni", E, h1)
-    num = np.einsum("ni,hni->hn", h1, Eb)
-    den = Eb[..., 0] ** 2 + Eb[..., 1] ** 2 + Ea[..., 0] ** 2 + Ea[..., 1] ** 2
-    return np.abs(num) / np.sqrt(np.maximum(den, 1e-300))
 
 
 def _eight_point(h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
@@ -137,7 +127,7 @@ def essential_ransac(rays1: np.ndarray, rays2: np.ndarray, threshold: float,
         H = min(RANSAC_BATCH, needed - done)
         samp = np.argsort(rng.random((H, n)), axis=1)[:, :8]
         E = _eight_point(h1[samp], h2[samp])
-        counts = np.sum(_sampson(E, h1, h2) <= threshold, axis=1)
+        counts = np.sum(sampson_distances(E, h1, h2) <= threshold, axis=1)
         k = int(np.argmax(counts))
         if counts[k] > best_count:
             best_count, best_E = int(counts[k]), E[k]
@@ -150,10 +140,10 @@ def essential_ransac(rays1: np.ndarray, rays2: np.ndarray, threshold: float,
                 needed = min(RANSAC_HYPOTHESES, int(math.ceil(
                     math.log(1.0 - RANSAC_CONFIDENCE) / math.log1p(-p_good))))
         done += H
-    inl = _sampson(best_E[None], h1, h2)[0] <= threshold
+    inl = sampson_distances(best_E[None], h1, h2)[0] <= threshold
     if inl.sum() >= MIN_INLIERS:  # re-fit to all inliers; keep it where it scores no worse
         E2 = _eight_point(h1[inl], h2[inl])
-        inl2 = _sampson(E2[None], h1, h2)[0] <= threshold
+        inl2 = sampson_distances(E2[None], h1, h2)[0] <= threshold
         if inl2.sum() >= inl.sum():
             best_E, inl = E2, inl2
     if inl.sum() < MIN_INLIERS:

@@ -27,6 +27,7 @@ from typing import Optional
 
 import numpy as np
 
+from ..geometry import sampson_distances
 from ._common import require_cv2
 
 __all__ = ["Features", "detect_features", "match_descriptors", "essential_filter", "PairMatch"]
@@ -166,8 +167,4 @@ def sampson(E: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
     """Sampson distance (first-order geometric error, normalised units) of ``x2ᵀ E x1 = 0``."""
     h1 = np.concatenate([n1, np.ones((len(n1), 1))], axis=1)
     h2 = np.concatenate([n2, np.ones((len(n2), 1))], axis=1)
-    Ex1 = h1 @ E.T
-    Etx2 = h2 @ E
-    num = np.sum(h2 * Ex1, axis=1)
-    den = Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2
-    return np.abs(num) / np.sqrt(np.maximum(den, 1e-300))
+    return sampson_distances(E, h2, h1)
