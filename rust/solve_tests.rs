@@ -494,12 +494,15 @@ fn anytime_lower_bound_is_valid_monotone_and_reported_at_every_stop() {
         assert_eq!(sol.status, Status::Cancelled, "seed {seed}");
         check_anytime(&calls, &sol, bound, "cancel");
         assert!(sol.lower_bound > 0.0);
-        // A time limit: long enough to prove a bound many times over, far too short to certify.
+        // A time limit: long enough to prove a bound many times over, far too short to certify
+        // (a gap of 1e-10 E: at 1e-5 the faster search certified within the 2 s on an idle
+        // machine, and the stop under test was then not reached).
         let (sol, calls) = solve_recording(
             &problem,
             Options {
                 time_limit_s: Some(2.0),
-                ..tol(1e-5)
+                abs_tol: 0.0,
+                ..tol(1e-10)
             },
             |_| {},
         );
