@@ -178,7 +178,7 @@ def robust_start(problem, threshold_rad: float, seed: int = 0) -> Optional[Robus
     if len(used) < 2:
         return None
     used = np.asarray(used)
-    R_B = problem.R_B
+    R_B, t_B = problem.R_B, problem.t_B  # properties that invert every pose: once
     fit = fit_handeye_rotation(np.stack(R_A), R_B[used], ROTATION_TOL_DEG, min_pairs=2,
                                seed=seed)
     if fit.R_X is None:
@@ -197,7 +197,7 @@ def robust_start(problem, threshold_rad: float, seed: int = 0) -> Optional[Robus
         w = 1.0 / np.maximum(np.linalg.norm(u, axis=1), 1e-12)
         v = (u @ RX.T) * w[:, None]  # R_X u, scaled
         rows.append(v @ (R_B[k] - np.eye(3)))
-        rhs.append(-v @ problem.t_B[k])
+        rhs.append(-v @ t_B[k])
     G, h = np.concatenate(rows), np.concatenate(rhs)
     t, _, rank, _ = np.linalg.lstsq(G, h, rcond=None)
     if rank < 3:
