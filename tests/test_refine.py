@@ -106,3 +106,15 @@ def test_no_refine_reports_the_linf_optimum(core):
     d = sol.to_dict()
     assert "refined" not in d and "linf" not in d and d["options"]["refine"] is False
     assert d["outliers"] == [] and d["inlier_threshold_deg"] is None
+
+
+def test_rotation_stacks_match_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from bbhec.geometry import R_from_rotvecs
+
+    rng = np.random.default_rng(2)
+    w = np.concatenate([rng.normal(size=(50, 3)) * 1.5, rng.normal(size=(5, 3)) * 1e-9,
+                        np.zeros((1, 3)), [[np.pi, 0, 0]]])
+    np.testing.assert_allclose(R_from_rotvecs(w), Rotation.from_rotvec(w).as_matrix(),
+                               rtol=0, atol=1e-14)

@@ -115,17 +115,28 @@ def R_from_rotvec(r: np.ndarray) -> np.ndarray:
 
 def R_from_rotvecs(w: np.ndarray) -> np.ndarray:
     """Rotation matrices (n, 3, 3) of a stack (n, 3) of rotation vectors (Rodrigues, with the
-    series near 0), vectorised."""
+    series near 0), vectorised: ``R = (1 − bθ²) I + a [w]× + b w wᵀ`` (``[w]×² = w wᵀ − θ² I``),
+    written entry by entry, which costs half as much as the matrix products on a few vectors
+    and a quarter on thousands."""
     w = np.asarray(w, dtype=float).reshape(-1, 3)
-    th = np.linalg.norm(w, axis=1)
+    th2 = w[:, 0] ** 2 + w[:, 1] ** 2 + w[:, 2] ** 2
+    th = np.sqrt(th2)
     small = th < 1e-8
     ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th ** 2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th ** 2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
-    K = np.zeros((len(w), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    return np.eye(3)[None] + a[:, None, None] * K + b[:, None, None] * (K @ K)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    R = (b[:, None, None] * w[:, :, None]) * w[:, None, :]
+    d = 1.0 - b * th2
+    aw = a[:, None] * w
+    for i in range(3):
+        R[:, i, i] += d
+    R[:, 0, 1] -= aw[:, 2]
+    R[:, 1, 0] += aw[:, 2]
+    R[:, 0, 2] += aw[:, 1]
+    R[:, 2, 0] -= aw[:, 1]
+    R[:, 1, 2] -= aw[:, 0]
+    R[:, 2, 1] += aw[:, 0]
+    return R
 
 
 def quat_wxyz_from_R(R: np.ndarray) -> np.ndarray:

@@ -95,7 +95,6 @@ class _Model:
         res = self.res
         res.R_B = self.R_B0 @ np.stack([R_from_rotvec(v) for v in pb[:, :3]])
         res.t_B = self.t_B0 + pb[:, 3:]
-        res.RB_c = res.R_B[res.motion]
         R, t = res.transform(px)
         return res.at(R, t)[0]
 

@@ -28,6 +28,9 @@ The unknowns are ``ω`` (rotation about the **camera** axes, ``R = R0 exp([ω]×
 taken by central differences, vectorised over all correspondences (12 residual evaluations;
 measured 41 ms for kuka_1's 13,804 correspondences, a few ms for hundreds), which keeps the
 code to one residual function; ``tests/test_refine.py`` checks it against a finer difference.
+The residual itself is written without ``np.cross`` and row-wise ``einsum`` products, whose
+per-call overhead dominated on hundreds of rows (``examples/bench_residuals.py`` times it
+against that form in the same process).
 On the shared real sets ``|r|`` matched the exact ``e`` to a median 1e-7 relative (2e-6 on
 koide_calib_a), at the reference X.
 """
@@ -42,9 +45,18 @@ from ..geometry import R_from_rotvec
 __all__ = ["Residuals", "residuals_for"]
 
 
-def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.linalg.norm(v, axis=-1)
-    return v / np.maximum(n, 1e-300)[..., None], n
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a × b`` of (N, 3) arrays (``np.cross`` costs several times more on small N)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a · b`` of (N, 3) arrays."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
 @dataclass
@@ -65,10 +77,21 @@ class Residuals:
     t0: np.ndarray
 
     def __post_init__(self) -> None:
-        self.RB_c = self.R_B[self.motion]                       # (N, 3, 3)
         scale = float(np.max(np.linalg.norm(self.t_B, axis=1), initial=0.0))
         #: Length scale of the translation step of the numeric Jacobian (robot units).
         self.scale = scale if scale > 0 else 1.0
+
+    def __setattr__(self, name, value) -> None:
+        object.__setattr__(self, name, value)
+        if name in ("R_B", "motion"):          # the refinements that move R_B assign it anew
+            object.__setattr__(self, "_RB_c", None)
+
+    @property
+    def RB_c(self) -> np.ndarray:
+        """(N, 3, 3) each row's ``R_B`` (gathered once per ``R_B``)."""
+        if self._RB_c is None:
+            object.__setattr__(self, "_RB_c", self.R_B[self.motion])
+        return self._RB_c
 
     def transform(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(R, t)`` at parameters ``p = (ω, δt)``."""
@@ -80,14 +103,16 @@ class Residuals:
         or rays along it) have ``r = 0``."""
         b = self.rays_i @ R.T
         c = np.einsum("nij,nj->ni", self.RB_c, self.rays_j @ R.T)
-        tau_m = np.einsum("mij,j->mi", self.R_B - np.eye(3), t) + self.t_B
-        u, tau_len = _unit(tau_m[self.motion])
-        f = np.einsum("ni,ni->n", u, np.cross(b, c))
-        gb = np.cross(c, u)
-        gb -= np.einsum("ni,ni->n", gb, b)[:, None] * b
-        gc = np.cross(u, b)
-        gc -= np.einsum("ni,ni->n", gc, c)[:, None] * c
-        den = np.linalg.norm(gb, axis=1) + np.linalg.norm(gc, axis=1)
+        tau_m = (self.R_B - np.eye(3)) @ t + self.t_B
+        tau_len_m = np.sqrt(_dot(tau_m, tau_m))
+        u = (tau_m / np.maximum(tau_len_m, 1e-300)[:, None])[self.motion]
+        tau_len = tau_len_m[self.motion]
+        f = _dot(u, _cross(b, c))
+        gb = _cross(c, u)
+        gb -= _dot(gb, b)[:, None] * b
+        gc = _cross(u, b)
+        gc -= _dot(gc, c)[:, None] * c
+        den = np.sqrt(_dot(gb, gb)) + np.sqrt(_dot(gc, gc))
         ok = (tau_len > 1e-12 * self.scale) & (den > 1e-9)
         r = np.where(ok, f / np.where(ok, den, 1.0), 0.0)
         return r, ok

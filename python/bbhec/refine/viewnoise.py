@@ -45,44 +45,65 @@ class _Model:
         self.pairs = pairs
         self.R_B0, self.t_B0 = res.R_B.copy(), res.t_B.copy()
 
-    def residuals_lr(self, px: np.ndarray, dl: np.ndarray, dr: np.ndarray) -> np.ndarray:
-        """Residuals with per-motion left (view i) and right (view j) corrections (M, 6)."""
+    def _set_motions(self, dl: np.ndarray, dr: np.ndarray, Li: np.ndarray,
+                     Rr: np.ndarray) -> None:
+        """Every motion corrected: ``R_B' = Li R_B Rr``, ``t_B' = Li (R_B β_j + t_B − β_i)``
+        with ``Li = exp(−φ_i)``, ``Rr = exp(φ_j)`` given (M, 3, 3) and the shifts of dl, dr."""
         res = self.res
-        Li = np.swapaxes(R_from_rotvecs(dl[:, :3]), 1, 2)                  # exp(-φ_i)
-        res.R_B = Li @ self.R_B0 @ R_from_rotvecs(dr[:, :3])
+        res.R_B = Li @ self.R_B0 @ Rr
         res.t_B = np.einsum("mij,mj->mi", Li, np.einsum("mij,mj->mi", self.R_B0, dr[:, 3:])
                             + self.t_B0 - dl[:, 3:])
-        res.RB_c = res.R_B[res.motion]
-        return res.at(*res.transform(px))[0]
+
+    @staticmethod
+    def _left(dl: np.ndarray) -> np.ndarray:
+        return np.swapaxes(R_from_rotvecs(dl[:, :3]), 1, 2)              # exp(-φ_i)
+
+    def residuals_lr(self, px: np.ndarray, dl: np.ndarray, dr: np.ndarray) -> np.ndarray:
+        """Residuals with per-motion left (view i) and right (view j) corrections (M, 6)."""
+        self._set_motions(dl, dr, self._left(dl), R_from_rotvecs(dr[:, :3]))
+        return self.res.at(*self.res.transform(px))[0]
 
     def residuals(self, px: np.ndarray, d: np.ndarray) -> np.ndarray:
         return self.residuals_lr(px, d[self.pairs[:, 0]], d[self.pairs[:, 1]])
 
     def jacobian(self, px: np.ndarray, d: np.ndarray, scale: float):
         """Sparse (N, 6 + 6V) ∂r/∂(x, δ): 6 dense columns, then each row's 6 + 6 columns of
-        its motion's two views."""
+        its motion's two views.  Central differences; the motions' rotations are computed once
+        and again only for a rotation step of their own side."""
         from scipy import sparse
 
         res = self.res
         N, V = res.rays_i.shape[0], d.shape[0]
         dl, dr = d[self.pairs[:, 0]], d[self.pairs[:, 1]]
+        Li, Rr = self._left(dl), R_from_rotvecs(dr[:, :3])
         vi = self.pairs[res.motion, 0]
         vj = self.pairs[res.motion, 1]
         Jx = np.empty((N, 6))
         Jl = np.empty((N, 6))
         Jr = np.empty((N, 6))
+
+        def at(p, dl_, dr_, Li_, Rr_):
+            self._set_motions(dl_, dr_, Li_, Rr_)
+            return res.at(*res.transform(p))[0]
+
+        self._set_motions(dl, dr, Li, Rr)
         for k in range(6):
             h = 1e-6 if k < 3 else 1e-6 * scale
             e = np.zeros(6)
             e[k] = h
-            Jx[:, k] = (self.residuals_lr(px + e, dl, dr)
-                        - self.residuals_lr(px - e, dl, dr)) / (2 * h)
+            Jx[:, k] = (res.at(*res.transform(px + e))[0]
+                        - res.at(*res.transform(px - e))[0]) / (2 * h)
+        for k in range(6):
+            h = 1e-6 if k < 3 else 1e-6 * scale
             D = np.zeros_like(dl)
             D[:, k] = h
-            Jl[:, k] = (self.residuals_lr(px, dl + D, dr)
-                        - self.residuals_lr(px, dl - D, dr)) / (2 * h)
-            Jr[:, k] = (self.residuals_lr(px, dl, dr + D)
-                        - self.residuals_lr(px, dl, dr - D)) / (2 * h)
+            lp, lm = dl + D, dl - D
+            Lp, Lm = (self._left(lp), self._left(lm)) if k < 3 else (Li, Li)
+            Jl[:, k] = (at(px, lp, dr, Lp, Rr) - at(px, lm, dr, Lm, Rr)) / (2 * h)
+            rp, rm = dr + D, dr - D
+            Rp, Rm = ((R_from_rotvecs(rp[:, :3]), R_from_rotvecs(rm[:, :3])) if k < 3
+                      else (Rr, Rr))
+            Jr[:, k] = (at(px, dl, rp, Li, Rp) - at(px, dl, rm, Li, Rm)) / (2 * h)
         rows = np.repeat(np.arange(N), 18)
         cols = np.concatenate([np.tile(np.arange(6), (N, 1)),
                                6 + 6 * vi[:, None] + np.arange(6)[None],
