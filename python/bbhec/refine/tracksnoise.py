@@ -44,6 +44,8 @@ __all__ = ["refine_tracks_view_noise"]
 #: Robust loss and its scale in σ_r.
 LOSS = "soft_l1"
 LOSS_SCALE = 2.0
+#: Largest B = JcᵀWJp (entries, (6 + 6V) x 3T) that the Schur complement keeps dense.
+DENSE_B_MAX = 4_000_000
 
 
 class _Model:
@@ -123,6 +125,17 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                                6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel()
     pt_cols = (3 * track_rows[:, None] + np.arange(3)[None]).ravel()
 
+    # B = JcᵀWJp is dense where every view sees most points (a board), so it is kept dense
+    # while it is small (sparse products of dense matrices were half of the refinement's time
+    # on kuka_1), sparse on large natural-feature sets.
+    dense_B = n_cam * 3 * T <= DENSE_B_MAX
+
+    def schur_product(B, Ci):
+        """``B · blockdiag(Ci)`` for the (T, 3, 3) inverse point blocks ``Ci``, in B's kind."""
+        if dense_B:
+            return np.matmul(B.reshape(n_cam, T, 1, 3), Ci[None]).reshape(n_cam, 3 * T)
+        return B @ sparse.bsr_matrix((Ci, np.arange(T), np.arange(T + 1)), shape=(3 * T, 3 * T))
+
     def blocks(Jx, Jd, Jp, w, r):
         """The normal equations' blocks at weights ``w``: A = JcᵀWJc over X and the
         corrections (dense, no prior), C (T, 3, 3) each point's JpᵀWJp, B = JcᵀWJp (sparse), and
@@ -138,7 +151,8 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
         gp = np.zeros((T, 3))
         np.add.at(gp, track_rows, wJp * r[:, None])
-        return A, C, (WJc.T @ Jps).tocsr(), Jc.T @ (w * r), gp
+        B = WJc.T @ Jps
+        return A, C, (B.toarray() if dense_B else B.tocsr()), Jc.T @ (w * r), gp
 
     for rnd in range(vce_rounds):
         f_scale = LOSS_SCALE * sig_r
@@ -166,8 +180,8 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                 Cl = C + lam * np.einsum("ti,ij->tij", Dp, np.eye(3))
                 try:
                     Ci = np.linalg.inv(Cl)
-                    BCi = B @ sparse.block_diag(list(Ci), format="csr")
-                    S = A + lam * np.diag(Dc) - np.asarray((BCi @ B.T).todense())
+                    BCi = schur_product(B, Ci)
+                    S = A + lam * np.diag(Dc) - BCi @ B.T
                     dc = np.linalg.solve(S, -(gc - BCi @ gp.reshape(-1)))
                 except np.linalg.LinAlgError:
                     return None
@@ -187,7 +201,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         A, C, B, _, _ = blocks(*jacobians(px, d, pts), w, r)
         A += np.diag(prior)
         Ci = np.linalg.pinv(C, hermitian=True)
-        S = A - np.asarray((B @ sparse.block_diag(list(Ci), format="csr") @ B.T).todense())
+        S = A - schur_product(B, Ci) @ B.T
         Sinv = np.linalg.pinv(S, hermitian=True)
         (sig_r, sig_phi, sig_b), done = variance_components(
             r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
