@@ -44,8 +44,10 @@ __all__ = ["refine_tracks_view_noise"]
 #: Robust loss and its scale in σ_r.
 LOSS = "soft_l1"
 LOSS_SCALE = 2.0
-#: Largest B = JcᵀWJp (entries, (6 + 6V) x 3T) that the Schur complement keeps dense.
+#: Largest B = JcᵀWJp (entries, (6 + 6V) x 3T) that the Schur complement keeps dense, and the
+#: least fill (its nonzeros over its size) to do so.
 DENSE_B_MAX = 4_000_000
+DENSE_B_MIN_FILL = 0.5
 
 
 class _Model:
@@ -125,10 +127,13 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                                6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel()
     pt_cols = (3 * track_rows[:, None] + np.arange(3)[None]).ravel()
 
-    # B = JcᵀWJp is dense where every view sees most points (a board), so it is kept dense
-    # while it is small (sparse products of dense matrices were half of the refinement's time
-    # on kuka_1), sparse on large natural-feature sets.
-    dense_B = n_cam * 3 * T <= DENSE_B_MAX
+    # B = JcᵀWJp is dense where every view sees every point (a board seen whole), and then kept
+    # dense while it is small (sparse products of that dense matrix were half of the
+    # refinement's time on kuka_1); sparse where the tracks are short (natural features, or
+    # a board's tracks cut by the held-out motions of a fold: 3.0 s sparse, 4.1 s dense).
+    # B's nonzeros: X's 6 rows in every point's 3 columns, and each observation's view's 6.
+    dense_B = (n_cam * 3 * T <= DENSE_B_MAX
+               and 18 * (T + n) >= DENSE_B_MIN_FILL * n_cam * 3 * T)
 
     def schur_product(B, Ci):
         """``B · blockdiag(Ci)`` for the (T, 3, 3) inverse point blocks ``Ci``, in B's kind."""
