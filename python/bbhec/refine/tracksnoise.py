@@ -136,10 +136,13 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                and 18 * (T + n) >= DENSE_B_MIN_FILL * n_cam * 3 * T)
 
     def schur_product(B, Ci):
-        """``B · blockdiag(Ci)`` for the (T, 3, 3) inverse point blocks ``Ci``, in B's kind."""
+        """``(B · blockdiag(Ci), B · blockdiag(Ci) · Bᵀ)`` for the (T, 3, 3) inverse point
+        blocks ``Ci``: the first in B's kind, the second a dense array."""
         if dense_B:
-            return np.matmul(B.reshape(n_cam, T, 1, 3), Ci[None]).reshape(n_cam, 3 * T)
-        return B @ sparse.bsr_matrix((Ci, np.arange(T), np.arange(T + 1)), shape=(3 * T, 3 * T))
+            BCi = np.matmul(B.reshape(n_cam, T, 1, 3), Ci[None]).reshape(n_cam, 3 * T)
+            return BCi, BCi @ B.T
+        BCi = B @ sparse.bsr_matrix((Ci, np.arange(T), np.arange(T + 1)), shape=(3 * T, 3 * T))
+        return BCi, (BCi @ B.T).toarray()
 
     def blocks(Jx, Jd, Jp, w, r):
         """The normal equations' blocks at weights ``w``: A = JcᵀWJc over X and the
@@ -185,8 +188,8 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                 Cl = C + lam * np.einsum("ti,ij->tij", Dp, np.eye(3))
                 try:
                     Ci = np.linalg.inv(Cl)
-                    BCi = schur_product(B, Ci)
-                    S = A + lam * np.diag(Dc) - BCi @ B.T
+                    BCi, BCiBt = schur_product(B, Ci)
+                    S = A + lam * np.diag(Dc) - BCiBt
                     dc = np.linalg.solve(S, -(gc - BCi @ gp.reshape(-1)))
                 except np.linalg.LinAlgError:
                     return None
@@ -206,7 +209,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         A, C, B, _, _ = blocks(*jacobians(px, d, pts), w, r)
         A += np.diag(prior)
         Ci = np.linalg.pinv(C, hermitian=True)
-        S = A - schur_product(B, Ci) @ B.T
+        S = A - schur_product(B, Ci)[1]
         Sinv = np.linalg.pinv(S, hermitian=True)
         (sig_r, sig_phi, sig_b), done = variance_components(
             r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
