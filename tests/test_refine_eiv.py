@@ -104,3 +104,19 @@ def test_view_noise_does_not_hurt_without_robot_noise_and_auto_keeps_it():
         assert c.chosen == "view-noise" and abs(c.relative_difference) < 0.05, c
     a, b = _rms(plain), _rms(eiv)
     assert b[0] < 1.25 * a[0] and b[1] < 1.25 * a[1], (a, b)
+
+
+def test_model_choice_same_with_folds_in_parallel(monkeypatch):
+    """The folds of the model choice run two at a time: the same scores as one at a time."""
+    from bbhec.refine.select import choose_model
+
+    from bbhec.refine import select
+
+    p = noisy_robot_problem(1, robot=True)
+    m = np.ones(p.n_corr, dtype=bool)
+    assert p.n_corr < select.FOLD_THREADS_MIN_CORRESPONDENCES   # (so the test lowers it)
+    monkeypatch.setattr(select, "FOLD_THREADS_MIN_CORRESPONDENCES", 0)
+    one = choose_model(p, p.X_true, m, loss="cauchy", threads=1)
+    two = choose_model(p, p.X_true, m, loss="cauchy", threads=2)
+    assert one.folds == two.folds >= 2
+    assert one.scores == two.scores and one.chosen == two.chosen

@@ -534,7 +534,8 @@ def solve(
             from .refine.select import choose_model
 
             progress({"message": "choosing the noise model (cross-validation over the motions)"})
-            refinement.model_choice = choose_model(problem, refinement.X, inliers, loss=loss)
+            refinement.model_choice = choose_model(problem, refinement.X, inliers, loss=loss,
+                                                   threads=opts.threads)
             model = refinement.model_choice.chosen
         if model == "tracks":
             from .refine.tracks import refine_tracks

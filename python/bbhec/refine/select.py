@@ -34,6 +34,7 @@ whose own held-out motions the per-view model predicted far better.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -54,6 +55,12 @@ MIN_MOTIONS = 6
 MARGIN = 0.01
 #: ... and by more than this many standard errors of that average (a one-sided z-test).
 Z_REJECT = 2.0
+#: Most folds fitted at once (threads; measured on 2 cores only) ...
+FOLD_THREADS = 2
+#: ... on problems of at least this many correspondences: on fewer the fits are Python-bound
+#: and two threads only contend for the GIL (the README sample, 180: refinement 3.7-4.2 s one
+#: fold at a time, 4.2-5.1 s two).
+FOLD_THREADS_MIN_CORRESPONDENCES = 1000
 
 
 @dataclass
@@ -82,8 +89,11 @@ class ModelChoice:
 
 
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
-                 loss_scale: float = 2.0, score_loss: str = "cauchy") -> ModelChoice:
-    """Cross-validate the plain and the view-noise refinement over motion folds (module doc)."""
+                 loss_scale: float = 2.0, score_loss: str = "cauchy",
+                 threads: int = 0) -> ModelChoice:
+    """Cross-validate the plain and the view-noise refinement over motion folds (module doc);
+    ``threads`` folds at a time, at most :data:`FOLD_THREADS` (0: that many, or the cores if
+    fewer), one on small problems. The answer does not depend on it."""
     mask = np.asarray(mask, dtype=bool)
     motions = np.unique(problem.pair_index[mask])
     if motions.size < MIN_MOTIONS:
@@ -92,7 +102,6 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     K = int(min(folds, motions.size))
     eiv_name = "tracks-view-noise" if has_tracks(problem, mask) else "view-noise"
     eiv_fit = refine_tracks_view_noise if eiv_name == "tracks-view-noise" else refine_view_noise
-    per_fold = []  # (plain, robot-noise model) mean held-out score per fold
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
 
@@ -101,15 +110,34 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         r, ok = res.at(res.R0, res.t0)
         return robust_cost(r[ok], score_loss, f_scale) / max(int(ok.sum()), 1)
 
-    for k in range(K):
+    def fold(k):
         held = motions[k::K]
         test = mask & np.isin(problem.pair_index, held)
         train = mask & ~test
         if not test.any() or np.unique(problem.pair_index[train]).size < 4:
-            continue
+            return None
         plain = refine(problem, base.X, train, loss=loss)
         eiv = eiv_fit(problem, plain.X, train)
-        per_fold.append([score(plain.X, test), score(eiv.X, test)])
+        return [score(plain.X, test), score(eiv.X, test)]
+
+    # The folds are independent: two at a time (numpy releases the GIL in its loops; the same
+    # scores, kuka_1 17.0-20.5 s against 26.5-29.0 s one at a time, koide_calib_a 3.1-4.0 s
+    # against 3.9-4.6 s), BLAS on one thread for the whole section (the fits' own limits then
+    # nest inside it, and restore it in any order).
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        workers = min(threads or (os.cpu_count() or 1), FOLD_THREADS)
+        if int(mask.sum()) < FOLD_THREADS_MIN_CORRESPONDENCES:
+            workers = 1
+        ex = ThreadPoolExecutor(workers)
+        try:
+            per_fold = [f for f in ex.map(fold, range(K)) if f is not None]
+        finally:
+            # On Ctrl-C the folds not started are dropped (at most the running ones finish).
+            ex.shutdown(wait=True, cancel_futures=True)
     if len(per_fold) < 2:
         return ModelChoice(chosen=eiv_name, folds=len(per_fold),
                            note="too few folds to test the robot-noise model; kept")
