@@ -45,6 +45,30 @@ def test_tracks_link_the_shared_observations_and_nothing_else():
     assert tq.n_tracks == q.n_corr and tq.mean_views == 2.0 and not has_tracks(q)
 
 
+def test_track_residuals_same_on_dense_and_sparse_tracks():
+    """track_residuals moves every point into every camera where the tracks are dense and
+    each view's observations by one product where they are not: both give the plain formula."""
+    from bbhec.geometry import inv_T
+    from bbhec.refine.tracks import _tangent_basis, _triangulate, track_residuals
+
+    p = chain_problem(2, views=8, noise_px=0.5)
+    rng = np.random.default_rng(0)
+    for keep in (np.ones(p.n_corr, bool), p.pair_index % 3 != 1):   # dense, then cut tracks
+        tr = build_tracks(p, keep)
+        W = np.asarray(p.solver_poses) @ p.X_true[None]
+        pts = _triangulate(tr, W) + rng.normal(scale=1e-3, size=(tr.n_tracks, 3))
+        e1, e2 = _tangent_basis(tr.ray)
+        dense = W.shape[0] * tr.n_tracks <= 2 * tr.view.size
+        assert dense == bool(keep.all())
+        Wi = np.stack([inv_T(w) for w in W])
+        q = np.einsum("nij,nj->ni", Wi[tr.view, :3, :3], pts[tr.track]) + Wi[tr.view, :3, 3]
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        want = np.column_stack([np.sum(e1 * q, 1), np.sum(e2 * q, 1)])
+        got = track_residuals(tr, e1, e2, W, pts)
+        assert np.abs(want).max() > 1e-5
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+
+
 def test_tracks_are_nearer_the_truth_than_the_pairwise_fit():
     pair, track = [], []
     for seed in range(4):

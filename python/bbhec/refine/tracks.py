@@ -81,6 +81,16 @@ class Tracks:
     #: Number of tracks.
     n_tracks: int
 
+    def by_view(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The observations sorted by view (stable): their order, the tracks in that order and
+        the (V_max + 2,) start of each view's run (computed once)."""
+        if getattr(self, "_by_view", None) is None:
+            order = np.argsort(self.view, kind="stable")
+            edges = np.searchsorted(self.view[order],
+                                    np.arange(int(self.view.max(initial=-1)) + 2))
+            self._by_view = (order, self.track[order], edges)
+        return self._by_view
+
     @property
     def views_per_track(self) -> np.ndarray:
         return np.bincount(self.track, minlength=self.n_tracks)
@@ -192,14 +202,21 @@ def track_residuals(tr: Tracks, e1: np.ndarray, e2: np.ndarray, W_cam: np.ndarra
     Where most views see most points (a board: n_obs near V·T) every point is moved into every
     camera at once and the observations gathered from that (V, 3, T) array, 2.7x faster on
     kuka_1 than a rotation gathered per observation, which the sparse natural-feature tracks
-    keep."""
+    keep, each view's by one product."""
     V, T = W_cam.shape[0], pts.shape[0]
     if V * T <= 2 * tr.view.size:
         # (V, T, 3): row t of view v is (P_t − c_v)ᵀ R_v = (R_vᵀ (P_t − c_v))ᵀ.
         pc = ((pts[None] - W_cam[:, None, :3, 3]) @ W_cam[:, :3, :3])[tr.view, tr.track]
     else:
-        pc = np.einsum("nji,nj->ni", W_cam[:, :3, :3][tr.view],
-                       pts[tr.track] - W_cam[:, :3, 3][tr.view])
+        # Each view's observations by one matrix product (0.88 ms against 1.43 ms for a
+        # rotation gathered per observation, a kuka_1 fold's 2,856 tracks).
+        order, track, edges = tr.by_view()
+        P = pts[track]
+        pc = np.empty_like(P)
+        for v in range(edges.size - 1):
+            lo, hi = edges[v], edges[v + 1]
+            if hi > lo:
+                pc[order[lo:hi]] = (P[lo:hi] - W_cam[v, :3, 3]) @ W_cam[v, :3, :3]
     pc /= np.maximum(np.sqrt(pc[:, 0] ** 2 + pc[:, 1] ** 2 + pc[:, 2] ** 2), 1e-300)[:, None]
     out = np.empty((pc.shape[0], 2))
     out[:, 0] = e1[:, 0] * pc[:, 0] + e1[:, 1] * pc[:, 1] + e1[:, 2] * pc[:, 2]
