@@ -200,9 +200,9 @@ def track_residuals(tr: Tracks, e1: np.ndarray, e2: np.ndarray, W_cam: np.ndarra
     world-from-camera poses ``W_cam`` (V, 4, 4).
 
     Where most views see most points (a board: n_obs near V·T) every point is moved into every
-    camera at once and the observations gathered from that (V, 3, T) array, 2.7x faster on
-    kuka_1 than a rotation gathered per observation, which the sparse natural-feature tracks
-    keep, each view's by one product."""
+    camera at once and the observations gathered from that (V, T, 3) array, 2.7x faster on
+    kuka_1 than a rotation gathered per observation; elsewhere (natural features, tracks cut by
+    a fold) each view's observations are moved by one product."""
     V, T = W_cam.shape[0], pts.shape[0]
     if V * T <= 2 * tr.view.size:
         # (V, T, 3): row t of view v is (P_t − c_v)ᵀ R_v = (R_vᵀ (P_t − c_v))ᵀ.
