@@ -147,8 +147,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     def blocks(Jx, Jd, Jp, w, r):
         """The normal equations' blocks at weights ``w``: A = JcᵀWJc over X and the
         corrections (dense, no prior), C (T, 3, 3) each point's JpᵀWJp, B = JcᵀWJp (dense or
-        sparse, ``dense_B``), and
-        the gradients JcᵀWr, (T, 3) JpᵀWr."""
+        sparse, ``dense_B``), and the gradients JcᵀWr, (T, 3) JpᵀWr."""
         Jc = sparse.csr_matrix((np.concatenate([Jx, Jd], axis=1).ravel(),
                                 (np.repeat(rows, 12), cam_cols)), shape=(2 * n, n_cam))
         Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3), pt_cols)),
