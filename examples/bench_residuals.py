@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bbhec.geometry import random_rotation
 from bbhec.io import load_corr
 from bbhec.refine import Residuals
 
@@ -57,12 +58,7 @@ def main(paths: list[str]) -> None:
     for path in paths:
         p = load_corr(path)
         rng = np.random.default_rng(0)
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        w, x, y, z = q
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        R = random_rotation(rng)
         t = rng.normal(size=3) * 0.1
         res = Residuals(p.rays1, p.rays2, p.pair_index, p.R_B, p.t_B, R, t)
         diff = float(np.max(np.abs(res.at(R, t)[0] - baseline_at(res, R, t))))

@@ -58,9 +58,13 @@ class _Model:
     def _left(dl: np.ndarray) -> np.ndarray:
         return np.swapaxes(R_from_rotvecs(dl[:, :3]), 1, 2)              # exp(-φ_i)
 
-    def residuals_lr(self, px: np.ndarray, dl: np.ndarray, dr: np.ndarray) -> np.ndarray:
-        """Residuals with per-motion left (view i) and right (view j) corrections (M, 6)."""
-        self._set_motions(dl, dr, self._left(dl), R_from_rotvecs(dr[:, :3]))
+    def residuals_lr(self, px: np.ndarray, dl: np.ndarray, dr: np.ndarray,
+                     Li: Optional[np.ndarray] = None,
+                     Rr: Optional[np.ndarray] = None) -> np.ndarray:
+        """Residuals with per-motion left (view i) and right (view j) corrections (M, 6);
+        ``Li = exp(−φ_i)``, ``Rr = exp(φ_j)`` computed from them unless given."""
+        self._set_motions(dl, dr, self._left(dl) if Li is None else Li,
+                          R_from_rotvecs(dr[:, :3]) if Rr is None else Rr)
         return self.res.at(*self.res.transform(px))[0]
 
     def residuals(self, px: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -82,10 +86,6 @@ class _Model:
         Jl = np.empty((N, 6))
         Jr = np.empty((N, 6))
 
-        def at(p, dl_, dr_, Li_, Rr_):
-            self._set_motions(dl_, dr_, Li_, Rr_)
-            return res.at(*res.transform(p))[0]
-
         self._set_motions(dl, dr, Li, Rr)
         for k in range(6):
             h = 1e-6 if k < 3 else 1e-6 * scale
@@ -99,11 +99,13 @@ class _Model:
             D[:, k] = h
             lp, lm = dl + D, dl - D
             Lp, Lm = (self._left(lp), self._left(lm)) if k < 3 else (Li, Li)
-            Jl[:, k] = (at(px, lp, dr, Lp, Rr) - at(px, lm, dr, Lm, Rr)) / (2 * h)
+            Jl[:, k] = (self.residuals_lr(px, lp, dr, Lp, Rr)
+                        - self.residuals_lr(px, lm, dr, Lm, Rr)) / (2 * h)
             rp, rm = dr + D, dr - D
             Rp, Rm = ((R_from_rotvecs(rp[:, :3]), R_from_rotvecs(rm[:, :3])) if k < 3
                       else (Rr, Rr))
-            Jr[:, k] = (at(px, dl, rp, Li, Rp) - at(px, dl, rm, Li, Rm)) / (2 * h)
+            Jr[:, k] = (self.residuals_lr(px, dl, rp, Li, Rp)
+                        - self.residuals_lr(px, dl, rm, Li, Rm)) / (2 * h)
         rows = np.repeat(np.arange(N), 18)
         cols = np.concatenate([np.tile(np.arange(6), (N, 1)),
                                6 + 6 * vi[:, None] + np.arange(6)[None],
