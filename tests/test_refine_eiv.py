@@ -106,6 +106,51 @@ def test_view_noise_does_not_hurt_without_robot_noise_and_auto_keeps_it():
     assert b[0] < 1.25 * a[0] and b[1] < 1.25 * a[1], (a, b)
 
 
+def test_view_noise_on_exact_poses_reaches_the_floor_and_says_so():
+    """Exact robot poses: the scales' fixed point is 0, which the variance components approach
+    only geometrically.  A group the data check less than half a degree of freedom of goes to
+    its floor at once and is reported unresolved: the same X as the plain update run to its
+    end, in fewer rounds; a noisy robot's groups stay resolved."""
+    from bbhec.refine import viewnoise
+
+    p = noisy_robot_problem(0, robot=False)
+    m = np.ones(p.n_corr, dtype=bool)
+    r0 = refine(p, p.X_true, m, loss="cauchy")
+    real = viewnoise.variance_components
+
+    def run(rule: bool, rounds: int):
+        calls = []
+
+        def counted(*a, **k):
+            out = real(*a, **k)
+            calls.append(out)
+            return out
+
+        old = viewnoise.UNRESOLVED_REDUNDANCY
+        try:
+            viewnoise.variance_components = counted
+            viewnoise.UNRESOLVED_REDUNDANCY = old if rule else -math.inf
+            return refine_view_noise(p, r0.X, m, em_rounds=rounds), calls
+        finally:
+            viewnoise.variance_components = real
+            viewnoise.UNRESOLVED_REDUNDANCY = old
+
+    fit, calls = run(True, 40)
+    assert calls[-1][1], "did not settle in 40 rounds"
+    assert set(fit.unresolved) == {"rotation", "translation"}, fit.unresolved
+    assert calls[-1][2] == fit.unresolved
+    assert fit.sigma_rot_rad <= 1.02 * viewnoise.SIGMA_ROT_FLOOR
+    assert fit.to_dict()["unresolved"] == ["rotation", "translation"]
+    plain, plain_calls = run(False, 80)
+    assert plain.unresolved == ()
+    assert len(calls) < 0.75 * len(plain_calls), (len(calls), len(plain_calls))
+    d = truth_errors(fit.X, plain.X)
+    assert d[0] < 2e-3 and d[1] < 2e-4, d
+    noisy = noisy_robot_problem(0)
+    r0 = refine(noisy, noisy.X_true, m, loss="cauchy")
+    assert refine_view_noise(noisy, r0.X, m).unresolved == ()
+
+
 def test_model_choice_same_with_folds_in_parallel(monkeypatch):
     """The folds of the model choice run two at a time: the same scores as one at a time."""
     from bbhec.refine.select import choose_model

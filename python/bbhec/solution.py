@@ -389,10 +389,18 @@ class Solution:
             if r.pose_noise is not None:
                 pn = r.pose_noise
                 per = pn.per
-                lines.append(f"    with the robot's pose errors modelled per {per}: estimated "
-                             f"1-sigma {math.degrees(pn.sigma_rot_rad):.3g}° / "
-                             f"{pn.sigma_trans:.3g} {unit} per {per.split(',')[0]}, images "
-                             f"{math.degrees(pn.sigma_r_rad):.3g}°")
+                un = set(pn.unresolved)
+                rot = ("not resolved" if "rotation" in un
+                       else f"{math.degrees(pn.sigma_rot_rad):.3g}°")
+                tra = "not resolved" if "translation" in un else f"{pn.sigma_trans:.3g} {unit}"
+                line = (f"    with the robot's pose errors modelled per {per}: estimated "
+                        f"1-sigma {rot} / {tra} per {per.split(',')[0]}, images "
+                        f"{math.degrees(pn.sigma_r_rad):.3g}°")
+                if un:
+                    line += (" (the data cannot tell the robot's "
+                             + " and ".join(g for g in ("rotation", "translation") if g in un)
+                             + " error from 0: taken as exact)")
+                lines.append(line)
         lines.append(f"  max angular error:        {self.error_deg:.6g} deg{over}")
         if self.linf is not None:
             lines.append(f"  L∞ optimum:               {math.degrees(self.linf.error_rad):.6g} deg "

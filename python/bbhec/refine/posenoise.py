@@ -66,6 +66,10 @@ class PoseNoiseRefinement:
     #: marginalised over the corrections (and the track points), where the model gives one
     #: (:mod:`bbhec.refine.tracksnoise`), else None.
     covariance_X: Optional[np.ndarray] = None
+    #: Robot error groups ("rotation", "translation") the data do not resolve: their sigma is
+    #: at its floor, so those parts of the poses are taken as exact
+    #: (:func:`bbhec.refine.viewnoise.variance_components`).
+    unresolved: tuple = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {"model": f"robot pose errors per {self.per} (errors in variables)",
@@ -74,6 +78,7 @@ class PoseNoiseRefinement:
                 "sigma_robot_translation": float(self.sigma_trans),
                 "largest_correction_deg": float(np.degrees(np.max(np.linalg.norm(
                     self.corrections[:, :3], axis=1), initial=0.0))),
+                "unresolved": list(self.unresolved),
                 "iterations": int(self.iterations)}
 
 

@@ -162,6 +162,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         B = WJc.T @ Jps
         return A, C, (B.toarray() if dense_B else B.tocsr()), Jc.T @ (w * r), gp
 
+    unresolved: tuple = ()
     for rnd in range(vce_rounds):
         f_scale = LOSS_SCALE * sig_r
         prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
@@ -211,7 +212,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         Ci = np.linalg.pinv(C, hermitian=True)
         S = A - schur_product(B, Ci)[1]
         Sinv = np.linalg.pinv(S, hermitian=True)
-        (sig_r, sig_phi, sig_b), done = variance_components(
+        (sig_r, sig_phi, sig_b), done, unresolved = variance_components(
             r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
@@ -219,4 +220,5 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start,
                                n_used=int(problem.n_corr if mask is None else np.sum(mask)),
-                               per="view, over tracks", covariance_X=Sinv[:6, :6].copy())
+                               per="view, over tracks", covariance_X=Sinv[:6, :6].copy(),
+                               unresolved=unresolved)

@@ -121,11 +121,20 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
     return np.asarray((J.T @ (sparse.diags(w) @ J)).todense())
 
 
+#: A prior group whose redundancy falls below this (its rows check less than half a degree of
+#: freedom) is not resolved by the data: its sigma goes to its floor at once (those parts of the
+#: robot poses are taken as exact) instead of shrinking by a constant factor per round.
+UNRESOLVED_REDUNDANCY = 0.5
+#: The floor of the robot rotation sigma (radians; the translation's is 1e-12 x the scale).
+SIGMA_ROT_FLOOR = 1e-9
+
+
 def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prior: np.ndarray,
                         n_par: int, d: np.ndarray, used: np.ndarray, sigmas: tuple,
-                        scale: float) -> tuple[tuple, bool]:
-    """One update of (σ_r, σ_φ, σ_β) (Förstner's variance components) and whether it settled
-    (every scale within 2 %).
+                        scale: float) -> tuple[tuple, bool, tuple]:
+    """One update of (σ_r, σ_φ, σ_β) (Förstner's variance components), whether it settled
+    (every scale within 2 %, or at its floor) and which robot groups the data do not resolve
+    (``"rotation"``, ``"translation"``).
 
     ``r``, ``w``: the image residuals and their robust weights ρ'; ``post_var``: the diagonal of
     H⁻¹ over the unknowns whose first 6 are X's and the next 6V the corrections (then any
@@ -133,7 +142,15 @@ def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prio
     all unknowns; ``d`` (V, 6) the corrections, ``used`` the views that have any residual.
     Image: σ_r² ← Σ w r² / (Σ w − (n_par − tr(H⁻¹ P))).  Prior groups: σ² ← Σδ² / r_g with
     r_g = n_g − tr(H⁻¹ P_g) their redundancy (the same fixed point as EM's (Σδ² + tr H⁻¹_g) /
-    n_g, reached in far fewer rounds when the true scale is small)."""
+    n_g, reached in far fewer rounds when the true scale is small).
+
+    Where the robot is exact (a synthetic set), that fixed point is σ = 0, and the update
+    approaches it only geometrically while the group's redundancy r_g shrinks with it: on the
+    README sample σ_β fell by about 0.6 per round, then σ_φ likewise, and 15 rounds ended
+    mid-way (σ_φ 0.0003° reported) where 40 reached the floors.  A group with
+    r_g < :data:`UNRESOLVED_REDUNDANCY` is therefore set to its floor at once (the data check
+    less than half a degree of freedom of it, so they cannot tell its scale from 0), and counts
+    as settled once a round has run with it there (the other scales move when it drops)."""
     sig_r, sig_phi, sig_b = sigmas
     V = d.shape[0]
     k = prior.size
@@ -141,13 +158,21 @@ def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prio
     new_r = math.sqrt(float(np.sum(w * r ** 2) / max(np.sum(w) - hat, 1.0)))
     post = post_var[6:6 + 6 * V].reshape(V, 6)[used]
     m = int(used.sum())
-    red_phi = max(3 * m - float(np.sum(post[:, :3])) / sig_phi ** 2, 1.0)
-    red_b = max(3 * m - float(np.sum(post[:, 3:])) / sig_b ** 2, 1.0)
-    new_phi = math.sqrt(float(np.sum(d[used, :3] ** 2)) / red_phi)
-    new_b = math.sqrt(float(np.sum(d[used, 3:] ** 2)) / red_b)
-    done = (abs(new_r / sig_r - 1) < 0.02 and abs(new_phi / sig_phi - 1) < 0.02
-            and abs(new_b / sig_b - 1) < 0.02)
-    return (max(new_r, 1e-12), max(new_phi, 1e-9), max(new_b, 1e-12 * scale)), done
+    floors = (SIGMA_ROT_FLOOR, 1e-12 * scale)
+    new, settled, unresolved = [], [], []
+    for name, cols, sig, floor in (("rotation", slice(0, 3), sig_phi, floors[0]),
+                                   ("translation", slice(3, 6), sig_b, floors[1])):
+        red = 3 * m - float(np.sum(post[:, cols])) / sig ** 2
+        if red < UNRESOLVED_REDUNDANCY:
+            new.append(floor)
+            settled.append(sig <= 1.02 * floor)   # settled once a round ran at the floor
+            unresolved.append(name)
+            continue
+        s = max(math.sqrt(float(np.sum(d[used, cols] ** 2)) / max(red, 1.0)), floor)
+        new.append(s)
+        settled.append(abs(s / sig - 1) < 0.02)
+    done = abs(new_r / sig_r - 1) < 0.02 and all(settled)
+    return (max(new_r, 1e-12), new[0], new[1]), done, tuple(unresolved)
 
 
 def refine_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
@@ -180,6 +205,7 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
     sig_phi = max(10 * sig_r, 1e-6)
     sig_b = max(1e-2 * scale, 1e-12)
     iters = 0
+    unresolved: tuple = ()
     H = np.eye(n_par)
     for rnd in range(em_rounds):
         f_scale = 2.0 * sig_r
@@ -222,7 +248,7 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
         J = model.jacobian(px, d, scale)
         H = _normal(J, w / sig_r ** 2) + np.diag(prior)
         Hinv = np.linalg.pinv(H, hermitian=True)
-        (sig_r, sig_phi, sig_b), done = variance_components(
+        (sig_r, sig_phi, sig_b), done, unresolved = variance_components(
             r, w, np.diag(Hinv), prior, n_par, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
@@ -230,4 +256,4 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
     return PoseNoiseRefinement(X=make_T(R, t), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start, n_used=int(sel.sum()),
-                               per="view")
+                               per="view", unresolved=unresolved)
