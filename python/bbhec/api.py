@@ -32,7 +32,7 @@ REFINE_MODELS = ("auto", "tracks-view-noise", "tracks", "view-noise", "pose-nois
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
 PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
                "board", "board_robot_noise", "board_intrinsics", "board_robot_rotation",
-               "board_jackknife_blocks")
+               "board_jackknife_blocks", "board_scale")
 #: The search's tuning options (None: the core's default), by kind: counts (integers >= 1),
 #: half-sides of rotation cubes (radians >= 0) and switches.
 CORE_COUNTS = ("max_cut_rounds", "second_order_max_correspondences", "second_order_prefilter",
@@ -184,6 +184,10 @@ class Options:
     #: 1-sigma where neighbouring views share the robot's errors (default 6;
     #: :mod:`bbhec.target.jackknife`); 0: the bundle adjustment's covariance alone.
     board_jackknife_blocks: int = 6
+    #: Target-based solve: the board's scale against the robot's translations
+    #: (:mod:`bbhec.target.scale`): ``"auto"`` (default) as given unless grossly wrong (then
+    #: estimated), with a warning where it is off; ``"fixed"``; ``"free"`` (estimated).
+    board_scale: str = "auto"
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> "Options":
@@ -288,6 +292,10 @@ class Options:
             raise bad("board_intrinsics", f"must be one of {', '.join(INTRINSICS)}")
         if self.board_robot_rotation not in ROBOT_ROTATION:
             raise bad("board_robot_rotation", f"must be one of {', '.join(ROBOT_ROTATION)}")
+        from .target import SCALE_MODES
+
+        if self.board_scale not in SCALE_MODES:
+            raise bad("board_scale", f"must be one of {', '.join(SCALE_MODES)}")
         if isinstance(self.board_jackknife_blocks, bool) or \
                 not isinstance(self.board_jackknife_blocks, int) or self.board_jackknife_blocks < 0:
             raise bad("board_jackknife_blocks", "must be an integer >= 0 (0: no jackknife)")
@@ -644,7 +652,8 @@ def _board(problem: Problem, opts: Options, X_2d2d: np.ndarray):
         return solve_target(problem, TargetOptions(robot_noise=opts.board_robot_noise,
                                                    intrinsics=opts.board_intrinsics,
                                                    robot_rotation=opts.board_robot_rotation,
-                                                   jackknife_blocks=opts.board_jackknife_blocks),
+                                                   jackknife_blocks=opts.board_jackknife_blocks,
+                                                   scale=opts.board_scale),
                             X_start=X_2d2d), None
     except TargetError as exc:
         return None, f"board keys present but the target-based solve did not run: {exc}; X is the 2D-2D answer"

@@ -23,7 +23,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from ..api import BOARD_MODES, REFINE_MODELS
     from ..cli import add_verbosity
     from ..refine import LOSSES
-    from ..target import INTRINSICS, ROBOT_ROTATION
+    from ..target import INTRINSICS, ROBOT_ROTATION, SCALE_MODES
 
     p = subparsers.add_parser(
         "solve", help=HELP, description=HELP + ". The summary goes to stdout, progress to "
@@ -81,6 +81,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="target-based solve: the robot's rotation error 'anisotropic' "
                         "(default: a 3x3 covariance about the gripper axes, estimated where the "
                         "views resolve the robot's errors) or 'isotropic'")
+    p.add_argument("--board-scale", default=None, choices=SCALE_MODES,
+                   help="target-based solve: the board's scale against the robot's "
+                        "translations: 'auto' (default: as given unless grossly wrong, a "
+                        "warning where it is off), 'fixed' (as given, estimate reported) or "
+                        "'free' (estimated)")
     p.add_argument("--board-jackknife-blocks", type=int, default=None, metavar="N",
                    help="target-based solve: blocks of consecutive views of the jackknife that "
                         "sizes the stated 1-sigma (default 6; 0: the bundle adjustment's "
@@ -164,6 +169,8 @@ def options_from_args(args) -> "Options":
         o.board_intrinsics = args.board_intrinsics
     if getattr(args, "board_robot_rotation", None) is not None:
         o.board_robot_rotation = args.board_robot_rotation
+    if getattr(args, "board_scale", None) is not None:
+        o.board_scale = args.board_scale
     if getattr(args, "board_jackknife_blocks", None) is not None:
         o.board_jackknife_blocks = args.board_jackknife_blocks
     if getattr(args, "no_board_robot_noise", False):

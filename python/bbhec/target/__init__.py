@@ -13,7 +13,10 @@ in every camera, hence metric scale and each view's absolute pose.  :func:`solve
    intrinsics refined where a likelihood-ratio test rejects the given ones
    (:mod:`bbhec.target.bundle`);
 4. **a block jackknife** of X over runs of consecutive views, which sizes the stated 1-sigma
-   where the robot's errors are shared by neighbouring views (:mod:`bbhec.target.jackknife`).
+   where the robot's errors are shared by neighbouring views (:mod:`bbhec.target.jackknife`);
+5. **the board's scale checked against the robot's translations** (a wrong square size moves
+   X's translation and is otherwise silent): estimated, reported, corrected where grossly
+   wrong and warned about where off (:mod:`bbhec.target.scale`).
 
 Frames: eye-in-hand ``X = T_gripper_cam``, ``Z = T_base_board``; eye-to-hand ``X = T_base_cam``,
 ``Z = T_gripper_board`` (FORMAT.md).  :func:`bbhec.solve` runs this when the input has board
@@ -22,6 +25,7 @@ keys and reports the target-based X as ``X``, the certified 2D-2D optimum beside
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -32,11 +36,16 @@ from .bundle import (INTRINSICS, LOSSES, ROBOT_ROTATION, BundleOptions, BundleRe
                      bundle_adjust, rotation_whitening)
 from .jackknife import JACKKNIFE_BLOCKS, JackknifeResult, block_jackknife, inflate
 from .relaxation import RelaxationResult, solve_relaxation
+from . import scale as board_scale
 
 __all__ = ["TargetOptions", "TargetSolution", "solve_target", "TargetError", "INTRINSICS",
-           "ROBOT_ROTATION",
+           "ROBOT_ROTATION", "SCALE_MODES",
            "pose_outlier_threshold", "pose_statistics",
            "LOSSES"]
+
+
+#: How the board's scale is treated (:attr:`TargetOptions.scale`, :mod:`bbhec.target.scale`).
+SCALE_MODES = board_scale.MODES
 
 
 class TargetError(RuntimeError):
@@ -62,6 +71,10 @@ class TargetOptions:
     #: Blocks of consecutive views of the jackknife that sizes the stated 1-sigma
     #: (:mod:`bbhec.target.jackknife`; default 6); 0: the bundle adjustment's covariance alone.
     jackknife_blocks: int = JACKKNIFE_BLOCKS
+    #: The board's scale (:mod:`bbhec.target.scale`): ``"auto"`` (default) as given unless the
+    #: robot's translations show it grossly wrong (then estimated), with a warning where it is
+    #: off; ``"fixed"`` as given (estimates reported); ``"free"`` always estimated.
+    scale: str = "auto"
 
     def bundle_options(self) -> BundleOptions:
         return BundleOptions(robot_noise=self.robot_noise, intrinsics=self.intrinsics,
@@ -73,6 +86,8 @@ class TargetOptions:
                 or self.jackknife_blocks < 0:
             raise ValueError("jackknife_blocks must be an integer >= 0, got "
                              f"{self.jackknife_blocks!r}")
+        if self.scale not in SCALE_MODES:
+            raise ValueError(f"scale must be one of {SCALE_MODES}, got {self.scale!r}")
         return self
 
 
@@ -102,6 +117,14 @@ class TargetSolution:
     options: TargetOptions = field(default_factory=TargetOptions)
     #: The block jackknife that sized the stated 1-sigma (None when ``jackknife_blocks`` is 0).
     jackknife: Optional[JackknifeResult] = None
+    #: The board's scale (:mod:`bbhec.target.scale`): ``used`` (the factor the given board
+    #: points were multiplied by; 1 unless estimated), ``estimate`` and ``sigma`` (stated:
+    #: the larger of ``sigma_model`` and ``sigma_jackknife``) of the factor the given points
+    #: should be multiplied by, ``linear`` ({estimate, sigma, rms}: from the PnP poses and the
+    #: robot's translations), ``X_per_percent`` (X's change per 1 % of scale: rotation about the
+    #: camera axes [deg], translation along the gripper axes [robot units]), ``mode``,
+    #: ``action`` ("kept as given", "estimated: grossly wrong", "estimated").
+    scale: Optional[dict] = None
 
     @property
     def covariance_X(self) -> np.ndarray:
@@ -110,7 +133,13 @@ class TargetSolution:
         blocks scaled by the jackknife's factors (:mod:`bbhec.target.jackknife`)."""
         C = self.bundle.covariance_X
         j = self.jackknife
-        return C.copy() if j is None else inflate(C, j.k_rotation, j.k_translation)
+        C = C.copy() if j is None else inflate(C, j.k_rotation, j.k_translation)
+        sc = self.scale
+        if sc is not None and sc["used"] != 1.0 and sc.get("sigma") is not None:
+            # Estimated scale: its uncertainty moves X along ∂X/∂s (radians, robot units).
+            d = np.asarray(sc["X_per_unit"], dtype=float)
+            C = C + np.outer(d, d) * (sc["sigma"] / sc["used"]) ** 2
+        return C
 
     @property
     def rotation_sigma_deg(self) -> np.ndarray:
@@ -150,10 +179,12 @@ class TargetSolution:
         out["pnp"] = {"views": self.pnp_views.tolist(), "rms_px": self.pnp_rms.tolist(),
                       "failed": [[int(v), str(r)] for v, r in self.pnp_failed]}
         out["robot_pose_outliers"] = self.robot_pose_outliers
+        out["scale"] = self.scale
         out["options"] = {"robot_noise": self.options.robot_noise,
                           "intrinsics": self.options.intrinsics, "loss": self.options.loss,
                           "robot_rotation": self.options.robot_rotation,
-                          "jackknife_blocks": self.options.jackknife_blocks}
+                          "jackknife_blocks": self.options.jackknife_blocks,
+                          "scale": self.options.scale}
         out["method"] = ("PnP -> convex relaxation (Clarabel SDP) -> bundle adjustment with "
                          "robot-pose errors and variance component estimation")
         return out
@@ -172,10 +203,42 @@ class TargetSolution:
                 f"{j.k_translation:.3g} from a block jackknife over {len(j.blocks)} runs of "
                 "consecutive views (never below the model's)")
 
-    def warnings(self, units: Optional[str] = None) -> list[str]:
-        """One line per view left out for a gross robot-pose error."""
+    def scale_warning(self, units: Optional[str] = None) -> Optional[str]:
+        """A line where the board's given size disagrees with the robot's translations
+        (:mod:`bbhec.target.scale`), else None."""
+        sc = self.scale
+        if sc is None:
+            return None
         u = units or "robot units"
-        return [f"view {o['view']}'s robot pose looks wrong by {o['rotation_deg']:.3g}° / "
+        lin = sc["linear"]["estimate"]
+        if sc["gross"]:
+            if sc["used"] != 1.0:
+                return (f"the board's given size disagrees with the robot's translations by a "
+                        f"factor {lin:.4g}: its points were scaled by "
+                        f"{sc['estimate'] if sc['estimate'] is not None else sc['used']:.5g} "
+                        "for the target-based solve; check the square size and its unit")
+            return (f"the board's given size disagrees with the robot's translations by a factor "
+                    f"{lin:.4g} (kept as given by --board-scale fixed): X's translation is likely "
+                    "wrong; check the square size and its unit")
+        est, sig = sc["estimate"], sc["sigma"]
+        if est is None or sc["used"] != 1.0:
+            return None
+        off = est - 1.0
+        if abs(off) <= board_scale.WARN_REL or abs(off) <= board_scale.WARN_Z * sig:
+            return None
+        t = np.asarray(sc["X_per_percent"][3:], dtype=float) * 100.0 * off
+        return (f"the robot's translations put the board {100 * off:+.2g} % off its given size "
+                f"(scale {est:.4f} ± {sig:.2g}): if its square size is wrong, X's translation is "
+                f"off by about ({t[0]:+.3g}, {t[1]:+.3g}, {t[2]:+.3g}) {u}; measure the printed "
+                "board, or let bbhec estimate it (--board-scale free)")
+
+    def warnings(self, units: Optional[str] = None) -> list[str]:
+        """One line per view left out for a gross robot-pose error, and one where the board's
+        scale disagrees with the robot's translations."""
+        u = units or "robot units"
+        w = self.scale_warning(units)
+        return ([] if w is None else [w]) + [
+                f"view {o['view']}'s robot pose looks wrong by {o['rotation_deg']:.3g}° / "
                 f"{o['translation']:.3g} {u} (statistic {o['statistic']:.3g} over the threshold "
                 f"{o.get('threshold', float('nan')):.3g}, against the robot noise "
                 "estimated from the other views): left out of the target-based solve"
@@ -218,6 +281,13 @@ class TargetSolution:
                 lines.append(f"  intrinsics {how} ({why}): {k}")
             elif b.intrinsics == "free":
                 lines.append(f"  intrinsics refined: {k}")
+        sc = self.scale
+        if sc is not None and sc["estimate"] is not None:
+            t = np.asarray(sc["X_per_percent"][3:], dtype=float)
+            lines.append(f"  board scale from the robot's translations: {sc['estimate']:.5f} ± "
+                         f"{sc['sigma']:.2g} of the given size ({sc['action']}; linear estimate "
+                         f"{sc['linear']['estimate']:.4f}); X's translation moves "
+                         f"{np.linalg.norm(t):.3g} {u} per 1 %")
         lines += [f"  warning: {w}" for w in self.warnings(units)]
         s, t = self.rotation_sigma_deg, self.translation_sigma
         lines.append(f"  board 1-sigma rotation about camera x/y/z: {s[0]:.3g}°, {s[1]:.3g}°, "
@@ -260,30 +330,84 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
         raise TargetError(str(exc)) from exc
     T_bg = np.asarray(problem.T_base_gripper, dtype=float)[poses.views]
     G = inv_T(T_bg) if problem.setup == "eye-in-hand" else T_bg
-    relax = solve_relaxation(G, poses.T_cam_board, poses.views)
+    C = np.array(poses.T_cam_board, dtype=float, copy=True)
+    relax = solve_relaxation(G, C, poses.views)
+    # The board's scale against the robot's translations (bbhec.target.scale).
+    lin = board_scale.linear_scale(G, C, relax.X[:3, :3], relax.Z[:3, :3])
+    off = abs(lin["estimate"] - 1.0)
+    gross = bool(math.isfinite(lin["estimate"]) and lin["estimate"] > 0
+                 and off > board_scale.GROSS_REL and off > board_scale.GROSS_Z * lin["sigma"])
+    estimate = opts.scale == "free" or (opts.scale == "auto" and gross)
+    used, q = 1.0, problem
+    if estimate and math.isfinite(lin["estimate"]) and lin["estimate"] > 0:
+        used = lin["estimate"]
+        q = _scaled(problem, used)
+        C[:, :3, 3] *= used
+        relax = solve_relaxation(G, C, poses.views)
     X0, Z0 = relax.X, relax.Z
     if X_start is not None:
-        Zs = mean_Z(problem, X_start, poses.views, poses.T_cam_board)
-        a = reprojection(problem, X0, Z0, poses.views)
-        b = reprojection(problem, X_start, Zs, poses.views)
+        Zs = mean_Z(q, X_start, poses.views, C)
+        a = reprojection(q, X0, Z0, poses.views)
+        b = reprojection(q, X_start, Zs, poses.views)
         if b["rms"] is not None and (a["rms"] is None or b["rms"] < a["rms"]):
             X0, Z0 = np.asarray(X_start, dtype=float), Zs
     bopts = opts.bundle_options()
     views = poses.views
-    ba = bundle_adjust(problem, X0, Z0, views, bopts)
+    ba = bundle_adjust(q, X0, Z0, views, bopts)
     outliers = []
     while opts.robot_noise and len(outliers) < max_pose_outliers(len(poses.views)):
-        worst = _worst_pose(ba, problem)
+        worst = _worst_pose(ba, q)
         if worst is None:
             break
         outliers.append(worst)
         views = views[views != worst["view"]]
-        ba = bundle_adjust(problem, ba.X, ba.Z, views, bopts)
-    jack = (block_jackknife(problem, ba, opts.loss, opts.jackknife_blocks)
+        ba = bundle_adjust(q, ba.X, ba.Z, views, bopts)
+    if estimate:
+        for _ in range(board_scale.MAX_ROUNDS):
+            sc = ba.scale
+            if sc is None or abs(sc["estimate"] - 1.0) <= 0.1 * sc["sigma_model"]:
+                break
+            used *= sc["estimate"]
+            q = _scaled(problem, used)
+            ba = bundle_adjust(q, ba.X, ba.Z, views, bopts)
+    jack = (block_jackknife(q, ba, opts.loss, opts.jackknife_blocks)
             if opts.jackknife_blocks > 0 else None)
+    scale = _scale_report(ba, jack, lin, used, opts.scale, gross, estimate)
     return TargetSolution(X=ba.X, Z=ba.Z, bundle=ba, relaxation=relax, pnp_views=poses.views,
                           pnp_rms=poses.rms, pnp_failed=list(poses.failed), options=opts,
-                          robot_pose_outliers=outliers, jackknife=jack)
+                          robot_pose_outliers=outliers, jackknife=jack, scale=scale)
+
+
+def _scaled(problem, factor: float):
+    """``problem`` with its board points multiplied by ``factor``."""
+    from dataclasses import replace
+
+    return replace(problem, board_points=np.asarray(problem.board_points, dtype=float) * factor)
+
+
+def _scale_report(ba: BundleResult, jack: Optional[JackknifeResult], lin: dict, used: float,
+                  mode: str, gross: bool, estimated: bool) -> dict:
+    """The ``scale`` of :class:`TargetSolution` (see there)."""
+    action = ("estimated: the given size is grossly wrong" if estimated and mode == "auto"
+              else "estimated" if estimated else "kept as given")
+    out = {"mode": mode, "action": action, "used": float(used), "gross": gross,
+           "linear": {k: float(v) for k, v in lin.items()}, "estimate": None, "sigma": None,
+           "sigma_model": None, "sigma_jackknife": None, "X_per_percent": None,
+           "X_per_unit": None}
+    sc = ba.scale
+    if sc is None:
+        return out
+    sj = None if jack is None or jack.skipped is not None else jack.scale_sigma
+    sig_model = used * sc["sigma_model"]
+    sig_j = None if sj is None else used * sj
+    d = np.asarray(sc["X_per_unit"], dtype=float)
+    per = 0.01 * d
+    per[:3] = np.degrees(per[:3])
+    out.update(estimate=float(used * sc["estimate"]), sigma_model=float(sig_model),
+               sigma_jackknife=None if sig_j is None else float(sig_j),
+               sigma=float(max(sig_model, sig_j or 0.0)), X_per_percent=per.tolist(),
+               X_per_unit=d.tolist())
+    return out
 
 
 #: Family-wise false-alarm rate of the pose-outlier test: the chance that a set whose robot

@@ -88,6 +88,7 @@ from ..camera import normalised_to_pixels
 from ..geometry import R_from_rotvecs
 from ..refine.lm import levenberg_marquardt
 from ..refine.uncertainty import _weights
+from .scale import score_test
 
 __all__ = ["BundleOptions", "BundleResult", "bundle_adjust", "F_SCALE", "LOSSES"]
 
@@ -236,6 +237,10 @@ class BundleResult:
     #: rows less their leverage: how many of them the data check), e.g. ``{"pixel": ...,
     #: "rotation": ..., "translation": ...}``; empty without VCE rounds.
     redundancy: dict = field(default_factory=dict)
+    #: The score test of the board's scale at the answer (:func:`bbhec.target.scale.score_test`:
+    #: ``estimate`` of the factor the board points should be multiplied by, ``sigma_model``,
+    #: ``statistic``, ``X_per_unit``); None where the scale is not observed.
+    scale: Optional[dict] = None
 
     @property
     def robot_rotation_sigma_deg(self) -> Optional[np.ndarray]:
@@ -746,8 +751,10 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
             break
     f = model.residuals(p)
     w = _weights(f, opts.loss, F_SCALE)
-    _, cov = _information(model.jacobian(p), w)
+    J = model.jacobian(p)
+    _, cov = _information(J, w)
     cX = cov[:6, :6]
+    scale = score_test(model, p, w, J, cov)
     X, Z, d, K_out = model.split(p)
     xy, _ = model.project(p)
     dd = np.sqrt(np.sum((xy - model.obs) ** 2, axis=1))
@@ -769,4 +776,5 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
         loss=opts.loss, f_scale=F_SCALE, nfev=nfev, vce_rounds=rounds,
         n_points=int(model.n_obs), units="px" if K is not None else "normalised",
         per_view_rms=per_view, rotation_shape=model.rotation_shape.copy(),
-        robot_rotation="anisotropic" if anisotropic else "isotropic", redundancy=redundancy)
+        robot_rotation="anisotropic" if anisotropic else "isotropic", redundancy=redundancy,
+        scale=scale)

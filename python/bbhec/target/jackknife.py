@@ -76,6 +76,18 @@ class JackknifeResult:
     ratio_translation: Optional[float] = None
     #: Why the jackknife did not run (None when it ran).
     skipped: Optional[str] = None
+    #: (B,) each refit's estimate of the board's scale (:mod:`bbhec.target.scale`; NaN where
+    #: not observed).
+    scales: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def scale_sigma(self) -> Optional[float]:
+        """The jackknife's 1-sigma of the board scale estimate (None when skipped or not
+        observed in every refit)."""
+        s = np.asarray(self.scales, dtype=float)
+        if s.size < 2 or not np.all(np.isfinite(s)):
+            return None
+        return float(math.sqrt((s.size - 1) / s.size * np.sum((s - s.mean()) ** 2)))
 
     def largest_shift(self) -> Optional[dict]:
         """The block whose leaving out moves X most (by the rotation angle, then the
@@ -98,6 +110,7 @@ class JackknifeResult:
                 "ratio_rotation": self.ratio_rotation,
                 "ratio_translation": self.ratio_translation,
                 "largest_shift": self.largest_shift(),
+                "scales": [float(v) for v in self.scales],
                 "skipped": self.skipped}
 
 
@@ -165,8 +178,9 @@ def block_jackknife(problem, ba: BundleResult, loss: str = "soft_l1",
                          sigma_translation=max(ba.sigma_translation or 0.0, 1e-12),
                          rotation_shape=ba.rotation_shape)
 
-    def refit(blk: np.ndarray) -> np.ndarray:
-        return _offset(bundle_adjust(q, ba.X, ba.Z, np.setdiff1d(views, blk), held).X, ba.X)
+    def refit(blk: np.ndarray) -> tuple[np.ndarray, float]:
+        b = bundle_adjust(q, ba.X, ba.Z, np.setdiff1d(views, blk), held)
+        return _offset(b.X, ba.X), (math.nan if b.scale is None else b.scale["estimate"])
 
     # The refits are independent and their numpy work releases the GIL: 2 threads took kuka_1's
     # six refits from 4.9 to 2.9 s (idle 2-core machine), with the same offsets bit for bit.
@@ -175,16 +189,18 @@ def block_jackknife(problem, ba: BundleResult, loss: str = "soft_l1",
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(n_workers) as pool:
-            th = np.array(list(pool.map(refit, blocks)))
+            out = list(pool.map(refit, blocks))
     else:
-        th = np.array([refit(blk) for blk in blocks])
+        out = [refit(blk) for blk in blocks]
+    th = np.array([o[0] for o in out])
+    scales = np.array([o[1] for o in out])
     c = th - th.mean(axis=0)
     B = len(blocks)
     Cj = (B - 1) / B * (c.T @ c)
     Cm = model_covariance_deg(ba)
     rr, rt = _ratio(Cm[:3, :3], Cj[:3, :3]), _ratio(Cm[3:, 3:], Cj[3:, 3:])
     return JackknifeResult(
-        blocks=blocks, offsets=th, covariance=Cj,
+        blocks=blocks, offsets=th, covariance=Cj, scales=scales,
         k_rotation=max(1.0, rr) if math.isfinite(rr) else 1.0,
         k_translation=max(1.0, rt) if math.isfinite(rt) else 1.0,
         ratio_rotation=rr if math.isfinite(rr) else None,
