@@ -121,3 +121,15 @@ def test_options_cli_and_result_json(cli, tmp_path):
     assert "board scale from the robot's translations" in text + err
     code, _, err = cli("solve", "--corr", path, "--board-scale", "sometimes", "--out", out)
     assert code == 2 and "--board-scale" in err
+
+
+def test_inspect_reports_the_board_scale(cli, tmp_path):
+    for factor, gross in ((1.0, False), (2.0, True)):
+        p, _ = board(tmp_path, factor=factor, views=8)
+        path = tmp_path / f"f{factor}.npz"
+        bbhec.io.save_corr(path, **{k: v for k, v in p.to_arrays().items() if v is not None})
+        code, out, err = cli("inspect", path, "--no-uncertainty")
+        assert code == 0, err
+        m = re.search(r"board scale from the robot's translations \(linear estimate\): (\S+)", out)
+        assert m and float(m.group(1)) == pytest.approx(1.0 / factor, rel=0.01), out
+        assert ("disagrees with the robot's translations" in out) == gross, out

@@ -165,6 +165,17 @@ def run(args) -> int:
                   f"{problem.board_views.size} of {problem.n_views} views (points per view min "
                   f"{per_view.min()}, median {int(np.median(per_view))}); bbhec solve also runs "
                   "the target-based solve (--board off for 2D-2D only)")
+            from ..target.scale import quick_check
+
+            sc = quick_check(problem)
+            if sc is not None:
+                print(f"  board scale from the robot's translations (linear estimate): "
+                      f"{sc['estimate']:.4g} ± {sc['sigma']:.2g} of the given size")
+                if sc["gross"]:
+                    warnings.append(f"the board's given size disagrees with the robot's "
+                                    f"translations by a factor {sc['estimate']:.4g}: check the "
+                                    "square size and its unit (bbhec solve corrects it, "
+                                    "--board-scale auto)")
         print(f"  motion  pair        corr  rotation [deg]  axis                        translation [{unit}]")
         for r in rows:
             ax = ("(" + ", ".join(f"{v:+.3f}" for v in r["axis"]) + ")"

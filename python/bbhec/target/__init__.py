@@ -334,9 +334,7 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
     relax = solve_relaxation(G, C, poses.views)
     # The board's scale against the robot's translations (bbhec.target.scale).
     lin = board_scale.linear_scale(G, C, relax.X[:3, :3], relax.Z[:3, :3])
-    off = abs(lin["estimate"] - 1.0)
-    gross = bool(math.isfinite(lin["estimate"]) and lin["estimate"] > 0
-                 and off > board_scale.GROSS_REL and off > board_scale.GROSS_Z * lin["sigma"])
+    gross = board_scale.is_gross(lin)
     estimate = opts.scale == "free" or (opts.scale == "auto" and gross)
     used, q = 1.0, problem
     if estimate and math.isfinite(lin["estimate"]) and lin["estimate"] > 0:

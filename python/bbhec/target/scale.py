@@ -121,3 +121,34 @@ def linear_scale(G: np.ndarray, C: np.ndarray, R_X: np.ndarray, R_Z: np.ndarray)
     except np.linalg.LinAlgError:
         sigma = float("inf")
     return {"estimate": float(sol[6]), "sigma": sigma, "rms": rms}
+
+
+def quick_check(problem) -> Optional[dict]:
+    """:func:`linear_scale` of a board problem from scratch (PnP, the convex relaxation), for
+    ``bbhec inspect``: ``{estimate, sigma, rms, gross}``; None without OpenCV or with fewer than
+    3 views with a PnP pose."""
+    from ..baselines import opencv
+    from ..geometry import inv_T
+    from .relaxation import solve_relaxation
+
+    if not opencv.available()[0]:
+        return None
+    try:
+        poses = opencv.board_poses(problem)
+    except opencv.BaselineError:
+        return None
+    if len(poses.views) < 3:
+        return None
+    T_bg = np.asarray(problem.T_base_gripper, dtype=float)[poses.views]
+    G = inv_T(T_bg) if problem.setup == "eye-in-hand" else T_bg
+    relax = solve_relaxation(G, poses.T_cam_board, poses.views)
+    out = linear_scale(G, poses.T_cam_board, relax.X[:3, :3], relax.Z[:3, :3])
+    out["gross"] = is_gross(out)
+    return out
+
+
+def is_gross(linear: dict) -> bool:
+    """Whether a :func:`linear_scale` estimate puts the given board grossly off (module doc)."""
+    s, sig = linear["estimate"], linear["sigma"]
+    off = abs(s - 1.0)
+    return bool(math.isfinite(s) and s > 0 and off > GROSS_REL and off > GROSS_Z * sig)
