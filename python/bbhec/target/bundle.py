@@ -156,6 +156,9 @@ class BundleOptions:
     #: Starting robot translation sigma, robot units.  None: 1 % of the robot's workspace
     #: (the spread of the gripper positions).
     sigma_translation: Optional[float] = None
+    #: Run the score test of the board's scale at the answer (:mod:`bbhec.target.scale`;
+    #: :attr:`BundleResult.scale`).  The intrinsics test's internal fits skip it.
+    scale_test: bool = True
 
     def check(self) -> None:
         if self.loss not in LOSSES:
@@ -522,7 +525,7 @@ def bundle_adjust(problem, X0: np.ndarray, Z0: np.ndarray, views: np.ndarray,
             return _bundle_adjust(problem, X0, Z0, views, opts)
         fixed = _bundle_adjust(problem, X0, Z0, views, replace(opts, intrinsics="fixed"))
         free = _bundle_adjust(problem, fixed.X, fixed.Z, views, replace(
-            opts, intrinsics="free", vce_rounds=0, sigma_px=fixed.sigma_px,
+            opts, intrinsics="free", vce_rounds=0, scale_test=False, sigma_px=fixed.sigma_px,
             sigma_rotation_rad=math.radians(fixed.sigma_rotation_deg or 1e-9) if opts.robot_noise
             else opts.sigma_rotation_rad,
             sigma_translation=fixed.sigma_translation if opts.robot_noise else None,
@@ -619,8 +622,9 @@ def _intrinsics_cross_validation(problem, fixed: BundleResult, opts: BundleOptio
         held = views[k::folds]
         train = np.setdiff1d(views, held)
         a = _bundle_adjust(problem, fixed.X, fixed.Z, train,
-                           replace(opts, intrinsics="fixed", **sig))
-        b = _bundle_adjust(problem, a.X, a.Z, train, replace(opts, intrinsics="free", **sig))
+                           replace(opts, intrinsics="fixed", scale_test=False, **sig))
+        b = _bundle_adjust(problem, a.X, a.Z, train,
+                           replace(opts, intrinsics="free", scale_test=False, **sig))
         ea = predicted_view_errors(problem, a, held)
         eb = predicted_view_errors(problem, b, held)
         rel.append((eb - ea) / np.maximum(ea, 1e-300))
@@ -754,7 +758,7 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
     J = model.jacobian(p)
     _, cov = _information(J, w)
     cX = cov[:6, :6]
-    scale = score_test(model, p, w, J, cov)
+    scale = score_test(model, p, w, J, cov) if opts.scale_test else None
     X, Z, d, K_out = model.split(p)
     xy, _ = model.project(p)
     dd = np.sqrt(np.sum((xy - model.obs) ** 2, axis=1))
