@@ -165,3 +165,26 @@ def test_model_choice_same_with_folds_in_parallel(monkeypatch):
     two = choose_model(p, p.X_true, m, loss="cauchy", threads=2)
     assert one.folds == two.folds >= 2
     assert one.scores == two.scores and one.chosen == two.chosen
+
+
+def test_auto_skips_the_cross_validation_when_the_robot_noise_fit_resolves_nothing(monkeypatch):
+    """The README sample (exact robot poses): the view-noise fit on all the data takes both
+    robot sigmas to their floors, so it is the plain fit and there is nothing to choose; auto
+    reports that and uses that fit without running the folds."""
+    from pathlib import Path
+
+    from bbhec.refine import select
+
+    def no_folds(*a, **k):
+        raise AssertionError("the cross-validation ran")
+
+    monkeypatch.setattr(select, "choose_model", no_folds)
+    p = bbhec.load_corr(Path(__file__).resolve().parents[1] / "data" / "sample.npz")
+    sol = bbhec.solve(p, bbhec.Options(rel_tol=0.01))
+    mc = sol.refinement.model_choice
+    assert mc.chosen == "view-noise" and mc.folds == 0 and "not resolved" in mc.note, mc
+    assert set(sol.refinement.pose_noise.unresolved) == {"rotation", "translation"}
+    assert np.array_equal(sol.X, sol.refinement.pose_noise.X)
+    d = sol.to_dict()["refined"]["model_choice"]
+    assert d["method"].startswith("no cross-validation")
+    assert "not resolved" in sol.summary()

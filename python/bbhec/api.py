@@ -538,13 +538,27 @@ def solve(
         f_scale = refinement.f_scale_rad
         n_motions = np.unique(problem.pair_index[inliers]).size
         model = opts.refine_model
+        full_fit = None       # the robot-noise fit on all inliers, where auto already made it
         if model == "auto" and n_motions >= POSE_NOISE_MIN_MOTIONS:
-            from .refine.select import choose_model
+            from .refine.select import (MIN_MOTIONS, choose_model, robot_noise_candidate,
+                                        unresolved_choice)
 
-            progress({"message": "choosing the noise model (cross-validation over the motions)"})
-            refinement.model_choice = choose_model(problem, refinement.X, inliers, loss=loss,
-                                                   threads=opts.threads)
+            name, fit = robot_noise_candidate(problem, inliers)
+            if n_motions >= MIN_MOTIONS:
+                # Fitted first: it is the answer whenever the choice keeps it (the usual case),
+                # and where it resolves none of the robot's errors the choice is moot.
+                progress({"message": f"refining X with the {name} model"})
+                full_fit = fit(problem, refinement.X, inliers)
+            if full_fit is not None and set(full_fit.unresolved) == {"rotation", "translation"}:
+                refinement.model_choice = unresolved_choice(name)
+            else:
+                progress({"message": "choosing the noise model (cross-validation over the "
+                                     "motions)"})
+                refinement.model_choice = choose_model(problem, refinement.X, inliers,
+                                                       loss=loss, threads=opts.threads)
             model = refinement.model_choice.chosen
+            if model != name:
+                full_fit = None
         if model == "tracks":
             from .refine.tracks import refine_tracks
 
@@ -557,8 +571,10 @@ def solve(
 
             fit = {"pose-noise": refine_pose_noise, "view-noise": refine_view_noise,
                    "tracks-view-noise": refine_tracks_view_noise}[model]
-            progress({"message": f"refining X with the {model} model"})
-            refinement.pose_noise = fit(problem, refinement.X, inliers)
+            if full_fit is None:
+                progress({"message": f"refining X with the {model} model"})
+                full_fit = fit(problem, refinement.X, inliers)
+            refinement.pose_noise = full_fit
             refinement.X = refinement.pose_noise.X
         X = refinement.X
         stage("refine_time_s")

@@ -378,8 +378,9 @@ class Solution:
             if r.model_choice is not None:
                 mc = r.model_choice
                 sc = ", ".join(f"{k} {v:.3g}" for k, v in mc.scores.items())
-                lines.append(f"    noise model {mc.chosen} (motion-fold cross-validation"
-                             + (f", held-out scores {sc})" if sc else f": {mc.note})"))
+                lines.append(f"    noise model {mc.chosen} "
+                             + (f"(motion-fold cross-validation, held-out scores {sc})" if sc
+                                else f"({mc.note})"))
             if r.tracks is not None:
                 tk = r.tracks
                 lines.append(f"    then over {tk.n_tracks} tracks ({tk.n_observations} observations, "

@@ -46,7 +46,8 @@ from .tracks import has_tracks
 from .tracksnoise import refine_tracks_view_noise
 from .viewnoise import refine_view_noise
 
-__all__ = ["ModelChoice", "choose_model", "MIN_MOTIONS"]
+__all__ = ["ModelChoice", "choose_model", "MIN_MOTIONS", "robot_noise_candidate",
+           "unresolved_choice"]
 
 #: Fewer motions than this: no cross-validation (too few to hold any out); plain is used.
 MIN_MOTIONS = 6
@@ -84,8 +85,9 @@ class ModelChoice:
                 "folds": int(self.folds), "note": self.note,
                 "relative_difference": self.relative_difference,
                 "standard_error": self.standard_error,
-                "method": "motion-fold cross-validation of plain vs " + (
-                    "tracks-view-noise" if "tracks-view-noise" in self.scores else "view-noise")}
+                "method": ("motion-fold cross-validation of plain vs " + (
+                    "tracks-view-noise" if "tracks-view-noise" in self.scores else "view-noise")
+                    if self.scores else "no cross-validation (note says why)")}
 
 
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
@@ -100,8 +102,7 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         return ModelChoice(chosen="plain", note=f"{motions.size} motions: too few to "
                            f"cross-validate (at least {MIN_MOTIONS}); plain fit")
     K = int(min(folds, motions.size))
-    eiv_name = "tracks-view-noise" if has_tracks(problem, mask) else "view-noise"
-    eiv_fit = refine_tracks_view_noise if eiv_name == "tracks-view-noise" else refine_view_noise
+    eiv_name, eiv_fit = robot_noise_candidate(problem, mask)
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
 
@@ -147,6 +148,25 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     rejected = mean > MARGIN and mean > Z_REJECT * se
     return ModelChoice(chosen="plain" if rejected else eiv_name, scores=scores,
                        folds=len(per_fold), relative_difference=mean, standard_error=se)
+
+
+def robot_noise_candidate(problem, mask: np.ndarray):
+    """(name, fit) of the robot-noise model that :func:`choose_model` tests against the plain
+    fit: the tracks model with per-view pose errors where features are seen in more than two
+    views, else the pairwise per-view model."""
+    if has_tracks(problem, mask):
+        return "tracks-view-noise", refine_tracks_view_noise
+    return "view-noise", refine_view_noise
+
+
+def unresolved_choice(name: str) -> ModelChoice:
+    """The choice where the robot-noise fit on all the data resolves neither part of the
+    robot's errors (both sigmas at their floors, :func:`bbhec.refine.viewnoise.
+    variance_components`): that fit is then the plain fit with its poses held, so the two
+    candidates are one and there is nothing to cross-validate."""
+    return ModelChoice(chosen=name, note="the robot's pose errors are not resolved by the data "
+                       f"(rotation and translation sigmas at their floors): the {name} fit is "
+                       "the plain fit, no cross-validation")
 
 
 def _worse_by(candidate: np.ndarray, baseline: np.ndarray) -> tuple[float, float]:
