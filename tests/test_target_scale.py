@@ -133,3 +133,17 @@ def test_inspect_reports_the_board_scale(cli, tmp_path):
         m = re.search(r"board scale from the robot's translations \(linear estimate\): (\S+)", out)
         assert m and float(m.group(1)) == pytest.approx(1.0 / factor, rel=0.01), out
         assert ("disagrees with the robot's translations" in out) == gross, out
+
+
+def test_compare_says_when_the_board_was_rescaled(tmp_path):
+    from bbhec.baselines.compare import compare
+
+    p, Xt = board(tmp_path, factor=2.0, views=8)
+    res = compare(p, bbhec.Options(rel_tol=0.3, time_limit_s=5, board_jackknife_blocks=0))
+    assert any("scaled its points" in n for n in res.notes), res.notes
+    ours = next(m for m in res.methods if m.name == "bbhec")
+    cv = [m for m in res.methods if m.name.startswith("opencv_")]
+    # The OpenCV methods take the board as given: most of them are far off in translation
+    # (measured: Tsai, Park, Horaud, Daniilidis, Shah 0.61-0.62 m against bbhec's 0.2 mm).
+    far = [m.name for m in cv if truth_errors(m.X, Xt)[1] > 100 * truth_errors(ours.X, Xt)[1]]
+    assert len(far) >= 4, far

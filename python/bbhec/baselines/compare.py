@@ -267,6 +267,13 @@ def compare(problem: Problem, options: Any = None, *, run_bbhec: bool = True,
                          f"{r.eigenvalue_ratio:.2g} ("
                          + ("tight: globally optimal" if r.relative_gap < 1e-6
                             and r.eigenvalue_ratio < 1e-4 else "not tight") + ")")
+            sc = sol.board.scale
+            if sc is not None and sc["used"] != 1.0:
+                notes.append(f"bbhec: the board's given size disagrees with the robot's "
+                             f"translations (factor {sc['used']:.5g}): the target-based solve "
+                             "scaled its points by that factor, while every row's reprojection "
+                             "here, like the PnP poses of the OpenCV rows, uses the board as "
+                             "given; check the square size")
         if sol.status != "optimal":
             notes.append(f"the bbhec solve stopped with status {sol.status}: its X is the best "
                          f"found, its certified lower bound so far "
