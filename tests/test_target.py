@@ -27,12 +27,17 @@ def board_problem(tmp_path, name="b", **kw) -> tuple[bbhec.Problem, dict]:
     return bbhec.load_corr(path), views
 
 
-def test_relaxation_is_tight_and_exact_without_noise():
-    rng = np.random.default_rng(3)
+def exact_chain(seed: int, views: int = 8):
+    """(X, Z, G, C) with ``G_v Z = X C_v`` exactly, for random rigid transforms."""
+    rng = np.random.default_rng(seed)
     X = make_T(random_rotation(rng), rng.normal(size=3) * 0.1)
     Z = make_T(random_rotation(rng), rng.normal(size=3))
-    G = np.array([make_T(random_rotation(rng), rng.normal(size=3)) for _ in range(8)])
-    C = inv_T(X)[None] @ G @ Z[None]          # G_v Z = X C_v exactly
+    G = np.array([make_T(random_rotation(rng), rng.normal(size=3)) for _ in range(views)])
+    return X, Z, G, inv_T(X)[None] @ G @ Z[None]
+
+
+def test_relaxation_is_tight_and_exact_without_noise():
+    X, Z, G, C = exact_chain(3)
     r = solve_relaxation(G, C, np.arange(8))
     assert r.relative_gap < 1e-6 and r.eigenvalue_ratio < 1e-6, r.to_dict()
     assert np.abs(r.X - X).max() < 1e-6 and np.abs(r.Z - Z).max() < 1e-6

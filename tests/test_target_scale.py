@@ -15,9 +15,9 @@ import pytest
 import bbhec
 from bbhec.baselines.scoring import truth_errors
 from bbhec.board import from_views, synthetic_views
-from bbhec.geometry import inv_T, make_T, random_rotation
 from bbhec.target import TargetOptions, solve_target
 from bbhec.target.scale import linear_scale
+from test_target import exact_chain
 
 cv2 = pytest.importorskip("cv2", reason="the target-based solve needs OpenCV for PnP")
 
@@ -34,11 +34,7 @@ def board(tmp_path, seed=1, factor=1.0, **kw):
 
 
 def test_linear_scale_is_exact_without_noise():
-    rng = np.random.default_rng(5)
-    X = make_T(random_rotation(rng), rng.normal(size=3) * 0.1)
-    Z = make_T(random_rotation(rng), rng.normal(size=3))
-    G = np.array([make_T(random_rotation(rng), rng.normal(size=3)) for _ in range(8)])
-    C = inv_T(X)[None] @ G @ Z[None]          # G_v Z = X C_v exactly
+    X, Z, G, C = exact_chain(5)
     for s in (1.0, 2.0, 1e-3, 1.03):
         Cs = C.copy()
         Cs[:, :3, 3] /= s                      # a board s times too small shrinks every t_C

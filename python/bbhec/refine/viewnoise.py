@@ -125,6 +125,8 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
 #: freedom) is not resolved by the data: its sigma goes to its floor at once (those parts of the
 #: robot poses are taken as exact) instead of shrinking by a constant factor per round.
 UNRESOLVED_REDUNDANCY = 0.5
+#: The scales have settled when none changes by more than this (relative) in a round.
+SETTLED = 0.02
 #: The floor of the robot rotation sigma (radians; the translation's is 1e-12 x the scale).
 SIGMA_ROT_FLOOR = 1e-9
 
@@ -170,8 +172,8 @@ def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prio
             continue
         s = max(math.sqrt(float(np.sum(d[used, cols] ** 2)) / max(red, 1.0)), floor)
         new.append(s)
-        settled.append(abs(s / sig - 1) < 0.02)
-    done = abs(new_r / sig_r - 1) < 0.02 and all(settled)
+        settled.append(abs(s / sig - 1) < SETTLED)
+    done = abs(new_r / sig_r - 1) < SETTLED and all(settled)
     return (max(new_r, 1e-12), new[0], new[1]), done, tuple(unresolved)
 
 
