@@ -165,9 +165,9 @@ def run(args) -> int:
                   f"{problem.board_views.size} of {problem.n_views} views (points per view min "
                   f"{per_view.min()}, median {int(np.median(per_view))}); bbhec solve also runs "
                   "the target-based solve (--board off for 2D-2D only)")
-            from ..target.scale import quick_check
+            from ..target import board_scale_check
 
-            sc = quick_check(problem)
+            sc = board_scale_check(problem)
             if sc is not None:
                 print(f"  board scale from the robot's translations (linear estimate): "
                       f"{sc['estimate']:.4g} ± {sc['sigma']:.2g} of the given size")

@@ -39,7 +39,7 @@ from .relaxation import RelaxationResult, solve_relaxation
 from . import scale as board_scale
 
 __all__ = ["TargetOptions", "TargetSolution", "solve_target", "TargetError", "INTRINSICS",
-           "ROBOT_ROTATION", "SCALE_MODES",
+           "ROBOT_ROTATION", "SCALE_MODES", "board_scale_check",
            "pose_outlier_threshold", "pose_statistics",
            "LOSSES"]
 
@@ -325,11 +325,9 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
     if not ok:
         raise TargetError(f"the target-based solve needs OpenCV for PnP: {why}")
     try:
-        poses = opencv.board_poses(problem)
+        poses, G = _board_chain(problem)
     except opencv.BaselineError as exc:
         raise TargetError(str(exc)) from exc
-    T_bg = np.asarray(problem.T_base_gripper, dtype=float)[poses.views]
-    G = inv_T(T_bg) if problem.setup == "eye-in-hand" else T_bg
     C = np.array(poses.T_cam_board, dtype=float, copy=True)
     relax = solve_relaxation(G, C, poses.views)
     # The board's scale against the robot's translations (bbhec.target.scale).
@@ -374,6 +372,37 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
     return TargetSolution(X=ba.X, Z=ba.Z, bundle=ba, relaxation=relax, pnp_views=poses.views,
                           pnp_rms=poses.rms, pnp_failed=list(poses.failed), options=opts,
                           robot_pose_outliers=outliers, jackknife=jack, scale=scale)
+
+
+def _board_chain(problem):
+    """The PnP board poses of the views that see the board and the robot poses ``G`` of the
+    same views in the form of :mod:`bbhec.target.relaxation` (``G_v Z = X C_v``).  Raises
+    :class:`bbhec.baselines.opencv.BaselineError` where PnP cannot run."""
+    from ..baselines import opencv
+
+    poses = opencv.board_poses(problem)
+    T_bg = np.asarray(problem.T_base_gripper, dtype=float)[poses.views]
+    return poses, (inv_T(T_bg) if problem.setup == "eye-in-hand" else T_bg)
+
+
+def board_scale_check(problem) -> Optional[dict]:
+    """The linear estimate of the board's scale from scratch (PnP, the convex relaxation;
+    :func:`bbhec.target.scale.linear_scale`), for ``bbhec inspect``: ``{estimate, sigma, rms,
+    gross}``; None without OpenCV or with fewer than 3 views with a PnP pose."""
+    from ..baselines import opencv
+
+    if not opencv.available()[0]:
+        return None
+    try:
+        poses, G = _board_chain(problem)
+    except opencv.BaselineError:
+        return None
+    if len(poses.views) < 3:
+        return None
+    relax = solve_relaxation(G, poses.T_cam_board, poses.views)
+    out = board_scale.linear_scale(G, poses.T_cam_board, relax.X[:3, :3], relax.Z[:3, :3])
+    out["gross"] = board_scale.is_gross(out)
+    return out
 
 
 def _scaled(problem, factor: float):

@@ -48,7 +48,7 @@ from typing import Optional
 import numpy as np
 
 __all__ = ["MODES", "GROSS_REL", "GROSS_Z", "WARN_REL", "WARN_Z", "MAX_ROUNDS", "score_test",
-           "linear_scale"]
+           "linear_scale", "is_gross"]
 
 #: ``board_scale`` modes (module doc).
 MODES = ("auto", "fixed", "free")
@@ -121,30 +121,6 @@ def linear_scale(G: np.ndarray, C: np.ndarray, R_X: np.ndarray, R_Z: np.ndarray)
     except np.linalg.LinAlgError:
         sigma = float("inf")
     return {"estimate": float(sol[6]), "sigma": sigma, "rms": rms}
-
-
-def quick_check(problem) -> Optional[dict]:
-    """:func:`linear_scale` of a board problem from scratch (PnP, the convex relaxation), for
-    ``bbhec inspect``: ``{estimate, sigma, rms, gross}``; None without OpenCV or with fewer than
-    3 views with a PnP pose."""
-    from ..baselines import opencv
-    from ..geometry import inv_T
-    from .relaxation import solve_relaxation
-
-    if not opencv.available()[0]:
-        return None
-    try:
-        poses = opencv.board_poses(problem)
-    except opencv.BaselineError:
-        return None
-    if len(poses.views) < 3:
-        return None
-    T_bg = np.asarray(problem.T_base_gripper, dtype=float)[poses.views]
-    G = inv_T(T_bg) if problem.setup == "eye-in-hand" else T_bg
-    relax = solve_relaxation(G, poses.T_cam_board, poses.views)
-    out = linear_scale(G, poses.T_cam_board, relax.X[:3, :3], relax.Z[:3, :3])
-    out["gross"] = is_gross(out)
-    return out
 
 
 def is_gross(linear: dict) -> bool:
