@@ -758,7 +758,7 @@ def _bundle_adjust(problem, X0, Z0, views, opts: BundleOptions) -> BundleResult:
     J = model.jacobian(p)
     _, cov = _information(J, w)
     cX = cov[:6, :6]
-    scale = score_test(model, p, w, J, cov) if opts.scale_test else None
+    scale = score_test(model, p, f, w, J, cov) if opts.scale_test else None
     X, Z, d, K_out = model.split(p)
     xy, _ = model.project(p)
     dd = np.sqrt(np.sum((xy - model.obs) ** 2, axis=1))

@@ -66,10 +66,11 @@ MAX_ROUNDS = 6
 STEP = 1e-5
 
 
-def score_test(model, p: np.ndarray, w: np.ndarray, J, cov: np.ndarray) -> Optional[dict]:
+def score_test(model, p: np.ndarray, f: np.ndarray, w: np.ndarray, J,
+               cov: np.ndarray) -> Optional[dict]:
     """The scale step of the module doc at the bundle adjustment's answer ``p`` of ``model``
-    (a :class:`bbhec.target.bundle._Model`), with the robust weights ``w`` of its normalised
-    residuals, its Jacobian ``J`` (sparse) and ``cov`` = pinv(JᵀWJ).  Returns ``{estimate,
+    (a :class:`bbhec.target.bundle._Model`), with its normalised residuals ``f`` there, their
+    robust weights ``w``, its Jacobian ``J`` (sparse) and ``cov`` = pinv(JᵀWJ).  Returns ``{estimate,
     sigma_model, statistic, X_per_unit}`` (``X_per_unit``: ∂X/∂s as rotation about the camera
     axes [rad] and translation along the gripper axes [robot units] per unit of s), or None
     where S is not positive (the scale is not observed)."""
@@ -81,7 +82,6 @@ def score_test(model, p: np.ndarray, w: np.ndarray, J, cov: np.ndarray) -> Optio
         fm = model.residuals(p)
     finally:
         model.pts = pts
-    f = model.residuals(p)
     Js = (fp - fm) / (2.0 * STEP)
     wJs = w * Js
     b = np.asarray(J.T @ wJs).ravel()
