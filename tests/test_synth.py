@@ -122,6 +122,50 @@ def test_bad_parameters(kw):
         make_arrays(**kw)
 
 
+def test_outliers_come_with_an_inlier_threshold():
+    """A file with outliers says at which angle they are told from the inliers (4 noise sigmas,
+    noise-free at least 0.05 px); one without has no threshold (pure L-infinity by default)."""
+    import math
+
+    a = make_arrays(seed=2, motions=3, points=20, noise_px=0.5, outliers=0.1, focal_px=500.0)
+    assert float(a["inlier_threshold_deg"]) == pytest.approx(math.degrees(4 * 0.5 / 500.0))
+    clean = make_arrays(seed=2, motions=3, points=20, noise_px=0.0, outliers=0.1)
+    assert float(clean["inlier_threshold_deg"]) == pytest.approx(math.degrees(4 * 0.05 / 800.0))
+    assert "inlier_threshold_deg" not in make_arrays(seed=2, motions=3, points=20, noise_px=0.5)
+    p = make_problem(seed=2, motions=3, points=20, noise_px=0.5, outliers=0.1, focal_px=500.0)
+    assert p.inlier_threshold_deg == pytest.approx(float(a["inlier_threshold_deg"]))
+    assert make_problem(seed=2, motions=3, points=20, noise_px=0.5).inlier_threshold_deg is None
+    # The inliers fit X_true within it; the threshold is not so loose that it hides the outliers.
+    from bbhec import evaluate
+
+    e = np.degrees(evaluate(p, p.X_true).errors_rad)
+    inlier = np.ones(e.size, dtype=bool)
+    inlier[a["outlier_index"]] = False
+    assert e[inlier].max() < p.inlier_threshold_deg < np.median(e[~inlier])
+
+
+def test_cli_synth_then_solve_removes_the_outliers(tmp_path, cli):
+    """bbhec synth --outliers, then bbhec solve with its defaults: the file's threshold removes
+    every outlier and keeps the inliers, as the README's outlier section promises."""
+    import json
+
+    out = tmp_path / "o.npz"
+    code, stdout, stderr = cli("synth", "--out", out, "--seed", 3, "--motions", 6, "--points", 40,
+                               "--noise-px", 0.5, "--outliers", 0.1)
+    assert code == 0, stderr
+    assert "inlier_threshold_deg 0.143" in stdout
+    code, stdout, stderr = cli("inspect", "--no-uncertainty", out)
+    assert code == 0 and "inlier_threshold_deg (0.1432°" in stdout, stderr
+    code, stdout, stderr = cli("solve", "--corr", out, "--tol", "0.1", "--no-refine", "-q")
+    assert code == 0, stderr
+    d = json.loads((tmp_path / "o.result.json").read_text())
+    truth = set(np.load(out)["outlier_index"].tolist())
+    removed = set(d["outliers"])
+    assert d["inlier_threshold_deg"] == pytest.approx(0.1432394, rel=1e-6)
+    assert truth <= removed and len(removed - truth) <= 0.02 * (240 - len(truth)), (
+        sorted(removed - truth), sorted(truth - removed))
+
+
 def test_cli_synth_writes_valid_file(tmp_path, cli):
     out = tmp_path / "s.npz"
     code, stdout, stderr = cli("synth", "--out", out, "--seed", 3, "--motions", 4, "--points", 7,

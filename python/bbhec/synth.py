@@ -15,7 +15,9 @@ The generator draws, deterministically from ``seed`` (a numpy ``Generator``):
   rotation well constrained);
 * Gaussian pixel noise of ``noise_px`` standard deviation (per coordinate, at focal length
   ``focal_px``) added to the normalised image coordinates of both views;
-* a fraction ``outliers`` of correspondences whose second point is replaced by a random one;
+* a fraction ``outliers`` of correspondences whose second point is replaced by a random one,
+  and then the file's ``inlier_threshold_deg`` (:func:`inlier_threshold_deg`), so that ``bbhec
+  solve`` removes them with its defaults, as it does for the natural features of ``bbhec match``;
 * optionally pixel output (``K``, ``dist``; the noisy normalised points distorted and mapped
   through K) and ``R_cam_rel`` (exact relative camera rotations).
 """
@@ -31,10 +33,28 @@ from .geometry import R_from_rotvec, axis_angle_between, inv_T, make_T, random_r
 from .io import save_corr
 from .problem import SETUPS, Problem
 
-__all__ = ["make_arrays", "make_problem", "write_corr", "DEFAULT_DIST", "default_K"]
+__all__ = ["make_arrays", "make_problem", "write_corr", "DEFAULT_DIST", "default_K",
+           "inlier_threshold_deg", "INLIER_THRESHOLD_SIGMAS", "THRESHOLD_NOISE_FLOOR_PX"]
 
 #: Distortion used for pixel output unless given (k1 k2 p1 p2 k3), a typical wide lens.
 DEFAULT_DIST = np.array([-0.25, 0.08, 1e-3, -5e-4, -0.01])
+
+
+#: The inlier threshold written with outliers, in pixel-noise sigmas (``noise_px / focal_px``
+#: radians): the largest error of an inlier at X_true is 2.0-2.4 of them (measured: 20 seeds of
+#: 7 motions x 50 points with 20 % outliers, at 0.25, 0.5, 1 and 2 px, the same ratio at every
+#: noise level); 4, the factor ``bbhec match`` puts on its RANSAC threshold, leaves a margin.
+INLIER_THRESHOLD_SIGMAS = 4.0
+#: Noise below this (pixels) counts as this much for the threshold: noise-free inliers fit to
+#: rounding, and a threshold of 0 is not an angle.
+THRESHOLD_NOISE_FLOOR_PX = 0.05
+
+
+def inlier_threshold_deg(noise_px: float, focal_px: float) -> float:
+    """The ``inlier_threshold_deg`` a file with outliers gets (degrees):
+    ``INLIER_THRESHOLD_SIGMAS · max(noise_px, THRESHOLD_NOISE_FLOOR_PX) / focal_px`` radians."""
+    return float(np.degrees(INLIER_THRESHOLD_SIGMAS * max(noise_px, THRESHOLD_NOISE_FLOOR_PX)
+                            / focal_px))
 
 
 def default_K(focal_px: float = 800.0, width: int = 1440, height: int = 1200) -> np.ndarray:
@@ -100,7 +120,9 @@ def make_arrays(
     (default :data:`DEFAULT_DIST`; pass ``np.zeros(5)`` for none); ``rays=True`` writes (N, 3)
     unit rays instead of (N, 2) normalised coordinates.  The noise-free normalised points are
     also returned in the key ``x1_clean``/``x2_clean`` (extras, ignored by the solver), and the
-    indices of outlier correspondences in ``outlier_index``.
+    indices of outlier correspondences in ``outlier_index``.  With ``outliers > 0`` the arrays
+    hold ``inlier_threshold_deg`` (:func:`inlier_threshold_deg`), the threshold ``bbhec solve``
+    then removes outliers at by default (FORMAT.md).
     """
     if motions < 2:
         raise ValueError(f"motions must be >= 2, got {motions}")
@@ -208,6 +230,8 @@ def make_arrays(
     else:
         out["x1"] = x1
         out["x2"] = x2
+    if outliers > 0:
+        out["inlier_threshold_deg"] = np.float64(inlier_threshold_deg(noise_px, focal_px))
     if with_R_cam_rel:
         # Camera motion A = inv(X) B X; its rotation maps camera-j directions to camera-i.
         Pf = P
@@ -222,7 +246,8 @@ def make_problem(seed: int = 0, motions: int = 6, points: int = 50, noise_px: fl
     arrays = make_arrays(seed, motions, points, noise_px, outliers, focal_px, **kwargs)
     core = {k: arrays.pop(k) for k in ("T_base_gripper", "pairs", "x1", "x2", "pair_index")}
     arrays.pop("format_version")
-    opt = {k: arrays.pop(k) for k in ("K", "dist", "R_cam_rel", "X_true") if k in arrays}
+    opt = {k: arrays.pop(k) for k in ("K", "dist", "R_cam_rel", "X_true", "inlier_threshold_deg")
+           if k in arrays}
     setup = str(arrays.pop("setup"))
     units = str(arrays.pop("units"))
     return Problem.from_arrays(**core, **opt, setup=setup, units=units, extras=arrays)

@@ -157,6 +157,9 @@ def run(args) -> int:
               f"{problem.n_corr} (per motion min {counts.min()}, median {int(np.median(counts))}, "
               f"max {counts.max()})")
         present = [k for k, v in (("R_cam_rel", problem.R_cam_rel), ("X_true", problem.X_true)) if v is not None]
+        if problem.inlier_threshold_deg is not None:
+            present.append(f"inlier_threshold_deg ({problem.inlier_threshold_deg:.4g}°: bbhec "
+                           "solve removes what cannot fit within it)")
         print(f"  optional keys: {', '.join(present) if present else '(none)'}; extra keys: "
               f"{', '.join(sorted(problem.extras)) if problem.extras else '(none)'}")
         if problem.has_board:

@@ -22,7 +22,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--noise-px", type=float, default=0.0,
                    help="Gaussian pixel noise, std per coordinate at --focal-px (default 0)")
     p.add_argument("--outliers", type=float, default=0.0,
-                   help="fraction of correspondences replaced by random points (default 0)")
+                   help="fraction of correspondences replaced by random points (default 0); "
+                        "the file then holds inlier_threshold_deg = 4 x max(noise, 0.05 px) / "
+                        "focal, at which bbhec solve removes them by default")
     p.add_argument("--setup", choices=("eye-in-hand", "eye-to-hand"), default="eye-in-hand")
     p.add_argument("--focal-px", type=float, default=800.0, help="focal length in pixels (default 800)")
     p.add_argument("--pairs", choices=("consecutive", "all"), default="consecutive",
@@ -60,5 +62,7 @@ def run(args) -> int:
         print(f"wrote {out}: {args.setup}, {V} views, {M} motions, {N} correspondences as {kind}, "
               f"noise {args.noise_px} px at f = {args.focal_px} px, "
               f"{arrays['outlier_index'].size} outliers, seed {args.seed}"
-              + (", with R_cam_rel" if args.with_R_cam_rel else ""))
+              + (", with R_cam_rel" if args.with_R_cam_rel else "")
+              + (f", inlier_threshold_deg {float(arrays['inlier_threshold_deg']):.3g}"
+                 if "inlier_threshold_deg" in arrays else ""))
     return 0
