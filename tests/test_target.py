@@ -87,7 +87,10 @@ def test_bundle_beats_opencv_under_robot_noise(tmp_path):
     is closer to the truth than each OpenCV method's (RMS over 8 seeds).  The translation is
     limited by the robot's own translation noise, which every method sees the same way: ours is
     within 1.35x of the best method's (measured over 20 seeds with the true sigmas: 0.82 mm
-    against Park's 0.81 mm; over these 8, 0.74 against 0.57)."""
+    against Park's 0.81 mm; over these 8, 0.74 against 0.57).  The board is exact here, so its
+    scale is kept as given ("fixed"): "auto" would follow the robot's translations where they
+    show the board off, and with 1 mm of robot noise over 12 views they sometimes seem to (an
+    estimate 2.4 sigmas off in one seed: 1.08 mm RMS over the 8)."""
     from bbhec.baselines import opencv
 
     ours, theirs = [], {m: [] for m in opencv.HAND_EYE_METHODS}
@@ -95,7 +98,7 @@ def test_bundle_beats_opencv_under_robot_noise(tmp_path):
         prob, views = board_problem(tmp_path, f"o{seed}", seed=100 + seed, views=12,
                                     noise_px=0.2, pose_noise_deg=0.1, pose_noise_m=0.001)
         Xt = views["X_gt_gripper_cam"]
-        ours.append(truth_errors(solve_target(prob).X, Xt))
+        ours.append(truth_errors(solve_target(prob, TargetOptions(scale="fixed")).X, Xt))
         poses = opencv.board_poses(prob)
         for m in theirs:
             theirs[m].append(truth_errors(opencv.hand_eye(prob, poses, m), Xt))

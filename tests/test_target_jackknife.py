@@ -1,6 +1,8 @@
 """The block jackknife that sizes the target-based solve's stated 1-sigma
 (bbhec.target.jackknife): its blocks, its factors, its floor at the model's covariance, where
-it is skipped, and how it reaches result.json, the summary and the CLI."""
+it is skipped, and how it reaches result.json, the summary and the CLI.  The synthetic boards
+are exact and their scale is kept as given (scale="fixed"), so the stated covariance is the
+jackknife's alone (the scale's share is tested in test_target_scale.py)."""
 from __future__ import annotations
 
 import json
@@ -15,6 +17,8 @@ from bbhec.target import TargetOptions, solve_target
 from bbhec.target.jackknife import JACKKNIFE_BLOCKS, block_jackknife, inflate
 
 pytest.importorskip("cv2", reason="the target-based solve needs OpenCV for PnP")
+
+FIXED = TargetOptions(scale="fixed")
 
 
 def board_problem(tmp_path, name="j", **kw):
@@ -31,7 +35,7 @@ def test_blocks_are_runs_of_views_and_the_stated_sigma_is_honest(tmp_path):
     for seed in range(3):
         prob, views = board_problem(tmp_path, f"s{seed}", seed=seed, views=18, noise_px=0.3,
                                     pose_noise_deg=0.05, pose_noise_m=0.0005)
-        sol = solve_target(prob)
+        sol = solve_target(prob, FIXED)
         j = sol.jackknife
         assert j is not None and j.skipped is None
         # Runs of consecutive views, every used view in exactly one block.
@@ -60,7 +64,7 @@ def test_the_jackknife_widens_where_the_refits_scatter(tmp_path):
     100x (as if the data were 100x more informative than they are) is inflated back."""
     prob, _ = board_problem(tmp_path, seed=7, views=14, noise_px=0.3, pose_noise_deg=0.05,
                             pose_noise_m=0.0005)
-    sol = solve_target(prob, TargetOptions(jackknife_blocks=0))
+    sol = solve_target(prob, TargetOptions(jackknife_blocks=0, scale="fixed"))
     assert sol.jackknife is None
     assert np.array_equal(sol.covariance_X, sol.bundle.covariance_X)
     j = block_jackknife(prob, sol.bundle)
@@ -76,7 +80,7 @@ def test_the_jackknife_widens_where_the_refits_scatter(tmp_path):
 def test_too_few_views_skip_the_jackknife_and_say_so(tmp_path):
     prob, _ = board_problem(tmp_path, seed=3, views=7, noise_px=0.3, pose_noise_deg=0.05,
                             pose_noise_m=0.0005)
-    sol = solve_target(prob)
+    sol = solve_target(prob, FIXED)
     assert sol.jackknife.skipped is not None and "7 views" in sol.jackknife.skipped
     assert np.array_equal(sol.covariance_X, sol.bundle.covariance_X)
     assert any("block jackknife skipped: 7 views" in ln for ln in sol.summary_lines("m"))
@@ -90,7 +94,7 @@ def test_result_json_summary_and_cli(cli, tmp_path):
                             pose_noise_deg=0.05, pose_noise_m=0.0005)
     res = tmp_path / "r.json"
     code, out, err = cli("solve", "--corr", prob.path, "--tol", "0.3", "--time-limit", "5",
-                         "--out", res, "--no-convention-check")
+                         "--out", res, "--no-convention-check", "--board-scale", "fixed")
     assert code in (0, 4), err
     d = json.loads(res.read_text())
     b = d["board"]
@@ -112,7 +116,8 @@ def test_result_json_summary_and_cli(cli, tmp_path):
     assert big["views"] in j["blocks"]
     assert f"leaving out views {big['views'][0]}-{big['views'][-1]} moves X most" in out
     code, out, err = cli("solve", "--corr", prob.path, "--tol", "0.3", "--time-limit", "5",
-                         "--out", res, "--no-convention-check", "--board-jackknife-blocks", "0")
+                         "--out", res, "--no-convention-check", "--board-jackknife-blocks", "0",
+                         "--board-scale", "fixed")
     assert code in (0, 4), err
     d = json.loads(res.read_text())
     assert d["board"]["jackknife"] is None and d["board"]["options"]["jackknife_blocks"] == 0

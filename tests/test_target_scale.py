@@ -43,14 +43,52 @@ def test_linear_scale_is_exact_without_noise():
 
 
 def test_right_board_is_kept_without_a_warning(tmp_path):
+    """The right board: "auto" scales it by its posterior mean, within the estimate's noise of
+    1, says nothing, and lands where "fixed" does; "fixed" keeps it exactly."""
     p, Xt = board(tmp_path)
     sol = solve_target(p)
     sc = sol.scale
-    assert sc["used"] == 1.0 and sc["action"] == "kept as given" and not sc["gross"]
+    assert sc["action"].startswith("estimated under the prior") and not sc["gross"]
+    assert sc["prior"] == {"exact": 0.8, "sigma": 0.005} and 0 <= sc["p_off"] < 0.9
     assert abs(sc["estimate"] - 1.0) < 3 * sc["sigma"], sc
+    assert abs(sc["used"] - 1.0) < 3 * sc["sigma"] and 0 < sc["sigma_used"] <= sc["sigma"], sc
     assert sc["sigma"] < 0.005 and sc["sigma"] >= sc["sigma_model"]
     assert sol.scale_warning() is None
     assert not any("scale" in line and "warning" in line for line in sol.summary_lines())
+    # The stated covariance: the jackknife's, plus the scale's posterior share along ∂X/∂s.
+    from bbhec.target.jackknife import inflate
+
+    j, d = sol.jackknife, np.asarray(sc["X_per_unit"])
+    assert np.allclose(sol.covariance_X, inflate(sol.bundle.covariance_X, j.k_rotation,
+                                                 j.k_translation)
+                       + np.outer(d, d) * (sc["sigma_used"] / sc["used"]) ** 2)
+    fixed = solve_target(p, TargetOptions(scale="fixed"))
+    assert fixed.scale["used"] == 1.0 and fixed.scale["action"] == "kept as given"
+    assert fixed.scale["sigma_used"] == 0.0 and fixed.scale_warning() is None
+    e_auto, e_fixed = truth_errors(sol.X, Xt), truth_errors(fixed.X, Xt)
+    assert e_auto[0] < 1.5 * e_fixed[0] + 1e-4 and e_auto[1] < 1.5 * e_fixed[1] + 1e-5
+
+
+def test_the_prior_follows_the_robot_only_where_it_shows_the_board_off():
+    """posterior(): the data's estimate where they show the board off (many sigmas), the given
+    size where they barely see the scale or see it at the given size; in between a weighted
+    mean, whose mixture variance is checked against sampling the posterior."""
+    from bbhec.target.scale import PRIOR_REL, posterior
+
+    m, s, p = posterior(1.01, 1e-4)
+    assert p > 0.999 and m == pytest.approx(1.01, abs=1e-5) and s == pytest.approx(1e-4, rel=1e-2)
+    m, s, p = posterior(1.0001, 1e-3)               # the given size, well measured
+    assert p < 0.2 and abs(m - 1.0) < 2e-5
+    m, s, p = posterior(1.01, 1.0)                 # the robot barely sees the scale
+    assert abs(m - 1.0) < 1e-4 and p == pytest.approx(0.2, abs=1e-3)
+    m, s, p = posterior(1.004, 0.002)              # 2 sigmas off
+    assert 0.2 < p < 0.8 and 1.0 < m < 1.004
+    rng = np.random.default_rng(0)
+    w = PRIOR_REL ** 2 / (PRIOR_REL ** 2 + 0.002 ** 2)
+    off = rng.random(400_000) < p
+    draws = np.where(off, 1 + w * 0.004 + np.sqrt(w) * 0.002 * rng.normal(size=off.size), 1.0)
+    assert draws.mean() == pytest.approx(m, abs=2e-5) and draws.std() == pytest.approx(s, rel=0.02)
+    assert posterior(float("nan"), 0.1) == (1.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize("factor", [2.0, 1000.0, 0.9])
@@ -76,21 +114,29 @@ def test_a_grossly_wrong_board_is_found_and_corrected(tmp_path, factor):
     assert truth_errors(fixed.X, Xt)[1] > 10 * err[1]
 
 
-def test_a_slightly_wrong_board_is_kept_with_a_warning_and_free_estimates_it(tmp_path):
-    """3 % off (a printer's scaling): kept by "auto", with a warning that names the percentage
-    and what it does to X's translation; "free" estimates it and lands near the truth, with
-    the scale's uncertainty in X's covariance."""
+def test_a_slightly_wrong_board_is_corrected_with_a_warning(tmp_path):
+    """3 % off (a printer's scaling), well seen by the robot's translations: "auto" scales it
+    by the posterior mean, near the truth, with a warning that names the percentage and how far
+    X moved; "fixed" keeps it with a warning of what it does to X; "free" estimates it and lands
+    near the truth, with the scale's uncertainty in X's covariance."""
     p, Xt = board(tmp_path, factor=1.03)
-    sol = solve_target(p)
-    sc = sol.scale
+    fixed = solve_target(p, TargetOptions(scale="fixed"))
+    sc = fixed.scale
     assert sc["used"] == 1.0 and not sc["gross"]
     assert abs(sc["estimate"] - 1 / 1.03) < 3 * sc["sigma"], sc
-    w = sol.scale_warning("m")
+    w = fixed.scale_warning("m")
     assert w is not None and re.search(r"put the board -[23]\.\d % off", w), w
     assert "--board-scale free" in w
+    sol = solve_target(p)
+    sc = sol.scale
+    assert not sc["gross"] and sc["used"] == pytest.approx(1 / 1.03, abs=3 * sc["sigma"]), sc
+    assert truth_errors(sol.X, Xt)[1] < 0.3 * truth_errors(fixed.X, Xt)[1]
+    w = sol.scale_warning("m")
+    assert w is not None and re.search(r"put the board -[23]\.\d % off", w), w
+    assert "were scaled by 0.97" in w and "--board-scale fixed" in w
     free = solve_target(p, TargetOptions(scale="free"))
     assert free.scale["used"] == pytest.approx(1 / 1.03, abs=3 * free.scale["sigma"])
-    assert truth_errors(free.X, Xt)[1] < 0.3 * truth_errors(sol.X, Xt)[1]
+    assert truth_errors(free.X, Xt)[1] < 0.3 * truth_errors(fixed.X, Xt)[1]
     assert free.scale_warning() is None
     # X's stated covariance grows by the scale's share.
     assert np.all(np.diag(free.covariance_X)[3:] >= np.diag(

@@ -185,8 +185,10 @@ class Options:
     #: :mod:`bbhec.target.jackknife`); 0: the bundle adjustment's covariance alone.
     board_jackknife_blocks: int = 6
     #: Target-based solve: the board's scale against the robot's translations
-    #: (:mod:`bbhec.target.scale`): ``"auto"`` (default) as given unless grossly wrong (then
-    #: estimated), with a warning where it is off; ``"fixed"``; ``"free"`` (estimated).
+    #: (:mod:`bbhec.target.scale`): ``"auto"`` (default) the posterior mean under a prior of a
+    #: printed board's size (the robot's scale where its translations clearly show the board
+    #: off; estimated outright where grossly wrong), with a warning where it is off;
+    #: ``"fixed"`` (as given); ``"free"`` (estimated).
     board_scale: str = "auto"
 
     @classmethod

@@ -268,7 +268,9 @@ def compare(problem: Problem, options: Any = None, *, run_bbhec: bool = True,
                          + ("tight: globally optimal" if r.relative_gap < 1e-6
                             and r.eigenvalue_ratio < 1e-4 else "not tight") + ")")
             sc = sol.board.scale
-            if sc is not None and sc["used"] != 1.0:
+            from ..target.scale import WARN_REL
+
+            if sc is not None and abs(sc["used"] - 1.0) > WARN_REL:
                 notes.append(f"bbhec: the board's given size disagrees with the robot's "
                              f"translations (factor {sc['used']:.5g}): the target-based solve "
                              "scaled its points by that factor, while every row's reprojection "

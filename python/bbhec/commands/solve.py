@@ -83,9 +83,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "views resolve the robot's errors) or 'isotropic'")
     p.add_argument("--board-scale", default=None, choices=SCALE_MODES,
                    help="target-based solve: the board's scale against the robot's "
-                        "translations: 'auto' (default: as given unless grossly wrong, a "
-                        "warning where it is off), 'fixed' (as given, estimate reported) or "
-                        "'free' (estimated)")
+                        "translations: 'auto' (default: the robot's scale where its "
+                        "translations clearly show the board off its given size, under a prior "
+                        "of a printed board's tolerance; a warning where it is off), 'fixed' (as "
+                        "given, e.g. for a board known to be exact; estimate reported) or 'free' "
+                        "(estimated)")
     p.add_argument("--board-jackknife-blocks", type=int, default=None, metavar="N",
                    help="target-based solve: blocks of consecutive views of the jackknife that "
                         "sizes the stated 1-sigma (default 6; 0: the bundle adjustment's "

@@ -16,7 +16,9 @@ in every camera, hence metric scale and each view's absolute pose.  :func:`solve
    where the robot's errors are shared by neighbouring views (:mod:`bbhec.target.jackknife`);
 5. **the board's scale checked against the robot's translations** (a wrong square size moves
    X's translation and is otherwise silent): estimated, reported, corrected where grossly
-   wrong and warned about where off (:mod:`bbhec.target.scale`).
+   wrong, followed where the robot's translations clearly show the board off its size (a
+   prior of a printed board's tolerance), and warned about where off
+   (:mod:`bbhec.target.scale`).
 
 Frames: eye-in-hand ``X = T_gripper_cam``, ``Z = T_base_board``; eye-to-hand ``X = T_base_cam``,
 ``Z = T_gripper_board`` (FORMAT.md).  :func:`bbhec.solve` runs this when the input has board
@@ -71,9 +73,10 @@ class TargetOptions:
     #: Blocks of consecutive views of the jackknife that sizes the stated 1-sigma
     #: (:mod:`bbhec.target.jackknife`; default 6); 0: the bundle adjustment's covariance alone.
     jackknife_blocks: int = JACKKNIFE_BLOCKS
-    #: The board's scale (:mod:`bbhec.target.scale`): ``"auto"`` (default) as given unless the
-    #: robot's translations show it grossly wrong (then estimated), with a warning where it is
-    #: off; ``"fixed"`` as given (estimates reported); ``"free"`` always estimated.
+    #: The board's scale (:mod:`bbhec.target.scale`): ``"auto"`` (default) estimated from the
+    #: robot's translations under a prior of ±0.5 % on the given size (fully where it is
+    #: grossly wrong), with a warning where it is off; ``"fixed"`` as given (estimates
+    #: reported); ``"free"`` always estimated.
     scale: str = "auto"
 
     def bundle_options(self) -> BundleOptions:
@@ -118,12 +121,17 @@ class TargetSolution:
     #: The block jackknife that sized the stated 1-sigma (None when ``jackknife_blocks`` is 0).
     jackknife: Optional[JackknifeResult] = None
     #: The board's scale (:mod:`bbhec.target.scale`): ``used`` (the factor the given board
-    #: points were multiplied by; 1 unless estimated), ``estimate`` and ``sigma`` (stated:
+    #: points were multiplied by; 1 where kept as given) and ``sigma_used`` (its 1-sigma, 0
+    #: where kept as given), ``prior`` ("auto": {exact, sigma}, the prior's probability of
+    #: the given size and the relative 1-sigma otherwise; None in the other modes), ``p_off``
+    #: (the posterior probability that the board is off its given size; "auto" only),
+    #: ``estimate`` and ``sigma`` (stated:
     #: the larger of ``sigma_model`` and ``sigma_jackknife``) of the factor the given points
     #: should be multiplied by, ``linear`` ({estimate, sigma, rms}: from the PnP poses and the
     #: robot's translations), ``X_per_percent`` (X's change per 1 % of scale: rotation about the
     #: camera axes [deg], translation along the gripper axes [robot units]), ``mode``,
-    #: ``action`` ("kept as given", "estimated: grossly wrong", "estimated").
+    #: ``action`` ("kept as given", "estimated: grossly wrong", "estimated", "estimated under
+    #: a prior ...").
     scale: Optional[dict] = None
 
     @property
@@ -135,10 +143,10 @@ class TargetSolution:
         j = self.jackknife
         C = C.copy() if j is None else inflate(C, j.k_rotation, j.k_translation)
         sc = self.scale
-        if sc is not None and sc["used"] != 1.0 and sc.get("sigma") is not None:
+        if sc is not None and sc.get("sigma_used") and sc.get("X_per_unit") is not None:
             # Estimated scale: its uncertainty moves X along ∂X/∂s (radians, robot units).
             d = np.asarray(sc["X_per_unit"], dtype=float)
-            C = C + np.outer(d, d) * (sc["sigma"] / sc["used"]) ** 2
+            C = C + np.outer(d, d) * (sc["sigma_used"] / sc["used"]) ** 2
         return C
 
     @property
@@ -221,11 +229,18 @@ class TargetSolution:
                     f"{lin:.4g} (kept as given by --board-scale fixed): X's translation is likely "
                     "wrong; check the square size and its unit")
         est, sig = sc["estimate"], sc["sigma"]
-        if est is None or sc["used"] != 1.0:
+        if est is None or sc["action"] == "estimated":
             return None
         off = est - 1.0
         if abs(off) <= board_scale.WARN_REL or abs(off) <= board_scale.WARN_Z * sig:
             return None
+        if sc.get("prior") is not None:
+            t = np.asarray(sc["X_per_percent"][3:], dtype=float) * 100.0 * (sc["used"] - 1.0)
+            return (f"the robot's translations put the board {100 * off:+.2g} % off its given "
+                    f"size (scale {est:.4f} ± {sig:.2g}): its points were scaled by "
+                    f"{sc['used']:.5g} for the target-based solve, which moved X's translation by "
+                    f"about ({t[0]:+.3g}, {t[1]:+.3g}, {t[2]:+.3g}) {u}; measure the printed "
+                    "board (--board-scale fixed keeps it as given)")
         t = np.asarray(sc["X_per_percent"][3:], dtype=float) * 100.0 * off
         return (f"the robot's translations put the board {100 * off:+.2g} % off its given size "
                 f"(scale {est:.4f} ± {sig:.2g}): if its square size is wrong, X's translation is "
@@ -284,8 +299,12 @@ class TargetSolution:
         sc = self.scale
         if sc is not None and sc["estimate"] is not None:
             t = np.asarray(sc["X_per_percent"][3:], dtype=float)
+            how = sc["action"]
+            if sc.get("p_off") is not None:
+                how += (f": off its given size with probability {sc['p_off']:.2g}, points "
+                        f"scaled by {sc['used']:.5g}")
             lines.append(f"  board scale from the robot's translations: {sc['estimate']:.5f} ± "
-                         f"{sc['sigma']:.2g} of the given size ({sc['action']}; linear estimate "
+                         f"{sc['sigma']:.2g} of the given size ({how}; linear estimate "
                          f"{sc['linear']['estimate']:.4f}); X's translation moves "
                          f"{np.linalg.norm(t):.3g} {u} per 1 %")
         lines += [f"  warning: {w}" for w in self.warnings(units)]
@@ -358,17 +377,25 @@ def solve_target(problem, options: Optional[TargetOptions] = None,
         outliers.append(worst)
         views = views[views != worst["view"]]
         ba = bundle_adjust(q, ba.X, ba.Z, views, bopts)
-    if estimate:
+    # Re-solved at the estimated scale ("free", or a grossly wrong board), or at its posterior
+    # mean under the prior of a printed board's size ("auto"; bbhec.target.scale).
+    prior = opts.scale == "auto" and not estimate
+    if estimate or prior:
         for _ in range(board_scale.MAX_ROUNDS):
             sc = ba.scale
-            if sc is None or abs(sc["estimate"] - 1.0) <= 0.1 * sc["sigma_model"]:
+            if sc is None:
                 break
-            used *= sc["estimate"]
+            target = used * sc["estimate"]
+            if prior:
+                target = board_scale.posterior(target, used * sc["sigma_model"])[0]
+            if abs(target - used) <= 0.1 * used * sc["sigma_model"]:
+                break
+            used = target
             q = _scaled(problem, used)
             ba = bundle_adjust(q, ba.X, ba.Z, views, bopts)
     jack = (block_jackknife(q, ba, opts.loss, opts.jackknife_blocks)
             if opts.jackknife_blocks > 0 else None)
-    scale = _scale_report(ba, jack, lin, used, opts.scale, gross, estimate)
+    scale = _scale_report(ba, jack, lin, used, opts.scale, gross, estimate, prior)
     return TargetSolution(X=ba.X, Z=ba.Z, bundle=ba, relaxation=relax, pnp_views=poses.views,
                           pnp_rms=poses.rms, pnp_failed=list(poses.failed), options=opts,
                           robot_pose_outliers=outliers, jackknife=jack, scale=scale)
@@ -413,16 +440,23 @@ def _scaled(problem, factor: float):
 
 
 def _scale_report(ba: BundleResult, jack: Optional[JackknifeResult], lin: dict, used: float,
-                  mode: str, gross: bool, estimated: bool) -> dict:
+                  mode: str, gross: bool, estimated: bool, prior: bool = False) -> dict:
     """The ``scale`` of :class:`TargetSolution` (see there)."""
     action = ("estimated: the given size is grossly wrong" if estimated and mode == "auto"
-              else "estimated" if estimated else "kept as given")
+              else "estimated" if estimated
+              else "estimated under the prior of a printed board's size" if prior
+              else "kept as given")
     out = {"mode": mode, "action": action, "used": float(used), "gross": gross,
+           "prior": ({"exact": board_scale.PRIOR_EXACT, "sigma": board_scale.PRIOR_REL}
+                     if prior else None), "p_off": None,
            "linear": {k: float(v) for k, v in lin.items()}, "estimate": None, "sigma": None,
-           "sigma_model": None, "sigma_jackknife": None, "X_per_percent": None,
-           "X_per_unit": None}
+           "sigma_model": None, "sigma_jackknife": None, "sigma_used": 0.0,
+           "X_per_percent": None, "X_per_unit": None}
     sc = ba.scale
     if sc is None:
+        if prior:
+            out.update(action="kept as given (the robot's translations do not see the scale)",
+                       prior=None)
         return out
     sj = None if jack is None or jack.skipped is not None else jack.scale_sigma
     sig_model = used * sc["sigma_model"]
@@ -430,9 +464,16 @@ def _scale_report(ba: BundleResult, jack: Optional[JackknifeResult], lin: dict, 
     d = np.asarray(sc["X_per_unit"], dtype=float)
     per = 0.01 * d
     per[:3] = np.degrees(per[:3])
-    out.update(estimate=float(used * sc["estimate"]), sigma_model=float(sig_model),
+    sigma = float(max(sig_model, sig_j or 0.0))
+    est = float(used * sc["estimate"])
+    # The 1-sigma of the factor used: the estimate's where estimated, the posterior's under
+    # the prior (at the stated sigma), none where the board is kept as given.
+    sig_used, p_off = (sigma, None) if estimated else (0.0, None)
+    if prior:
+        _, sig_used, p_off = board_scale.posterior(est, sigma)
+    out.update(estimate=est, sigma_model=float(sig_model), p_off=p_off,
                sigma_jackknife=None if sig_j is None else float(sig_j),
-               sigma=float(max(sig_model, sig_j or 0.0)), X_per_percent=per.tolist(),
+               sigma=sigma, sigma_used=float(sig_used), X_per_percent=per.tolist(),
                X_per_unit=d.tolist())
     return out
 

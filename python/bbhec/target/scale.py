@@ -31,14 +31,37 @@ optimum refined, natural features) differs from the board-based answers and X_re
 
 What :func:`bbhec.target.solve_target` does with it (``board_scale``).  First, before the bundle
 adjustment, :func:`linear_scale` from the PnP poses and the robot's translations.
-``"fixed"``: the board as given, both estimates reported.  ``"auto"`` (default): the same,
-unless the linear estimate says the given size is grossly wrong (off by more than
-:data:`GROSS_REL` and by more than :data:`GROSS_Z` of its sigmas), where the estimate is used;
-a warning where the bundle adjustment's ŝ is off by more than :data:`WARN_Z` stated sigmas and
-:data:`WARN_REL`.  ``"free"``: always estimated.  Using it: the board points are multiplied by the
-linear estimate, then by ŝ with the bundle adjustment run again from its answer, until the
-step is below a tenth of its sigma (at most :data:`MAX_ROUNDS` rounds); X's covariance then
-includes the scale's uncertainty, ``(∂X/∂s) var(ŝ) (∂X/∂s)ᵀ``.
+``"fixed"``: the board as given, both estimates reported.  ``"free"``: always estimated: the
+board points are multiplied by the linear estimate, then by ŝ with the bundle adjustment run
+again from its answer, until the step is below a tenth of its sigma (at most
+:data:`MAX_ROUNDS` rounds).  ``"auto"`` (default): where the linear estimate says the given
+size is grossly wrong (off by more than :data:`GROSS_REL` and by more than :data:`GROSS_Z` of
+its sigmas: a wrong square size or unit), as "free"; otherwise the board's size is given a
+prior: exactly as given with probability :data:`PRIOR_EXACT`, else N(1, :data:`PRIOR_REL`²) (a
+printed board is good to about half a percent), and the board points are scaled by the
+posterior mean (:func:`posterior`, with ŝ's model variance), re-solved the same way until it
+moves by less than a tenth of ŝ's sigma.  Where the robot's translations show the board off
+its size this is the robot's scale; where they barely see it, or see it at the given size, it
+stays near the given one (an exact synthetic board of 15 noisy views, ŝ 1.6 sigmas off: a
+quarter of the way; with the Gaussian part alone, 85 % of the way and X's translation 0.35 ->
+1.9 mm from the truth).  X's covariance then
+includes the scale's uncertainty, ``(∂X/∂s) var(s) (∂X/∂s)ᵀ``, var(s) the estimate's (free) or
+the posterior's (auto); a line warns where ŝ is off by more than :data:`WARN_Z` stated sigmas and
+:data:`WARN_REL`, and says what was done.
+
+Why "auto" uses the robot's scale: X's translation is wanted in the robot's units, and the
+robot's translations are what a board's size is checked against; a board kept at a size that
+is a fraction of a percent off moves every X by millimetres, the same way in every calibration
+with that board.  Measured on two KUKA sets of one rig and camera with different boards
+(kuka_1, a 20 mm chessboard, ŝ = 1.0014 ± 0.0004, p_off 0.95; and RWHE-Calib's kuka_3, a 60 mm
+ChArUco board, ŝ = 0.9975 ± 0.0006, p_off 0.998; its corners and intrinsics extracted here as
+for the shared files): the two X's differed 0.077° / 6.1 mm with both boards as given, 0.054° /
+2.8 mm with "auto" (0.054° / 2.7 mm both "free"), against OpenCV's most repeatable methods at
+0.063° (Park) and 2.2 mm (Andreff) on the same PnP poses.  The cost: where the board is exact,
+an estimate that is off by noise moves X (synthetic, 12 views, robot noise 1 mm / 0.1°, 8
+seeds: translation RMS 0.74 mm as given, 1.08 mm "auto"); and within one set (motion folds of
+kuka_1) the folds share the board's error, so there estimating it only adds its variance (fold
+spread 1.8 -> 2.6 mm, "free").
 """
 from __future__ import annotations
 
@@ -47,8 +70,8 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["MODES", "GROSS_REL", "GROSS_Z", "WARN_REL", "WARN_Z", "MAX_ROUNDS", "score_test",
-           "linear_scale", "is_gross"]
+__all__ = ["MODES", "GROSS_REL", "GROSS_Z", "WARN_REL", "WARN_Z", "MAX_ROUNDS", "PRIOR_REL",
+           "PRIOR_EXACT", "score_test", "linear_scale", "is_gross", "posterior"]
 
 #: ``board_scale`` modes (module doc).
 MODES = ("auto", "fixed", "free")
@@ -62,6 +85,14 @@ WARN_REL = 0.002
 WARN_Z = 3.0
 #: Most rounds of re-solving with the estimated scale.
 MAX_ROUNDS = 6
+#: "auto": the prior of a board's true size relative to its given one is a mixture: exactly
+#: the given size with probability PRIOR_EXACT (most boards are right, to within what the
+#: robot's translations resolve), else N(1, PRIOR_REL²) (a printed board is good to about half
+#: a percent: a printer's scaling; the real sets' boards here are 0.14 %, 0.25 % and 1.6 % off
+#: by the robot's translations).  With these, the posterior follows the robot once its
+#: estimate is about 3 sigmas off the given size.
+PRIOR_REL = 0.005
+PRIOR_EXACT = 0.8
 #: Relative step of the central difference in s.
 STEP = 1e-5
 
@@ -121,6 +152,36 @@ def linear_scale(G: np.ndarray, C: np.ndarray, R_X: np.ndarray, R_Z: np.ndarray)
     except np.linalg.LinAlgError:
         sigma = float("inf")
     return {"estimate": float(sol[6]), "sigma": sigma, "rms": rms}
+
+
+def posterior(estimate: float, sigma: float, prior: float = PRIOR_REL,
+              exact: float = PRIOR_EXACT) -> tuple[float, float, float]:
+    """``(mean, sigma, p_off)`` of the board's scale given the data's ``estimate`` ± ``sigma``
+    under the prior of :data:`PRIOR_EXACT` / :data:`PRIOR_REL` (module doc): ``p_off`` is the
+    posterior probability that the board is off its given size at all, and the mean is the
+    given size plus ``p_off`` times the data's deviation shrunk by ``prior² / (prior² +
+    sigma²)``.  Where the robot's translations measure the scale well and it is off (kuka_1:
+    1.0014 ± 0.0004, p_off 0.97) the mean is the data's estimate; where they barely see it, or
+    see it at the given size, it stays near the given size."""
+    if not (math.isfinite(estimate) and math.isfinite(sigma) and sigma > 0.0):
+        return 1.0, 0.0, 0.0
+    e = estimate - 1.0
+    w = prior ** 2 / (prior ** 2 + sigma ** 2)
+    # Log-likelihoods of e under "exact" (N(0, σ²)) and "off" (N(0, σ² + prior²)).
+    l_exact = -0.5 * (e / sigma) ** 2 - math.log(sigma)
+    v_off = sigma ** 2 + prior ** 2
+    l_off = -0.5 * e * e / v_off - 0.5 * math.log(v_off)
+    if exact <= 0.0:
+        p_off = 1.0
+    elif exact >= 1.0:
+        p_off = 0.0
+    else:
+        d = (math.log(exact) + l_exact) - (math.log(1.0 - exact) + l_off)
+        p_off = 1.0 / (1.0 + math.exp(min(d, 700.0)))
+    m_off, v_post = w * e, w * sigma ** 2
+    mean = p_off * m_off
+    var = p_off * (v_post + m_off ** 2) - mean ** 2
+    return 1.0 + mean, math.sqrt(max(var, 0.0)), p_off
 
 
 def is_gross(linear: dict) -> bool:
