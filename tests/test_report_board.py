@@ -56,7 +56,7 @@ def _section(text: str) -> str:
 
 def test_board_section_and_its_numbers(board, cli, tmp_path):
     from bbhec.baselines.scoring import truth_errors
-    from bbhec.report.html import fmt
+    from bbhec.report.html import esc, fmt
 
     res, corr, result = board
     html = tmp_path / "board.html"
@@ -83,6 +83,9 @@ def test_board_section_and_its_numbers(board, cli, tmp_path):
            f"{rel['eigenvalue_ratio']:.1e}" in sec
     t = b["intrinsics_test"]
     assert f"{fmt(t['likelihood_ratio'], 4)} (threshold {fmt(t['threshold'], 4)})" in sec
+    sc = b["scale"]
+    assert (f"board scale (from the robot's translations)</th><td>{sc['estimate']:.5f} ± "
+            f"{fmt(sc['sigma'], 2)} of the given size ({esc(sc['action'])}") in sec, sec[:3000]
     assert "kept as given" in sec and "refined K" not in sec
     u = b["uncertainty"]
     assert ", ".join(f"{fmt(s, 3)}°" for s in u["rotation_deg"]) in sec

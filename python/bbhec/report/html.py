@@ -238,7 +238,25 @@ def board_rows(board: dict, units: Optional[str]) -> list[list[Any]]:
         ["bundle adjustment", esc(f"{board.get('loss')} loss (scale {fmt(board.get('f_scale'))}), "
                                   f"{board.get('nfev')} evaluations, {board.get('vce_rounds')} "
                                   "variance-component rounds")],
-    ]
+    ] + _scale_rows(board.get("scale"), u)
+
+
+def _scale_rows(sc: Optional[dict], u: str) -> list[list[Any]]:
+    """The board's scale against the robot's translations (``board.scale``): the estimate,
+    what was done with it, and how far it moves X's translation."""
+    if not isinstance(sc, dict) or sc.get("estimate") is None:
+        return []
+    how = str(sc.get("action") or "")
+    if sc.get("p_off") is not None:
+        how += f": off its given size with probability {fmt(sc['p_off'], 2)}"
+    if sc.get("used") is not None and float(sc["used"]) != 1.0:
+        how += f"; board points scaled by {float(sc['used']):.5g}"
+    per = sc.get("X_per_percent")
+    move = ("" if per is None else f"; X's translation moves "
+            f"{fmt(math.sqrt(sum(float(v) ** 2 for v in per[3:])), 3)} {u} per 1 %")
+    return [["board scale (from the robot's translations)",
+             esc(f"{float(sc['estimate']):.5f} ± {fmt(sc.get('sigma'), 2)} of the given size "
+                 f"({how}){move}")]]
 
 
 def _sci(value: Any) -> str:
