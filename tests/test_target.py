@@ -208,6 +208,20 @@ def test_a_wrong_k_is_freed_and_a_right_one_kept(tmp_path):
                 assert "refined: the data reject the given K" in "\n".join(sol.summary_lines("m"))
 
 
+def test_a_free_k_is_kept_only_where_no_held_out_measure_gets_worse():
+    """The held-out decision (bbhec.target.bundle.intrinsics_cv_decision) on the measured
+    figures: CS_synthetic_1 (both better: freed), a wrong synthetic K (cost better, pixels
+    worse by under a standard error: freed), koide_calib_a (neither better: kept) and
+    koide3's calib_b (cost better by 2.5 standard errors, pixels worse by 2.04: kept, vetoed)."""
+    from bbhec.target.bundle import intrinsics_cv_decision
+
+    assert intrinsics_cv_decision(-0.6316, 0.0401, -1.691, 0.5644) == (True, False)
+    assert intrinsics_cv_decision(0.12, 0.14, -3.9, 0.9) == (True, False)
+    assert intrinsics_cv_decision(0.0282, 0.0179, -0.965, 3.4295) == (False, False)
+    assert intrinsics_cv_decision(0.0418, 0.0205, -19.01, 7.58) == (False, True)
+    assert intrinsics_cv_decision(-0.5, 0.01, 3.0, 1.0) == (False, True)    # cost worse
+
+
 def test_real_k_rejected_by_the_likelihood_ratio_alone_is_kept(tmp_path, shared_data):
     """koide_calib_a: the likelihood ratio is far past its threshold (real noise is not
     Gaussian), but a free K predicts the held-out views no better, so the given K is kept (a

@@ -285,6 +285,8 @@ def intrinsics_rows(board: dict, K_given: Any = None) -> list[list[Any]]:
             how = "refined: the data reject the given K and a free K predicts held-out views better"
         elif float(test.get("likelihood_ratio") or 0.0) <= float(test.get("threshold") or 0.0):
             how = "kept as given: the data do not reject them"
+        elif test.get("cv_worse"):
+            how = "kept as given: a free K predicts held-out views worse by one measure"
         else:
             how = "kept as given: a free K does not predict held-out views better"
         rows = [["intrinsics", esc(how)],

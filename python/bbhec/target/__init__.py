@@ -285,7 +285,9 @@ class TargetSolution:
                        f"{test['threshold']:.3g}")
                 if "cv_relative_difference" in test:
                     if not test["freed"]:
-                        how = "kept as given: a free K does not predict held-out views better"
+                        how = ("kept as given: a free K predicts held-out views worse by one "
+                               "measure" if test.get("cv_worse") else
+                               "kept as given: a free K does not predict held-out views better")
                     why += (f"; free K changes the held-out views' pixel error by "
                             f"{100 * test['cv_relative_difference']:+.1f} ± "
                             f"{100 * test['cv_standard_error']:.1f} %, their predictive cost "

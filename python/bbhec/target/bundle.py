@@ -20,7 +20,8 @@ other views, and each held-out view is scored twice: (a) its predictive cost, it
 error fitted to it under the prior with X, Z, K held (log-likelihood units), and (b) its
 median pixel error at its reported robot pose.  The free K is kept when either improves by more
 than :data:`INTRINSICS_CV_Z` standard errors of its mean over the views ((b) also by more
-than :data:`INTRINSICS_CV_MARGIN` relative).  Then it is re-solved with K free and the sigmas
+than :data:`INTRINSICS_CV_MARGIN` relative) and neither gets worse by more than
+:data:`INTRINSICS_CV_Z` standard errors.  Then it is re-solved with K free and the sigmas
 estimated again; ``"fixed"`` / ``"free"`` skip the tests.  Why (2): the likelihood ratio assumes
 the model is right, and real data are not Gaussian (heavy-tailed robot errors, per-view corner
 biases), so it rejects a good K whenever there are many points.  Why two scores: (b) is what a
@@ -33,7 +34,12 @@ likelihood ratio is 213 (11x the threshold); kuka_1 (whose likelihood ratio, 0.9
 anyway) (b) 0.3 % better, (a) 2.7 standard errors worse.  Freeing K on the likelihood ratio
 alone made X of two halves of one set differ twice as much as K fixed (mean over three splits:
 koide 0.75° / 17 mm against 0.39° / 5.9 mm; kuka_1, where it freed K in some halves, 0.099° /
-2.4 mm against 0.087° / 1.2 mm).  Unknowns: X (``R_X exp([ω_X]×)``, ``t_X + ρ_X``: rotation about the camera axes,
+2.4 mm against 0.087° / 1.2 mm).  Why the veto of a worse measure: on koide3/st_handeye_graph's
+calib_b (19 views of koide_calib_a's rig and camera; not shipped) the free K predicts held-out
+views' cost better by 2.5 standard errors while their pixel error at the reported poses gets
+4.2 ± 2.0 % worse, and it moves cy by 15 px; freed, the target-based X of calib_b was 1.07° /
+4.8 mm from calib_a's, kept 0.49° / 3.7 mm (OpenCV's most repeatable across the two: Tsai
+0.32°, Daniilidis 3.3 mm).  Unknowns: X (``R_X exp([ω_X]×)``, ``t_X + ρ_X``: rotation about the camera axes,
 translation along the gripper axes), Z likewise, and every δ_v.
 
 The cost is the negative log-likelihood, every residual divided by its sigma, under a robust
@@ -638,12 +644,26 @@ def _intrinsics_cross_validation(problem, fixed: BundleResult, opts: BundleOptio
 
     m_rel, se_rel = mean_se(rel)
     m_cost, se_cost = mean_se(dcost)
-    by_cost = m_cost < 0 and -m_cost > INTRINSICS_CV_Z * se_cost
-    by_pixels = m_rel < -INTRINSICS_CV_MARGIN and -m_rel > INTRINSICS_CV_Z * se_rel
+    freed, worse = intrinsics_cv_decision(m_rel, se_rel, m_cost, se_cost)
     return {"cv_relative_difference": m_rel, "cv_standard_error": se_rel,
             "cv_cost_difference": m_cost, "cv_cost_standard_error": se_cost,
             "cv_views": int(n), "cv_margin": INTRINSICS_CV_MARGIN, "cv_z": INTRINSICS_CV_Z,
-            "cv_freed": bool(by_cost or by_pixels)}
+            "cv_worse": worse, "cv_freed": freed}
+
+
+def intrinsics_cv_decision(m_rel: float, se_rel: float, m_cost: float,
+                           se_cost: float) -> tuple[bool, bool]:
+    """``(freed, worse)`` from the held-out views' mean relative pixel-error change (free K −
+    given K, over given K) and mean predictive-cost change, with their standard errors: freed
+    where either is better by more than :data:`INTRINSICS_CV_Z` standard errors (the pixel
+    error also by :data:`INTRINSICS_CV_MARGIN`) and neither is worse by more than
+    :data:`INTRINSICS_CV_Z` (no margin): a free K that fits held-out views better only once
+    their robot errors are fitted, while their pixels at the reported poses get worse, has
+    absorbed robot errors rather than corrected the camera."""
+    by_cost = m_cost < 0 and -m_cost > INTRINSICS_CV_Z * se_cost
+    by_pixels = m_rel < -INTRINSICS_CV_MARGIN and -m_rel > INTRINSICS_CV_Z * se_rel
+    worse = m_cost > INTRINSICS_CV_Z * se_cost or m_rel > INTRINSICS_CV_Z * se_rel
+    return bool((by_cost or by_pixels) and not worse), bool(worse)
 
 
 #: The rotation shape's eigenvalues are kept above this fraction of their mean, so the
