@@ -73,10 +73,10 @@ class TargetOptions:
     #: Blocks of consecutive views of the jackknife that sizes the stated 1-sigma
     #: (:mod:`bbhec.target.jackknife`; default 6); 0: the bundle adjustment's covariance alone.
     jackknife_blocks: int = JACKKNIFE_BLOCKS
-    #: The board's scale (:mod:`bbhec.target.scale`): ``"auto"`` (default) estimated from the
-    #: robot's translations under a prior of ±0.5 % on the given size (fully where it is
-    #: grossly wrong), with a warning where it is off; ``"fixed"`` as given (estimates
-    #: reported); ``"free"`` always estimated.
+    #: The board's scale (:mod:`bbhec.target.scale`): ``"auto"`` (default) the posterior mean
+    #: under a prior on the given size (exact with probability 0.8, else off by N(0, 0.5 %²);
+    #: estimated outright where grossly wrong), with a warning where it is off; ``"fixed"`` as
+    #: given (estimates reported); ``"free"`` always estimated.
     scale: str = "auto"
 
     def bundle_options(self) -> BundleOptions:
@@ -130,8 +130,8 @@ class TargetSolution:
     #: should be multiplied by, ``linear`` ({estimate, sigma, rms}: from the PnP poses and the
     #: robot's translations), ``X_per_percent`` (X's change per 1 % of scale: rotation about the
     #: camera axes [deg], translation along the gripper axes [robot units]), ``mode``,
-    #: ``action`` ("kept as given", "estimated: grossly wrong", "estimated", "estimated under
-    #: a prior ...").
+    #: ``action`` ("kept as given", "estimated: the given size is grossly wrong", "estimated",
+    #: "estimated under the prior of a printed board's size").
     scale: Optional[dict] = None
 
     @property
@@ -469,8 +469,9 @@ def _scale_report(ba: BundleResult, jack: Optional[JackknifeResult], lin: dict, 
     sigma = float(max(sig_model, sig_j or 0.0))
     est = float(used * sc["estimate"])
     # The 1-sigma of the factor used: the estimate's where estimated, the posterior's under
-    # the prior (at the stated sigma), none where the board is kept as given.
-    sig_used, p_off = (sigma, None) if estimated else (0.0, None)
+    # the prior (and p_off, both at the stated sigma, where `used` came from the model's),
+    # none where the board is kept as given.
+    sig_used, p_off = (sigma if estimated else 0.0), None
     if prior:
         _, sig_used, p_off = board_scale.posterior(est, sigma)
     out.update(estimate=est, sigma_model=float(sig_model), p_off=p_off,
