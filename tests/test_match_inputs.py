@@ -268,8 +268,28 @@ def test_pair_selection(tmp_path):
     f.write_text("0 4\n")
     with pytest.raises(InputError, match=r"view 4 out of range \(0..3\)"):
         select_pairs(str(f), names, [True] * 4)
-    with pytest.raises(InputError, match="not 'consecutive', 'all' or an existing file"):
+    with pytest.raises(InputError, match="not 'consecutive', 'all', 'rotation:LO-HI' or an existing file"):
         select_pairs(str(tmp_path / "nope.txt"), names, [True] * 4)
+
+
+def test_pairs_by_robot_rotation():
+    """rotation:LO-HI: every pair of usable views whose robot rotation is within the window,
+    in order; a bad window or an empty one is an InputError naming --pairs."""
+    from bbhec.geometry import R_from_rotvec, make_T
+
+    names = [f"{k}.png" for k in range(4)]
+    angles = [0.0, 10.0, 25.0, 60.0]                # about one axis: pair angles are differences
+    T = np.array([make_T(R_from_rotvec(np.radians([0.0, 0.0, a])), [0.1 * k, 0.0, 0.0])
+                  for k, a in enumerate(angles)])
+    assert select_pairs("rotation:8-30", names, [True] * 4, T) == [(0, 1), (0, 2), (1, 2)]
+    assert select_pairs("rotation:8-30", names, [True, False, True, True], T) == [(0, 2)]
+    assert select_pairs("rotation: 30 - 60", names, [True] * 4, T) == [(0, 3), (1, 3), (2, 3)]
+    for bad in ("rotation:30-8", "rotation:8", "rotation:a-b", "rotation:10-200"):
+        with pytest.raises(InputError, match="rotation:LO-HI needs degrees") as e:
+            select_pairs(bad, names, [True] * 4, T)
+        assert e.value.key == "pairs"
+    with pytest.raises(InputError, match="no two usable views are 70-80° apart"):
+        select_pairs("rotation:70-80", names, [True] * 4, T)
 
 
 def test_image_names_that_sort_ambiguously_are_refused(tmp_path):

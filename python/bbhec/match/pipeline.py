@@ -429,7 +429,8 @@ def match_images(
             if boards[v] is not None and boards[v].note:
                 view_notes[v] = f"{names[v]}: {boards[v].note}"
     usable = [True] * V if board_spec is None else [b is not None for b in boards]
-    if board_spec is not None and sum(usable) < 2 and opt.pairs in ("consecutive", "all"):
+    if board_spec is not None and sum(usable) < 2 and (opt.pairs in ("consecutive", "all")
+                                                      or str(opt.pairs).startswith("rotation:")):
         found = [names[v] for v in range(V) if usable[v]]
         raise InputError(
             f"--board {board_spec.text}: the board is usable in {len(found)} of {V} images"
@@ -437,7 +438,7 @@ def match_images(
             + "; check COLSxROWS (inner corners for a chessboard, squares for ChArUco) and the images",
             key="board",
         )
-    cand = select_pairs(opt.pairs, names, usable)
+    cand = select_pairs(opt.pairs, names, usable, T)
     # Board corners are written as detected pixels with K/dist where FORMAT.md can express the
     # camera model; the matcher's own checks below use the normalised coordinates either way.
     pixels = board_spec is not None and camera.model == "pinhole" and camera.dist.size in DIST_LENGTHS
