@@ -24,7 +24,7 @@ import numpy as np
 
 from ._common import InputError
 
-__all__ = ["select_pairs", "robot_rotation_deg"]
+__all__ = ["select_pairs", "robot_rotation_deg", "generated"]
 
 
 def robot_rotation_deg(T: np.ndarray, i: int, j: int) -> float:
@@ -70,6 +70,13 @@ def _read_pair_file(path: str, names: list) -> list:
     return out
 
 
+def generated(spec: str) -> bool:
+    """Whether ``--pairs spec`` forms its pairs from the usable views (``consecutive``,
+    ``all``, ``rotation:LO-HI``) rather than reading them from a FILE."""
+    s = str(spec).strip()
+    return s in ("consecutive", "all") or s.startswith("rotation:")
+
+
 def _rotation_window(spec: str) -> tuple[float, float]:
     """(LO, HI) of ``rotation:LO-HI`` (degrees, 0 <= LO < HI <= 180)."""
     m = re.fullmatch(r"rotation:\s*([0-9]*\.?[0-9]+)\s*-\s*([0-9]*\.?[0-9]+)", spec)
@@ -93,14 +100,14 @@ def select_pairs(spec: str, names: list, usable: list,
     live = [v for v in range(len(names)) if usable[v]]
     if s == "consecutive":
         return [(live[k], live[k + 1]) for k in range(len(live) - 1)]
+    every = [(a, b) for ia, a in enumerate(live) for b in live[ia + 1 :]]
     if s == "all":
-        return [(a, b) for ia, a in enumerate(live) for b in live[ia + 1 :]]
+        return every
     if s.startswith("rotation:"):
         lo, hi = _rotation_window(s)
         if T is None:
             raise InputError(f"--pairs {s}: needs the robot poses", key="pairs")
-        out = [(a, b) for ia, a in enumerate(live) for b in live[ia + 1 :]
-               if lo <= robot_rotation_deg(T, a, b) <= hi]
+        out = [(a, b) for a, b in every if lo <= robot_rotation_deg(T, a, b) <= hi]
         if not out:
             raise InputError(f"--pairs {s}: no two usable views are {lo:g}-{hi:g}° apart in "
                              "robot rotation; widen the window", key="pairs")

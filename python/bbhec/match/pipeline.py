@@ -41,7 +41,7 @@ from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
 from .checks import fit_handeye_rotation, robot_rotations
-from .pairs import robot_rotation_deg, select_pairs
+from .pairs import generated as generated_pairs, robot_rotation_deg, select_pairs
 from .poses import load_poses
 
 __all__ = ["IMAGE_EXTENSIONS", "list_images", "MatchOptions", "PairReport", "MatchResult", "MatchFailed", "match_images",
@@ -429,8 +429,7 @@ def match_images(
             if boards[v] is not None and boards[v].note:
                 view_notes[v] = f"{names[v]}: {boards[v].note}"
     usable = [True] * V if board_spec is None else [b is not None for b in boards]
-    if board_spec is not None and sum(usable) < 2 and (opt.pairs in ("consecutive", "all")
-                                                      or str(opt.pairs).startswith("rotation:")):
+    if board_spec is not None and sum(usable) < 2 and generated_pairs(opt.pairs):
         found = [names[v] for v in range(V) if usable[v]]
         raise InputError(
             f"--board {board_spec.text}: the board is usable in {len(found)} of {V} images"

@@ -229,7 +229,7 @@ class TargetSolution:
                     f"{lin:.4g} (kept as given by --board-scale fixed): X's translation is likely "
                     "wrong; check the square size and its unit")
         est, sig = sc["estimate"], sc["sigma"]
-        if est is None or sc["action"] == "estimated":
+        if est is None or sc["mode"] == "free":
             return None
         off = est - 1.0
         if abs(off) <= board_scale.WARN_REL or abs(off) <= board_scale.WARN_Z * sig:
