@@ -494,19 +494,55 @@ fn anytime_lower_bound_is_valid_monotone_and_reported_at_every_stop() {
         assert_eq!(sol.status, Status::Cancelled, "seed {seed}");
         check_anytime(&calls, &sol, bound, "cancel");
         assert!(sol.lower_bound > 0.0);
-        // A time limit: long enough to prove a bound many times over, far too short to certify
-        // (a gap of 1e-10 E: at 1e-5 the faster search certified within the 2 s on an idle
-        // machine, and the stop under test was then not reached).
+        // At the minimum cube size (deterministic): the min-size cubes bound the answer, and
+        // only the lowest of them are kept (seed 3 has about 15,600).
+        let resolution = |threads| {
+            solve(
+                &problem,
+                &Options {
+                    min_half_side: 1e-5,
+                    abs_tol: 0.0,
+                    threads,
+                    ..tol(1e-10)
+                },
+            )
+            .unwrap()
+        };
+        let (sol, sol1) = (resolution(2), resolution(1));
+        assert_eq!(sol.status, Status::ResolutionLimit, "seed {seed}");
+        assert!(sol.stats.min_size_cubes > 0, "seed {seed}");
+        assert!(
+            sol.lower_bound > 0.9 * sol.error && sol.lower_bound <= bound,
+            "seed {seed}: L = {} at the resolution limit, E = {}",
+            sol.lower_bound,
+            sol.error
+        );
+        assert_eq!(sol.lower_bound, sol1.lower_bound, "seed {seed}");
+        assert_eq!(sol.stats.min_size_cubes, sol1.stats.min_size_cubes);
+        // A time limit: long enough to prove a bound many times over (about 30k cubes), far
+        // too short to certify or to reach the minimum size: a gap of 1e-10 E and cubes down to
+        // 1e-15 (at 1e-9, two threads of a fast machine reached that size within 2 s, about
+        // 680k cubes; 1e-15 takes about twice as many), on two threads whatever the machine.
+        // The stop keeps to the limit: it bounds the cubes left within a tenth of it (it once
+        // bounded every min-size cube, about 30 s after a limit of 6 s).
+        let limit = 1.0;
         let (sol, calls) = solve_recording(
             &problem,
             Options {
-                time_limit_s: Some(2.0),
+                time_limit_s: Some(limit),
                 abs_tol: 0.0,
+                min_half_side: 1e-15,
+                threads: 2,
                 ..tol(1e-10)
             },
             |_| {},
         );
         assert_eq!(sol.status, Status::TimeLimit, "seed {seed}");
+        assert!(
+            sol.stats.wall_time_s < limit + 3.0,
+            "seed {seed}: stopped {} s after a limit of {limit} s",
+            sol.stats.wall_time_s
+        );
         check_anytime(&calls, &sol, bound, "time limit");
         assert!(
             sol.lower_bound > 0.0,
@@ -558,3 +594,4 @@ fn open_cube_budget_keeps_the_answer_and_thread_independence() {
     assert_eq!(one.stats.cubes_visited, two.stats.cubes_visited);
     assert_eq!(one.rotation, two.rotation);
 }
+

@@ -1439,6 +1439,9 @@ impl<'a> Search<'a> {
         let mut deferred_min = f64::INFINITY;
         let mut defer = self.options.target_error.is_none();
         let mut min_size: Vec<Node> = Vec::new();
+        // Min-size cubes found (all of them) and the least bound of those not kept.
+        let mut min_size_count = 0u64;
+        let mut min_size_cap = f64::INFINITY;
         let mut depth = 0u32;
         let mut stopped: Option<Status> = None;
         // The candidates for `U` chosen from the last batch, and the `U` they are probed below.
@@ -1550,12 +1553,20 @@ impl<'a> Search<'a> {
                         }
                         if node.cube.half_side <= self.options.min_half_side {
                             min_size_min = min_size_min.min(lb);
+                            min_size_count += 1;
                             min_size.push(Node {
                                 warm: Some(t),
                                 hints,
                                 lb,
                                 ..node
                             });
+                            if min_size.len() >= 2 * BOUND_CUBES_MAX {
+                                // Only the lowest are bounded at the end: the others cap the
+                                // bound at theirs (memory stays bounded on a long search).
+                                min_size.sort_by(|a, b| a.lb.total_cmp(&b.lb));
+                                let dropped = min_size.split_off(BOUND_CUBES_MAX);
+                                min_size_cap = min_size_cap.min(dropped[0].lb);
+                            }
                         } else {
                             let late = defer && lb >= DEFER_STAGE * eps;
                             let (dest, dest_min) = if late {
@@ -1620,33 +1631,35 @@ impl<'a> Search<'a> {
         left.extend(next);
         left.extend(deferred);
         let mut lower = self.threshold(u).max(0.0);
-        self.stats.min_size_cubes = min_size.len() as u64;
-        if !min_size.is_empty() {
-            lower = lower.min(self.bound_cubes(&min_size.clone(), lower, f64::INFINITY));
+        self.stats.min_size_cubes = min_size_count;
+        // The cubes that hold the bound down: the min-size ones and, after a stop (not a
+        // cancel, which returns at once, nor a reached target), the open ones below it. The
+        // lowest (at most `BOUND_CUBES_MAX`) are bounded one by one within a time budget (a
+        // tenth of the time limit, at most 5 s); the others keep the bound they inherited and
+        // cap the result.
+        let settle = !matches!(stopped, Some(Status::Cancelled | Status::TargetReached));
+        let mut low: Vec<Node> = min_size;
+        if stopped.is_some() {
+            low.extend(left.iter().filter(|n| n.lb < lower).copied());
         }
-        if let Some(s) = stopped {
-            // Bisect the cubes that hold the bound down, lowest first, within a small budget,
-            // unless cancelled or stopped at the target; the others keep theirs.
-            let settle = !matches!(s, Status::Cancelled | Status::TargetReached);
-            let mut low: Vec<Node> = left.iter().filter(|n| n.lb < lower).copied().collect();
-            if settle && !low.is_empty() {
-                let budget = self
-                    .options
-                    .time_limit_s
-                    .map_or(5.0, |t| (0.1 * t).min(5.0));
-                low.sort_by(|a, b| a.lb.total_cmp(&b.lb));
-                let (head, tail) = low.split_at(low.len().min(BOUND_CUBES_MAX));
-                // The cubes not bisected cap the bound: bisect only where that can raise it.
-                let cap = tail.first().map_or(lower, |n| n.lb.min(lower));
-                if cap > head[0].lb {
-                    let head = head.to_vec();
-                    lower = self.bound_cubes(&head, cap, budget);
-                } else {
-                    lower = head[0].lb;
-                }
+        let mut cap = lower.min(min_size_cap);
+        if settle && !low.is_empty() {
+            let budget = self
+                .options
+                .time_limit_s
+                .map_or(5.0, |t| (0.1 * t).min(5.0));
+            low.sort_by(|a, b| a.lb.total_cmp(&b.lb));
+            let (head, tail) = low.split_at(low.len().min(BOUND_CUBES_MAX));
+            // The cubes not bounded cap the bound: bound only where that can raise it.
+            cap = tail.first().map_or(cap, |n| n.lb.min(cap));
+            lower = if cap > head[0].lb {
+                let head = head.to_vec();
+                self.bound_cubes(&head, cap, budget)
             } else {
-                lower = low.iter().fold(lower, |l, n| l.min(n.lb));
-            }
+                head[0].lb
+            };
+        } else {
+            lower = low.iter().fold(cap, |l, n| l.min(n.lb));
         }
         // Earlier bounds stay valid: never report less than one already reported.
         lower = lower.max(self.lower);
