@@ -594,4 +594,3 @@ fn open_cube_budget_keeps_the_answer_and_thread_independence() {
     assert_eq!(one.stats.cubes_visited, two.stats.cubes_visited);
     assert_eq!(one.rotation, two.rotation);
 }
-
