@@ -193,9 +193,13 @@ fn limits_and_cancel_return_the_best_answer_with_an_honest_bound() {
         &Options {
             time_limit_s: Some(0.3),
             // Far below what 0.3 s reaches (at the default 1e-3 this problem certifies in
-            // about 0.3 s on an idle machine, and the test then saw Optimal).
+            // about 0.3 s on an idle machine, and the test then saw Optimal), also in cube
+            // size (at the default 1e-9 a fast machine can reach it first) and on two threads
+            // however many cores the machine has.
             rel_tol: 1e-9,
             abs_tol: 1e-12,
+            min_half_side: 1e-15,
+            threads: 2,
             ..Default::default()
         },
     )
