@@ -379,7 +379,7 @@ class Solution:
                 mc = r.model_choice
                 sc = ", ".join(f"{k} {v:.3g}" for k, v in mc.scores.items())
                 lines.append(f"    noise model {mc.chosen} "
-                             + (f"(motion-fold cross-validation, held-out scores {sc})" if sc
+                             + (f"(view-fold cross-validation, held-out scores {sc})" if sc
                                 else f"({mc.note})"))
             if r.tracks is not None:
                 tk = r.tracks

@@ -9,11 +9,24 @@ the truth where the plain fit was within 2 mm; on kuka_1 and koide_calib_a it pr
 motions better (README, "Refinement").  Real robots' poses do carry errors, so the per-view
 model is the default among the pairwise models, and the data may reject it:
 
-    for each of K folds of the motions (every K-th motion held out):
+    for each of K folds of the views (every K-th view held out, with every motion that uses
+    one of them):
         fit plain and view-noise on the other motions (both from the same start),
         score both on the held-out motions' correspondences
     reject view-noise when its score is worse by more than MARGIN on average over the folds
     and by more than Z_REJECT standard errors of that average (a one-sided test)
+
+Views, not motions, are held out: a calibration is used at robot poses it has not seen, and a
+motion held out while its two views stay in training motions is predicted best by the fit that
+bends X towards those views' reported poses, the plain one, whatever the robot's noise.
+Measured with motion folds: natural features of koide_calib_a paired with each view's 3
+nearest views (``bbhec match`` default) chose the plain fit (held out 7.7 % better, 2.6 SE),
+whose X is 1.02° / 10.0 mm from the refined 2D-2D X of the set's board corners, where
+tracks-view-noise is 0.13° / 2.6 mm; with view folds it is chosen (8 % better held out).  Other
+choices: the same on kuka_1, koide_calib_a, CS_synthetic_1 and _3, the rendered ROS bag and
+koide's consecutive pairs; CS_synthetic_2 now keeps tracks-view-noise (held out 47 % worse,
+1.5 SE, where motion folds rejected it at 2.3 SE): 0.0078° / 3.0 mm from X_true against the
+plain fit's 0.0227° / 2.8 mm.
 
 Where the observations form tracks (the same feature in more than two views,
 :func:`bbhec.refine.tracks.has_tracks`), the robot-noise candidate is the tracks model with
@@ -85,7 +98,7 @@ class ModelChoice:
                 "folds": int(self.folds), "note": self.note,
                 "relative_difference": self.relative_difference,
                 "standard_error": self.standard_error,
-                "method": ("motion-fold cross-validation of plain vs " + (
+                "method": ("view-fold cross-validation of plain vs " + (
                     "tracks-view-noise" if "tracks-view-noise" in self.scores else "view-noise")
                     if self.scores else "no cross-validation (note says why)")}
 
@@ -93,7 +106,7 @@ class ModelChoice:
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
                  loss_scale: float = 2.0, score_loss: str = "cauchy",
                  threads: int = 0) -> ModelChoice:
-    """Cross-validate the plain and the view-noise refinement over motion folds (module doc);
+    """Cross-validate the plain and the view-noise refinement over view folds (module doc);
     ``threads`` folds at a time, at most :data:`FOLD_THREADS` (0: that many, or the cores if
     fewer), one on small problems. The answer does not depend on it."""
     mask = np.asarray(mask, dtype=bool)
@@ -101,7 +114,9 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     if motions.size < MIN_MOTIONS:
         return ModelChoice(chosen="plain", note=f"{motions.size} motions: too few to "
                            f"cross-validate (at least {MIN_MOTIONS}); plain fit")
-    K = int(min(folds, motions.size))
+    pairs = np.asarray(problem.pairs, dtype=np.int64)
+    views = np.unique(pairs[motions])
+    K = int(min(folds, views.size))
     eiv_name, eiv_fit = robot_noise_candidate(problem, mask)
     base = refine(problem, X0, mask, loss=loss)
     f_scale = max(base.f_scale_rad, 1e-12)
@@ -112,7 +127,8 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         return robust_cost(r[ok], score_loss, f_scale) / max(int(ok.sum()), 1)
 
     def fold(k):
-        held = motions[k::K]
+        # Views held out, with every motion that uses one (module doc).
+        held = np.flatnonzero(np.isin(pairs, views[k::K]).any(axis=1))
         test = mask & np.isin(problem.pair_index, held)
         train = mask & ~test
         if not test.any() or np.unique(problem.pair_index[train]).size < 4:
