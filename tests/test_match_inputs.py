@@ -268,8 +268,38 @@ def test_pair_selection(tmp_path):
     f.write_text("0 4\n")
     with pytest.raises(InputError, match=r"view 4 out of range \(0..3\)"):
         select_pairs(str(f), names, [True] * 4)
-    with pytest.raises(InputError, match="not 'consecutive', 'all', 'rotation:LO-HI' or an existing file"):
+    with pytest.raises(InputError, match="not 'nearest:K', 'consecutive', 'all', 'rotation:LO-HI' or an existing file"):
         select_pairs(str(tmp_path / "nope.txt"), names, [True] * 4)
+
+
+def test_nearest_pairs_spec_and_order():
+    from bbhec.match.pairs import DEFAULT_PAIRS, generated, nearest_k, neighbour_order
+    from bbhec.match.pipeline import MatchOptions
+
+    assert nearest_k("nearest:3") == 3 and nearest_k(" nearest:12 ") == 12 and nearest_k("all") is None
+    for bad in ("nearest:0", "nearest:", "nearest:2.5", "nearest:x"):
+        with pytest.raises(InputError, match="nearest:K needs a whole number K >= 1") as e:
+            nearest_k(bad)
+        assert e.value.key == "pairs"
+    assert generated("nearest:3") and not generated("pairs.txt")
+    # The defaults per mode, and a malformed K named by the options' check.
+    assert MatchOptions().pairs_in_effect() == DEFAULT_PAIRS["natural"] == "nearest:3"
+    assert MatchOptions(board="chessboard:9x7").pairs_in_effect() == "consecutive"
+    with pytest.raises(InputError, match="nearest:K"):
+        MatchOptions(pairs="nearest:0").check()
+    # Views about z: 0°, 10°, 25°, 45°, 0.5° (view 4 is under the 1° minimum from view 0).
+    def rz(deg):
+        c, s_ = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s_], [s_, c]]
+        return T
+
+    T = np.stack([rz(a) for a in (0, 10, 25, 45, 0.5)])
+    order = neighbour_order(T, [True, True, True, False, True], 1.0)
+    assert sorted(order) == [0, 1, 2, 4]  # view 3 is not usable
+    assert [u for u, _ in order[0]] == [1, 2]  # 4 is 0.5° away: under the minimum
+    assert [u for u, _ in order[1]] == [4, 0, 2]  # 9.5°, 10°, 15°
+    assert order[1][0][1] == pytest.approx(9.5)
 
 
 def test_pairs_by_robot_rotation():
@@ -410,7 +440,7 @@ def test_featureless_images_fail_with_the_pair_reasons(cli, inputs):
     code, out, err = cli("match", inputs["images"], "--poses", inputs["poses"], "--camera", inputs["camera"],
                          "--out", inputs["out"])
     assert code == 3
-    assert "only 0 of 2 pairs are usable" in err and "0 matches < --min-matches 20" in err
+    assert "only 0 of 3 pairs are usable" in err and "0 matches < --min-matches 20" in err
     assert "skipped: 0 matches" in err  # the summary table precedes the error line
     assert not os.path.exists(inputs["out"])
 

@@ -59,8 +59,16 @@ def board_corr(koide, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def sift_corr(koide, tmp_path_factory):
+    """Consecutive views (the measurements below are of those pairs), 150 matches a pair."""
     out = tmp_path_factory.mktemp("ks") / "sift.npz"
-    return out, _run(koide, out, "--max-matches", "150")
+    return out, _run(koide, out, "--max-matches", "150", "--pairs", "consecutive")
+
+
+@pytest.fixture(scope="module")
+def sift_default(koide, tmp_path_factory):
+    """``bbhec match`` with every default (pairs nearest:3)."""
+    out = tmp_path_factory.mktemp("kd") / "sift.npz"
+    return out, _run(koide, out)
 
 
 def _homography_residual_px(obj_xy, norm, f):
@@ -181,13 +189,18 @@ def test_natural_features_errors_at_reference(koide, sift_corr, core):
     assert q50 < 0.1 and q99 < thr and (e > thr).mean() < 0.01
 
 
-def test_natural_features_match_then_solve(koide, sift_corr, core):
+def test_natural_features_match_then_solve(koide, sift_default, core):
+    """Issue 9: natural features, match and solve with their defaults, within 1° / 10 mm of
+    X_reference (measured: 0.70° / 6.0 mm, 39 pairs of the 3 nearest views per view)."""
+    import json
+
     import bbhec
 
     from bbhec.match.verify import rotation_angle_deg
 
-    out, _ = sift_corr
-    sol = bbhec.solve(bbhec.load_corr(str(out)), bbhec.Options(time_limit_s=40, rel_tol=2e-2))
+    out, a = sift_default
+    assert json.loads(str(a["match_options"]))["pairs"] == "nearest:3"
+    sol = bbhec.solve(bbhec.load_corr(str(out)), bbhec.Options(time_limit_s=60))
     X = koide["X_ref"]
     rot = float(rotation_angle_deg(sol.X[:3, :3].T @ X[:3, :3]))
     mm = 1000 * float(np.linalg.norm(sol.X[:3, 3] - X[:3, 3]))

@@ -75,10 +75,21 @@ def test_natural_features_file_and_geometry(texture_corr, texture_set):
     assert int(a["format_version"]) == 1 and str(a["setup"]) == "eye-in-hand" and str(a["units"]) == "m"
     assert str(a["match_mode"]) == "sift" and "K" not in a and "dist" not in a
     assert a["pairs"].dtype == np.int64 and a["pair_index"].dtype == np.int64
-    assert a["pairs"].tolist() == [[k, k + 1] for k in range(7)]
+    # The default pairs (nearest:3): each view with the 3 views nearest to it in robot rotation
+    # (every pair matches here), in (i, j) order.
+    from bbhec.match.pairs import robot_rotation_deg
+
+    T = texture_set["T_base_gripper"]
+    near = set()
+    for v in range(8):
+        others = sorted((robot_rotation_deg(T, min(u, v), max(u, v)), u) for u in range(8) if u != v)
+        near |= {(min(u, v), max(u, v)) for _, u in others[:3]}
+    assert a["pairs"].tolist() == [list(p) for p in sorted(near)]
+    M = len(near)
+    assert 12 <= M <= 24  # 8 views x 3, shared
     N = len(a["pair_index"])
     assert a["x1"].shape == a["x2"].shape == (N, 2)
-    counts = np.bincount(a["pair_index"], minlength=7)
+    counts = np.bincount(a["pair_index"], minlength=M)
     assert counts.min() >= 300 and counts.max() <= 500  # rich texture; capped at --max-matches
     np.testing.assert_allclose(a["T_base_gripper"], texture_set["T_base_gripper"], atol=1e-12)
     # Correspondences: every kept match lies on its epipolar line under the true X (the images
@@ -86,18 +97,20 @@ def test_natural_features_file_and_geometry(texture_corr, texture_set):
     e = epipolar_px(a, texture_set["X"], FOCAL)
     assert np.median(e) < 0.3 and np.percentile(e, 99) < 1.2 and e.max() < 2.5, (np.median(e), e.max())
     # R_cam_rel maps camera-j directions to camera-i (= recoverPose's R transposed).
+    # (The nearest views of a view can be far apart in this set of 8: those pairs' essential
+    # matrices rest on fewer, wider matches, up to 0.33° off.)
     err = rotation_errors_deg(a, texture_set["X"])
-    assert err.max() < 0.1, err
-    np.testing.assert_allclose(a["R_cam_rel"], _true_rel(texture_set, a["pairs"]), atol=3e-3)
-    # The transposed convention would be far off (the motions rotate 10-35 degrees).
+    assert np.median(err) < 0.05 and err.max() < 0.5, err
+    np.testing.assert_allclose(a["R_cam_rel"], _true_rel(texture_set, a["pairs"]), atol=1e-2)
+    # The transposed convention would be far off (the motions rotate 10 degrees or more).
     wrong = rotation_angle_deg(np.einsum("mij,mjk->mik", a["R_cam_rel"], _true_rel(texture_set, a["pairs"])))
     assert wrong.min() > 10
     # The summary table lists every pair; the file loads with the package's validator.
-    assert "pair" in stdout and "inliers" in stdout and "7 of 7 pairs kept" in stdout
+    assert "pair" in stdout and "inliers" in stdout and f"{M} of {M} pairs kept" in stdout
     import bbhec
 
     prob = bbhec.load_corr(out)
-    assert prob.n_motions == 7 and prob.n_corr == N and prob.R_cam_rel.shape == (7, 3, 3)
+    assert prob.n_motions == M and prob.n_corr == N and prob.R_cam_rel.shape == (M, 3, 3)
     # The inlier threshold: 4 x --ransac-px (2) / focal, in degrees, a 0-d float read by load_corr.
     thr = a["inlier_threshold_deg"]
     assert thr.shape == () and thr.dtype == np.float64
@@ -107,8 +120,8 @@ def test_natural_features_file_and_geometry(texture_corr, texture_set):
     # Every pair's rotation agrees with the robot's (rendered, exact poses): nothing skipped.
     summary = json.loads(str(a["match_summary"]))
     res = [s["rot_residual_deg"] for s in summary]
-    assert all(r is not None and r < 0.2 for r in res), res
-    assert max(abs(s["rot_cam_deg"] - s["rot_robot_deg"]) for s in summary) < 0.2
+    assert all(r is not None and r < 0.5 for r in res), res
+    assert max(abs(s["rot_cam_deg"] - s["rot_robot_deg"]) for s in summary) < 0.5
 
 
 def test_natural_features_match_then_solve_recovers_X(texture_corr, texture_set, core):
@@ -311,7 +324,8 @@ def test_pairs_inconsistent_with_the_robot_are_skipped_and_listed(cli, texture_s
     from bbhec.match.pairs import robot_rotation_deg
 
     assert abs(robot_rotation_deg(T, 3, 4) - robot_rotation_deg(d["T_base_gripper"], 3, 4) - 4.0) < 1e-6
-    a, stdout, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "bad.npz"), "--max-matches", "100")
+    a, stdout, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "bad.npz"), "--max-matches", "100",
+                          "--pairs", "consecutive")
     assert a["pairs"].tolist() == [[0, 1], [1, 2], [2, 3], [5, 6], [6, 7]]
     rows = {ln.split()[0]: ln for ln in stdout.splitlines() if "view_" in ln}
     assert "skipped: rotation angles differ by 4.0" in rows["3-4"] and "> --max-rotation-mismatch 2°" in rows["3-4"]
@@ -322,8 +336,20 @@ def test_pairs_inconsistent_with_the_robot_are_skipped_and_listed(cli, texture_s
     assert "5 of 7 pairs kept" in stdout
     # A looser tolerance keeps them (and says so in the file's options).
     a2, stdout2, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "loose.npz"), "--max-matches", "100",
-                            "--max-rotation-mismatch", "10")
+                            "--max-rotation-mismatch", "10", "--pairs", "consecutive")
     assert len(a2["pairs"]) == 7 and json.loads(str(a2["match_options"]))["max_rotation_mismatch_deg"] == 10.0
+    # The default pairs (nearest:3): view 4's pairs fail, so the other views try their next
+    # nearest; every view but 4 ends with 3 pairs kept, and every pair tried is listed.
+    a3, stdout3, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "near.npz"), "--max-matches", "100")
+    kept = a3["pairs"].tolist()
+    assert json.loads(str(a3["match_options"]))["pairs"] == "nearest:3"
+    assert all(4 not in p for p in kept)
+    summ3 = json.loads(str(a3["match_summary"]))
+    tried4 = [s for s in summ3 if 4 in s["pair"]]
+    assert len(tried4) >= 3 and all(s["skipped"].startswith("rotation") for s in tried4), tried4
+    for v in set(range(8)) - {4}:
+        assert sum(v in p for p in kept) >= 3, (v, kept)
+    assert f"{len(kept)} of {len(summ3)} pairs kept" in stdout3
 
 
 def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_path):
@@ -348,7 +374,8 @@ def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_pat
     assert abs(ang(Bp) - ang(R)) < 1e-9 and ang(Bp.T @ R) > 4.0
     poses = tmp_path / "poses_axis.csv"
     poses.write_text("\n".join(",".join(repr(float(x)) for x in P.reshape(-1)) for P in T) + "\n")
-    a, stdout, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "axis.npz"), "--max-matches", "100")
+    a, stdout, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "axis.npz"), "--max-matches", "100",
+                          "--pairs", "consecutive")
     rows = {ln.split()[0]: ln for ln in stdout.splitlines() if "view_" in ln}
     assert "from the robot's through the hand-eye rotation fitted to the pairs" in rows["2-3"], rows["2-3"]
     assert [2, 3] not in a["pairs"].tolist() and [0, 1] in a["pairs"].tolist()
@@ -357,7 +384,7 @@ def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_pat
 def test_progress_lines_and_quiet(cli, texture_set, tmp_path):
     d = texture_set
     code, out, err = cli("match", d["images"], "--poses", d["poses"], "--camera", d["camera"],
-                         "--out", str(tmp_path / "a.npz"), "--max-matches", "50")
+                         "--out", str(tmp_path / "a.npz"), "--max-matches", "50", "--pairs", "consecutive")
     assert code == 0
     assert "match: pairs: 7/7" in err and "match: views: 8/8" in err  # plain lines: stderr is no tty
     assert "7 of 7 pairs kept, 350 correspondences" in out

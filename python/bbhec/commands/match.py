@@ -59,10 +59,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--board", default=None, metavar="SPEC",
                    help="chessboard:COLSxROWS[:SQUARE] or charuco:COLSxROWS:SQUARE:MARKER:DICT[:legacy] "
                         "(default: natural features); SQUARE/MARKER in the robot's units")
-    p.add_argument("--pairs", default="consecutive", metavar="WHICH",
-                   help="consecutive (default), all, rotation:LO-HI (every pair of views whose "
-                        "robot rotation is LO-HI degrees, e.g. rotation:8-30), or a FILE with two "
-                        "view indices/names per line")
+    p.add_argument("--pairs", default=None, metavar="WHICH",
+                   help="nearest:K (each view with the K views nearest to it in robot rotation "
+                        "whose pairs pass the checks; default nearest:3 for natural features), "
+                        "consecutive (default for boards), all, rotation:LO-HI (every pair of views "
+                        "whose robot rotation is LO-HI degrees, e.g. rotation:8-30), or a FILE with "
+                        "two view indices/names per line")
     p.add_argument("--min-matches", type=int, default=20, help="skip pairs with fewer kept matches (default 20)")
     p.add_argument("--min-rotation-deg", type=float, default=1.0,
                    help="skip pairs whose robot rotation is smaller (default 1.0)")

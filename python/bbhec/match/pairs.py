@@ -1,6 +1,22 @@
 """Which views are paired into motions (``--pairs``), and the robot's rotation per pair.
 
-* ``consecutive`` (default): each usable view with the next usable one, in image order;
+* ``nearest:K`` (natural features' default, ``nearest:3``): each view with the K views nearest
+  to it in robot rotation (at least ``--min-rotation-deg`` away) whose pair passes every
+  per-pair test; the matcher walks each view's other views in order of robot rotation and tries
+  pairs until K have passed (at most :data:`NEAREST_TRIES_PER_K` · K new tries per view), so it
+  adapts to how far apart the views are and to what matches.  Views close in rotation share
+  the most scene and match best; the pairs that fail (too few matches, a motion that
+  disagrees with the robot) are listed and the next nearest is tried.  Measured on koide's
+  rig (natural features, match and solve with all other defaults; distances of X to the
+  refined 2D-2D X of the same set's board corners, the same epipolar information from exact
+  correspondences): koide_calib_a 0.13° / 2.6 mm (consecutive 0.23° / 3.7 mm, every pair
+  0.41° / 2.3 mm), calib_b (19 views, consecutive ones 7-86° apart) 0.40° / 1.6 mm
+  (consecutive 0.73° / 13.4 mm, every pair 0.29° / 2.6 mm).  K from the pairs of the
+  every-pair match that passed, each view's K nearest of them: K = 2 0.23° / 3.5 mm and
+  0.26° / 1.3 mm, K = 3 0.12° / 1.7 mm and 0.25° / 1.3 mm, K = 4 0.33° / 2.2 mm and 0.19° /
+  1.9 mm, K = 6 0.43° / 2.5 mm and 0.22° / 2.9 mm; a minimum rotation of 1-10° changed
+  nothing;
+* ``consecutive`` (boards' default): each usable view with the next usable one, in image order;
 * ``all``: every pair ``i < j`` of usable views;
 * ``rotation:LO-HI``: every pair ``i < j`` of usable views whose robot rotation angle is within
   [LO, HI] degrees: enough rotation to observe X's, little enough for the views to match.
@@ -24,7 +40,15 @@ import numpy as np
 
 from ._common import InputError
 
-__all__ = ["select_pairs", "robot_rotation_deg", "generated"]
+__all__ = ["select_pairs", "robot_rotation_deg", "generated", "nearest_k", "neighbour_order",
+           "NEAREST_TRIES_PER_K", "DEFAULT_PAIRS"]
+
+#: ``--pairs`` when none is given: natural features pair each view with its nearest views (see
+#: above); boards consecutive views (a board gives every view its own pose, which the
+#: target-based solve uses whatever the pairs).
+DEFAULT_PAIRS = {"natural": "nearest:3", "board": "consecutive"}
+#: ``nearest:K`` tries at most this many times K new pairs per view.
+NEAREST_TRIES_PER_K = 4
 
 
 def robot_rotation_deg(T: np.ndarray, i: int, j: int) -> float:
@@ -37,7 +61,7 @@ def robot_rotation_deg(T: np.ndarray, i: int, j: int) -> float:
 def _read_pair_file(path: str, names: list) -> list:
     if not os.path.isfile(path):
         raise InputError(
-            f"--pairs {path!r}: not 'consecutive', 'all', 'rotation:LO-HI' or an existing file",
+            f"--pairs {path!r}: not 'nearest:K', 'consecutive', 'all', 'rotation:LO-HI' or an existing file",
             key="pairs"
         )
     lookup = {n: k for k, n in enumerate(names)}
@@ -72,9 +96,32 @@ def _read_pair_file(path: str, names: list) -> list:
 
 def generated(spec: str) -> bool:
     """Whether ``--pairs spec`` forms its pairs from the usable views (``consecutive``,
-    ``all``, ``rotation:LO-HI``) rather than reading them from a FILE."""
+    ``all``, ``rotation:LO-HI``, ``nearest:K``) rather than reading them from a FILE."""
     s = str(spec).strip()
-    return s in ("consecutive", "all") or s.startswith("rotation:")
+    return s in ("consecutive", "all") or s.startswith(("rotation:", "nearest:"))
+
+
+def nearest_k(spec: str) -> Optional[int]:
+    """K of ``nearest:K`` (an integer >= 1), or None for any other ``--pairs``."""
+    s = str(spec).strip()
+    if not s.startswith("nearest:"):
+        return None
+    k = s[len("nearest:"):].strip()
+    if not re.fullmatch(r"[0-9]+", k) or int(k) < 1:
+        raise InputError(f"--pairs {s!r}: nearest:K needs a whole number K >= 1, e.g. nearest:3", key="pairs")
+    return int(k)
+
+
+def neighbour_order(T: np.ndarray, usable: list, min_rotation_deg: float) -> dict:
+    """For each usable view, the other usable views at least ``min_rotation_deg`` away in robot
+    rotation, nearest first (ties by index): ``{view: [(other, degrees), ...]}``."""
+    live = [v for v in range(len(T)) if usable[v]]
+    order = {}
+    for v in live:
+        near = [(u, robot_rotation_deg(T, min(u, v), max(u, v))) for u in live if u != v]
+        near = [(u, a) for u, a in near if a >= min_rotation_deg]
+        order[v] = sorted(near, key=lambda ua: (ua[1], ua[0]))
+    return order
 
 
 def _rotation_window(spec: str) -> tuple[float, float]:
@@ -97,6 +144,8 @@ def select_pairs(spec: str, names: list, usable: list,
     T_base_gripper (V, 4, 4), which ``rotation:LO-HI`` needs.
     """
     s = str(spec).strip()
+    if nearest_k(s) is not None:
+        raise ValueError("nearest:K pairs are chosen while matching (see neighbour_order)")
     live = [v for v in range(len(names)) if usable[v]]
     if s == "consecutive":
         return [(live[k], live[k + 1]) for k in range(len(live) - 1)]

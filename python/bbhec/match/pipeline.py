@@ -41,7 +41,8 @@ from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
 from .checks import fit_handeye_rotation, robot_rotations
-from .pairs import generated as generated_pairs, robot_rotation_deg, select_pairs
+from .pairs import (DEFAULT_PAIRS, NEAREST_TRIES_PER_K, generated as generated_pairs, nearest_k, neighbour_order,
+                    robot_rotation_deg, select_pairs)
 from .poses import load_poses
 
 __all__ = ["IMAGE_EXTENSIONS", "list_images", "MatchOptions", "PairReport", "MatchResult", "MatchFailed", "match_images",
@@ -63,6 +64,10 @@ DEFAULT_MAX_ROTATION_MISMATCH_DEG = {"natural": 2.0, "board": 5.0}
 #: ``inlier_threshold_deg = INLIER_THRESHOLD_FACTOR · ransac_px / focal`` (radians, written in
 #: degrees); see :func:`inlier_threshold_deg`.
 INLIER_THRESHOLD_FACTOR = 4.0
+
+#: ``--pairs nearest:K``: rounds of pair tries (the views that the hand-eye rotation check left
+#: short of K pairs try their next nearest views).
+NEAREST_ROUNDS = 3
 
 
 def inlier_threshold_deg(ransac_px: float, focal_px: float, factor: float = INLIER_THRESHOLD_FACTOR) -> float:
@@ -131,7 +136,9 @@ class MatchOptions:
     units: str = "m"
     setup: str = "eye-in-hand"
     board: Optional[str] = None
-    pairs: str = "consecutive"
+    #: ``--pairs`` (pairs.py); None: :data:`DEFAULT_PAIRS` of the mode (``nearest:3`` for natural
+    #: features, ``consecutive`` for boards).
+    pairs: Optional[str] = None
     min_matches: int = 20
     min_rotation_deg: float = 1.0
     max_matches: int = 500
@@ -158,7 +165,14 @@ class MatchOptions:
             return float(self.max_rotation_mismatch_deg)
         return DEFAULT_MAX_ROTATION_MISMATCH_DEG["board" if self.board else "natural"]
 
+    def pairs_in_effect(self) -> str:
+        """The ``--pairs`` in effect (the option, or the mode's default)."""
+        if self.pairs is not None:
+            return str(self.pairs).strip()
+        return DEFAULT_PAIRS["board" if self.board else "natural"]
+
     def check(self) -> None:
+        nearest_k(self.pairs_in_effect())  # a malformed nearest:K names the flag
         if self.units not in ("m", "mm"):
             raise InputError(f"--units {self.units!r}: use m or mm", key="units")
         if self.setup not in ("eye-in-hand", "eye-to-hand"):
@@ -429,7 +443,7 @@ def match_images(
             if boards[v] is not None and boards[v].note:
                 view_notes[v] = f"{names[v]}: {boards[v].note}"
     usable = [True] * V if board_spec is None else [b is not None for b in boards]
-    if board_spec is not None and sum(usable) < 2 and generated_pairs(opt.pairs):
+    if board_spec is not None and sum(usable) < 2 and generated_pairs(opt.pairs_in_effect()):
         found = [names[v] for v in range(V) if usable[v]]
         raise InputError(
             f"--board {board_spec.text}: the board is usable in {len(found)} of {V} images"
@@ -437,7 +451,9 @@ def match_images(
             + "; check COLSxROWS (inner corners for a chessboard, squares for ChArUco) and the images",
             key="board",
         )
-    cand = select_pairs(opt.pairs, names, usable, T)
+    pairs_spec = opt.pairs_in_effect()
+    k_nearest = nearest_k(pairs_spec)
+    cand = None if k_nearest is not None else select_pairs(pairs_spec, names, usable, T)
     # Board corners are written as detected pixels with K/dist where FORMAT.md can express the
     # camera model; the matcher's own checks below use the normalised coordinates either way.
     pixels = board_spec is not None and camera.model == "pinhole" and camera.dist.size in DIST_LENGTHS
@@ -447,78 +463,125 @@ def match_images(
     X1, X2, PI, SCORE, CID, PAIRS, RREL = [], [], [], [], [], [], []
     thr = opt.ransac_px / camera.focal
     tol = opt.rotation_tolerance_deg()
-    prog = Progress(len(cand), "match: pairs", progress, stream)
-    try:
-        for (i, j) in cand:
-            rep = PairReport(pair=(i, j), names=(names[i], names[j]))
-            reports.append(rep)
-            rep.rot_robot_deg = robot_rotation_deg(T, i, j)
-            if rep.rot_robot_deg < opt.min_rotation_deg:
-                rep.skipped = f"robot rotation {rep.rot_robot_deg:.2f}° < --min-rotation-deg {opt.min_rotation_deg:g}"
-                prog.step()
-                continue
-            if board_spec is None:
-                from .features import essential_filter, match_descriptors
 
-                idx, ratio = match_descriptors(feats[i].desc, feats[j].desc, opt.ratio)
-                rep.matches = len(idx)
-                if len(idx) < opt.min_matches:
-                    rep.skipped = f"{len(idx)} matches < --min-matches {opt.min_matches}"
-                    prog.step()
-                    continue
-                n1 = feats[i].norm[idx[:, 0]]
-                n2 = feats[j].norm[idx[:, 1]]
-                pm = essential_filter(n1, n2, thr, seed=opt.seed)
-                if pm.R is None:
-                    rep.skipped = pm.reason
-                    prog.step()
-                    continue
-                inl = np.flatnonzero(pm.inliers)
-                rep.inlier_ratio = len(inl) / len(idx)
-                R_rel = pm.R.T  # recoverPose: camera-i -> camera-j; FORMAT.md wants camera-j -> camera-i
-                # Most self-consistent first (Sampson distance to the recovered model).
-                keep = inl[np.argsort(pm.residual[inl], kind="stable")[: opt.max_matches]]
-                x1, x2, score = n1[keep], n2[keep], ratio[keep]
-                cid = np.full(len(keep), -1, np.int64)
-                n_good = len(inl)
-            else:
-                bi, bj = boards[i], boards[j]
-                if bi is None or bj is None:
-                    rep.skipped = "board not detected in " + " and ".join(
-                        names[v] for v, b in ((i, bi), (j, bj)) if b is None)
-                    prog.step()
-                    continue
-                vi = np.ones(len(bi.ids), bool) if bi.valid is None else bi.valid
-                vj = np.ones(len(bj.ids), bool) if bj.valid is None else bj.valid
-                common, ia, ja = np.intersect1d(bi.ids[vi], bj.ids[vj], return_indices=True)
-                rep.matches = len(common)
-                x1, x2 = (bi.uv[vi][ia], bj.uv[vj][ja]) if pixels else (bi.norm[vi][ia], bj.norm[vj][ja])
-                score = np.zeros(len(common))
-                cid = common.astype(np.int64)
-                R_rel = bi.R_cam_board @ bj.R_cam_board.T  # camera-j -> board -> camera-i
-                n_good = len(common)
-                if len(common) > opt.max_matches:
-                    # Keep a spread-out subset (every k-th corner id) rather than one corner of the board.
-                    sel = np.round(np.linspace(0, len(common) - 1, opt.max_matches)).astype(int)
-                    x1, x2, score, cid = x1[sel], x2[sel], score[sel], cid[sel]
-            rep.rot_cam_deg = _angle_deg(R_rel)
-            if n_good < opt.min_matches:
-                rep.skipped = f"{n_good} {'inliers' if board_spec is None else 'common corners'} < --min-matches {opt.min_matches}"
-                prog.step()
-                continue
-            mism = abs(rep.rot_cam_deg - rep.rot_robot_deg)
-            if mism > tol:
-                # A = X⁻¹ B X: the camera's rotation angle must equal the gripper's (checks.py).
-                # The mismatch is a lower bound of the rotation error: the essential matrix (or
-                # PnP) found a wrong motion, or the robot poses of the pair are off.
-                rep.skipped = (f"rotation angles differ by {mism:.2f}° > --max-rotation-mismatch {tol:g}° "
-                               f"(camera {rep.rot_cam_deg:.2f}°, robot {rep.rot_robot_deg:.2f}°)")
-                prog.step()
-                continue
-            passed.append((rep, R_rel, x1, x2, score, cid))
-            prog.step(f"{len(x1)} matches")
-    finally:
-        prog.close()
+    def test_pair(i: int, j: int) -> bool:
+        """Runs the per-pair tests of (i, j); appends its report (and, where it passes, its
+        data to ``passed``); True where it passed."""
+        rep = PairReport(pair=(i, j), names=(names[i], names[j]))
+        reports.append(rep)
+        rep.rot_robot_deg = robot_rotation_deg(T, i, j)
+        if rep.rot_robot_deg < opt.min_rotation_deg:
+            rep.skipped = f"robot rotation {rep.rot_robot_deg:.2f}° < --min-rotation-deg {opt.min_rotation_deg:g}"
+            return False
+        if board_spec is None:
+            from .features import essential_filter, match_descriptors
+
+            idx, ratio = match_descriptors(feats[i].desc, feats[j].desc, opt.ratio)
+            rep.matches = len(idx)
+            if len(idx) < opt.min_matches:
+                rep.skipped = f"{len(idx)} matches < --min-matches {opt.min_matches}"
+                return False
+            n1 = feats[i].norm[idx[:, 0]]
+            n2 = feats[j].norm[idx[:, 1]]
+            pm = essential_filter(n1, n2, thr, seed=opt.seed)
+            if pm.R is None:
+                rep.skipped = pm.reason
+                return False
+            inl = np.flatnonzero(pm.inliers)
+            rep.inlier_ratio = len(inl) / len(idx)
+            R_rel = pm.R.T  # recoverPose: camera-i -> camera-j; FORMAT.md wants camera-j -> camera-i
+            # Most self-consistent first (Sampson distance to the recovered model).
+            keep = inl[np.argsort(pm.residual[inl], kind="stable")[: opt.max_matches]]
+            x1, x2, score = n1[keep], n2[keep], ratio[keep]
+            cid = np.full(len(keep), -1, np.int64)
+            n_good = len(inl)
+        else:
+            bi, bj = boards[i], boards[j]
+            if bi is None or bj is None:
+                rep.skipped = "board not detected in " + " and ".join(
+                    names[v] for v, b in ((i, bi), (j, bj)) if b is None)
+                return False
+            vi = np.ones(len(bi.ids), bool) if bi.valid is None else bi.valid
+            vj = np.ones(len(bj.ids), bool) if bj.valid is None else bj.valid
+            common, ia, ja = np.intersect1d(bi.ids[vi], bj.ids[vj], return_indices=True)
+            rep.matches = len(common)
+            x1, x2 = (bi.uv[vi][ia], bj.uv[vj][ja]) if pixels else (bi.norm[vi][ia], bj.norm[vj][ja])
+            score = np.zeros(len(common))
+            cid = common.astype(np.int64)
+            R_rel = bi.R_cam_board @ bj.R_cam_board.T  # camera-j -> board -> camera-i
+            n_good = len(common)
+            if len(common) > opt.max_matches:
+                # Keep a spread-out subset (every k-th corner id) rather than one corner of the board.
+                sel = np.round(np.linspace(0, len(common) - 1, opt.max_matches)).astype(int)
+                x1, x2, score, cid = x1[sel], x2[sel], score[sel], cid[sel]
+        rep.rot_cam_deg = _angle_deg(R_rel)
+        if n_good < opt.min_matches:
+            rep.skipped = f"{n_good} {'inliers' if board_spec is None else 'common corners'} < --min-matches {opt.min_matches}"
+            return False
+        mism = abs(rep.rot_cam_deg - rep.rot_robot_deg)
+        if mism > tol:
+            # A = X⁻¹ B X: the camera's rotation angle must equal the gripper's (checks.py).
+            # The mismatch is a lower bound of the rotation error: the essential matrix (or
+            # PnP) found a wrong motion, or the robot poses of the pair are off.
+            rep.skipped = (f"rotation angles differ by {mism:.2f}° > --max-rotation-mismatch {tol:g}° "
+                           f"(camera {rep.rot_cam_deg:.2f}°, robot {rep.rot_robot_deg:.2f}°)")
+            return False
+        passed.append((rep, R_rel, x1, x2, score, cid))
+        return True
+
+    if k_nearest is None:
+        prog = Progress(len(cand), "match: pairs", progress, stream)
+        try:
+            for (i, j) in cand:
+                ok = test_pair(i, j)
+                prog.step(f"{len(passed[-1][2])} matches" if ok else "")
+        finally:
+            prog.close()
+    else:
+        # Each view's nearest views in robot rotation, tried in that order until K pairs passed
+        # (pairs.py): a pair tried for one view counts for the other when its turn comes.  The
+        # pairs that the rotation-only hand-eye fit below rejects do not count: after each round
+        # the fit is made over the pairs passed so far and the views left short of K try their
+        # next nearest (at most NEAREST_ROUNDS rounds; the fit below has the last word).
+        order = neighbour_order(T, usable, opt.min_rotation_deg)
+        outcome: dict = {}
+        tries = dict.fromkeys(order, 0)
+        rejected: set = set()
+        for rnd in range(NEAREST_ROUNDS):
+            prog = Progress(len(order), f"match: pairs (the {k_nearest} nearest per view"
+                            + (f", round {rnd + 1})" if rnd else ")"), progress and rnd == 0, stream)
+            new = 0
+            try:
+                for v, near in order.items():
+                    good = 0
+                    for u, _ in near:
+                        if good >= k_nearest:
+                            break
+                        key = (min(u, v), max(u, v))
+                        if key not in outcome:
+                            if tries[v] >= NEAREST_TRIES_PER_K * k_nearest:
+                                break
+                            outcome[key] = test_pair(*key)
+                            tries[v] += 1
+                            new += 1
+                        good += outcome[key] and key not in rejected
+                    prog.step(f"{good} pairs")
+            finally:
+                prog.close()
+            if not new or len(passed) < 4:
+                break
+            fit = fit_handeye_rotation(np.stack([c[1] for c in passed]),
+                                       robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
+            if fit.R_X is None:
+                break
+            now = {tuple(c[0].pair) for k, c in enumerate(passed) if not fit.consistent[k]}
+            if now <= rejected:
+                break
+            rejected |= now
+        order_ix = {p: n for n, p in enumerate(sorted(outcome))}
+        # Reports and pairs in (i, j) order, as the other modes give them.
+        reports.sort(key=lambda r: order_ix[tuple(r.pair)])
+        passed.sort(key=lambda c: order_ix[tuple(c[0].pair)])
 
     # The whole relative rotation against the robot's, through a robust rotation-only hand-eye
     # fit over the pairs that passed (checks.py; applied only where the fit is justified).
@@ -550,9 +613,19 @@ def match_images(
         CID.append(cid)
         PI.append(np.full(len(x1), m, np.int64))
 
+    if k_nearest is not None:
+        per_view = np.bincount(np.asarray(PAIRS, np.int64).reshape(-1), minlength=V)
+        short = [v for v in order if per_view[v] < k_nearest]
+        if short:
+            notes.append(f"pairs nearest:{k_nearest}: " + ", ".join(
+                f"view {v} ({names[v]}) {per_view[v]} kept of {sum(v in r.pair for r in reports)} tried"
+                for v in short)
+                + f" (at most {NEAREST_TRIES_PER_K * k_nearest} tries per view; a view without a "
+                "kept pair takes no part)")
     mode = "sift" if board_spec is None else board_spec.text
     params = asdict(opt)
     params["max_rotation_mismatch_deg"] = tol
+    params["pairs"] = pairs_spec
     extra_arrays = {}
     if board_spec is None:
         thr_deg = inlier_threshold_deg(opt.ransac_px, camera.focal)
