@@ -11,7 +11,10 @@
   refined 2D-2D X of the same set's board corners, the same epipolar information from exact
   correspondences): koide_calib_a 0.13° / 2.6 mm (consecutive 0.23° / 3.7 mm, every pair
   0.41° / 2.3 mm), calib_b (19 views, consecutive ones 7-86° apart) 0.40° / 1.6 mm
-  (consecutive 0.73° / 13.4 mm, every pair 0.29° / 2.6 mm).  K from the pairs of the
+  (consecutive 0.73° / 13.4 mm, every pair 0.29° / 2.6 mm); on the KUKA rig of kuka_1
+  (RWHE-Calib's kuka_3 images, 29 views) 0.034° / 2.9 mm from the set's board 2D-2D X and
+  0.021° / 1.3 mm from kuka_1's, where consecutive pairs (13 kept) were 0.29° / 9.2 mm and
+  0.26° / 9.5 mm away.  K from the pairs of the
   every-pair match that passed, each view's K nearest of them: K = 2 0.23° / 3.5 mm and
   0.26° / 1.3 mm, K = 3 0.12° / 1.7 mm and 0.25° / 1.3 mm, K = 4 0.33° / 2.2 mm and 0.19° /
   1.9 mm, K = 6 0.43° / 2.5 mm and 0.22° / 2.9 mm; a minimum rotation of 1-10° changed
