@@ -555,7 +555,7 @@ def solve(
                 refinement.model_choice = unresolved_choice(name)
             else:
                 progress({"message": "choosing the noise model (cross-validation over the "
-                                     "motions)"})
+                                     "views)"})
                 refinement.model_choice = choose_model(problem, refinement.X, inliers,
                                                        loss=loss, threads=opts.threads)
             model = refinement.model_choice.chosen

@@ -61,7 +61,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--refine-model", default=None, choices=REFINE_MODELS,
                    help="noise model of the refinement: 'auto' (default) picks plain or "
                         "view-noise (tracks-view-noise where features are seen in more than "
-                        "two views) by a cross-validation over the motions; "
+                        "two views) by a cross-validation over the views; "
                         "'tracks-view-noise' bundle-adjusts X, the scene points and each view's "
                         "robot-pose error under priors estimated from the data; 'tracks' "
                         "bundle-adjusts X and the scene points over every view that sees them, "
