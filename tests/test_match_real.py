@@ -191,7 +191,7 @@ def test_natural_features_errors_at_reference(koide, sift_corr, core):
 
 def test_natural_features_match_then_solve(koide, sift_default, core):
     """Issue 9: natural features, match and solve with their defaults, within 1° / 10 mm of
-    X_reference (measured: 0.70° / 6.0 mm, 39 pairs of the 3 nearest views per view)."""
+    X_reference (measured: 0.70° / 7.0 mm, 42 pairs of the 3 nearest views per view)."""
     import json
 
     import bbhec

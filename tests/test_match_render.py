@@ -350,6 +350,9 @@ def test_pairs_inconsistent_with_the_robot_are_skipped_and_listed(cli, texture_s
     for v in set(range(8)) - {4}:
         assert sum(v in p for p in kept) >= 3, (v, kept)
     assert f"{len(kept)} of {len(summ3)} pairs kept" in stdout3
+    # View 4 tried every other view (the budget is shared: 12 a view on average) and is named.
+    assert len(tried4) == 7
+    assert "pairs nearest:3: view 4 (" in stdout3 and "0 kept of 7 tried (every other view tried)" in stdout3
 
 
 def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_path):

@@ -3,14 +3,15 @@
 * ``nearest:K`` (natural features' default, ``nearest:3``): each view with the K views nearest
   to it in robot rotation (at least ``--min-rotation-deg`` away) whose pair passes every
   per-pair test; the matcher walks each view's other views in order of robot rotation and tries
-  pairs until K have passed (at most :data:`NEAREST_TRIES_PER_K` · K new tries per view), so it
+  pairs until K have passed (within a budget of :data:`NEAREST_TRIES_PER_K` · K tries per
+  view on average, spent where the near views fail), so it
   adapts to how far apart the views are and to what matches.  Views close in rotation share
   the most scene and match best; the pairs that fail (too few matches, a motion that
   disagrees with the robot) are listed and the next nearest is tried.  Measured on koide's
   rig (natural features, match and solve with all other defaults; distances of X to the
   refined 2D-2D X of the same set's board corners, the same epipolar information from exact
-  correspondences): koide_calib_a 0.13° / 2.6 mm (consecutive 0.23° / 3.7 mm, every pair
-  0.41° / 2.3 mm), calib_b (19 views, consecutive ones 7-86° apart) 0.40° / 1.6 mm
+  correspondences): koide_calib_a 0.12° / 1.7 mm (consecutive 0.23° / 3.7 mm, every pair
+  0.41° / 2.3 mm), calib_b (19 views, consecutive ones 7-86° apart) 0.25° / 1.3 mm
   (consecutive 0.73° / 13.4 mm, every pair 0.29° / 2.6 mm); on the KUKA rig of kuka_1
   (RWHE-Calib's kuka_3 images, 29 views) 0.034° / 2.9 mm from the set's board 2D-2D X and
   0.021° / 1.3 mm from kuka_1's, where consecutive pairs (13 kept) were 0.29° / 9.2 mm and
@@ -50,7 +51,11 @@ __all__ = ["select_pairs", "robot_rotation_deg", "generated", "nearest_k", "neig
 #: above); boards consecutive views (a board gives every view its own pose, which the
 #: target-based solve uses whatever the pairs).
 DEFAULT_PAIRS = {"natural": "nearest:3", "board": "consecutive"}
-#: ``nearest:K`` tries at most this many times K new pairs per view.
+#: ``nearest:K`` tries at most this many times K pairs per view on average (a budget over all
+#: views: a view whose near views fail may try farther ones; the match stays linear in the
+#: views unless most pairs fail).  A cap of 12 per view instead left koide_calib_a's view 9 and
+#: calib_b's view 12, which match only views 120-170° away, without a pair: 0.13° / 2.6 mm and
+#: 0.40° / 1.6 mm from the board's 2D-2D X against 0.12° / 1.7 mm and 0.25° / 1.3 mm.
 NEAREST_TRIES_PER_K = 4
 
 

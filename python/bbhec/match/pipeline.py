@@ -545,7 +545,11 @@ def match_images(
         # next nearest (at most NEAREST_ROUNDS rounds; the fit below has the last word).
         order = neighbour_order(T, usable, opt.min_rotation_deg)
         outcome: dict = {}
-        tries = dict.fromkeys(order, 0)
+        # A budget of tries over all views (NEAREST_TRIES_PER_K · K per view on average): a
+        # view whose near views fail keeps trying farther ones, and the whole stays linear in
+        # the views unless most pairs fail.
+        budget = NEAREST_TRIES_PER_K * k_nearest * len(order)
+        tried = 0
         rejected: set = set()
         for rnd in range(NEAREST_ROUNDS):
             prog = Progress(len(order), f"match: pairs (the {k_nearest} nearest per view"
@@ -559,13 +563,13 @@ def match_images(
                             break
                         key = (min(u, v), max(u, v))
                         if key not in outcome:
-                            if tries[v] >= NEAREST_TRIES_PER_K * k_nearest:
+                            if tried >= budget:
                                 break
                             outcome[key] = test_pair(*key)
-                            tries[v] += 1
+                            tried += 1
                             new += 1
                         good += outcome[key] and key not in rejected
-                    prog.step(f"{good} pairs")
+                    prog.step(f"{good} kept")
             finally:
                 prog.close()
             if not new or len(passed) < 4:
@@ -620,8 +624,9 @@ def match_images(
             notes.append(f"pairs nearest:{k_nearest}: " + ", ".join(
                 f"view {v} ({names[v]}) {per_view[v]} kept of {sum(v in r.pair for r in reports)} tried"
                 for v in short)
-                + f" (at most {NEAREST_TRIES_PER_K * k_nearest} tries per view; a view without a "
-                "kept pair takes no part)")
+                + (f" (the budget of {budget} tries, {NEAREST_TRIES_PER_K * k_nearest} per view, was "
+                   "spent)" if tried >= budget else " (every other view tried)")
+                + "; a view without a kept pair takes no part")
     mode = "sift" if board_spec is None else board_spec.text
     params = asdict(opt)
     params["max_rotation_mismatch_deg"] = tol
