@@ -97,8 +97,9 @@ def test_natural_features_file_and_geometry(texture_corr, texture_set):
     e = epipolar_px(a, texture_set["X"], FOCAL)
     assert np.median(e) < 0.3 and np.percentile(e, 99) < 1.2 and e.max() < 2.5, (np.median(e), e.max())
     # R_cam_rel maps camera-j directions to camera-i (= recoverPose's R transposed).
-    # (The nearest views of a view can be far apart in this set of 8: those pairs' essential
-    # matrices rest on fewer, wider matches, up to 0.33° off.)
+    # (The nearest pairs of this render include non-consecutive ones, and one of them, 5-7,
+    # 26.5° apart with 177 mm of baseline and 500 matches, has its essential matrix 0.33° off;
+    # the other 14 are within 0.07°.)
     err = rotation_errors_deg(a, texture_set["X"])
     assert np.median(err) < 0.05 and err.max() < 0.5, err
     np.testing.assert_allclose(a["R_cam_rel"], _true_rel(texture_set, a["pairs"]), atol=1e-2)
