@@ -1653,8 +1653,7 @@ impl<'a> Search<'a> {
             // The cubes not bounded cap the bound: bound only where that can raise it.
             cap = tail.first().map_or(cap, |n| n.lb.min(cap));
             lower = if cap > head[0].lb {
-                let head = head.to_vec();
-                self.bound_cubes(&head, cap, budget)
+                self.bound_cubes(head, cap, budget)
             } else {
                 head[0].lb
             };

@@ -552,8 +552,9 @@ def match_images(
         tried = 0
         rejected: set = set()
         for rnd in range(NEAREST_ROUNDS):
-            prog = Progress(len(order), f"match: pairs (the {k_nearest} nearest per view"
-                            + (f", round {rnd + 1})" if rnd else ")"), progress and rnd == 0, stream)
+            # (Progress for the first round only: the later ones try the few views left short.)
+            prog = Progress(len(order), f"match: pairs (the {k_nearest} nearest per view)",
+                            progress and rnd == 0, stream)
             new = 0
             try:
                 for v, near in order.items():
