@@ -38,14 +38,15 @@ from __future__ import annotations
 import math
 import os
 import re
-from typing import Optional
+from dataclasses import dataclass, field
+from typing import Callable, Optional
 
 import numpy as np
 
 from ._common import InputError
 
 __all__ = ["select_pairs", "robot_rotation_deg", "generated", "nearest_k", "neighbour_order",
-           "NEAREST_TRIES_PER_K", "DEFAULT_PAIRS"]
+           "walk_nearest", "NearestWalk", "NEAREST_TRIES_PER_K", "NEAREST_ROUNDS", "DEFAULT_PAIRS"]
 
 #: ``--pairs`` when none is given: natural features pair each view with its nearest views (see
 #: above); boards consecutive views (a board gives every view its own pose, which the
@@ -57,6 +58,9 @@ DEFAULT_PAIRS = {"natural": "nearest:3", "board": "consecutive"}
 #: calib_b's view 12, which match only views 120-170° away, without a pair: 0.13° / 2.6 mm and
 #: 0.40° / 1.6 mm from the board's 2D-2D X against 0.12° / 1.7 mm and 0.25° / 1.3 mm.
 NEAREST_TRIES_PER_K = 4
+#: ``nearest:K``: rounds of pair tries (the views that the hand-eye rotation check left short of
+#: K pairs try their next nearest views).
+NEAREST_ROUNDS = 3
 
 
 def robot_rotation_deg(T: np.ndarray, i: int, j: int) -> float:
@@ -130,6 +134,88 @@ def neighbour_order(T: np.ndarray, usable: list, min_rotation_deg: float) -> dic
         near = [(u, a) for u, a in near if a >= min_rotation_deg]
         order[v] = sorted(near, key=lambda ua: (ua[1], ua[0]))
     return order
+
+
+@dataclass
+class NearestWalk:
+    """What :func:`walk_nearest` tried."""
+
+    #: ``{(i, j): passed}`` for every pair tried (i < j).
+    outcome: dict = field(default_factory=dict)
+    #: Pairs that passed their own tests but that the hand-eye rotation check rejected.
+    rejected: set = field(default_factory=set)
+    #: Tries made and the budget they came from.
+    tried: int = 0
+    budget: int = 0
+
+    @property
+    def spent(self) -> bool:
+        return self.tried >= self.budget
+
+    def short_views(self, order: dict, kept_pairs: list, k: int) -> list:
+        """The views of ``order`` left with fewer than K of ``kept_pairs``: ``[(view, kept,
+        tried), ...]``."""
+        out = []
+        for v in order:
+            kept = sum(v in p for p in kept_pairs)
+            if kept < k:
+                out.append((v, kept, sum(v in p for p in self.outcome)))
+        return out
+
+    def note(self, order: dict, kept_pairs: list, k: int, names: list) -> Optional[str]:
+        """One line naming the views left short of K kept pairs (None when none is)."""
+        short = self.short_views(order, kept_pairs, k)
+        if not short:
+            return None
+        return (f"pairs nearest:{k}: "
+                + ", ".join(f"view {v} ({names[v]}) {kept} kept of {tried} tried" for v, kept, tried in short)
+                + (f" (the budget of {self.budget} tries, {NEAREST_TRIES_PER_K * k} per view, was spent)"
+                   if self.spent else " (every other view tried)")
+                + "; a view without a kept pair takes no part")
+
+
+def walk_nearest(order: dict, k: int, test_pair: Callable[[int, int], bool],
+                 rejected_by_fit: Callable[[], Optional[set]],
+                 progress: Optional[Callable[[int], object]] = None) -> NearestWalk:
+    """The pairs of ``nearest:K``: each view of ``order`` (:func:`neighbour_order`) walks its
+    other views nearest first and tries pairs (``test_pair(i, j)``, i < j, True where the pair
+    passed its own tests) until K have passed; a pair tried for one view counts for the other
+    when its turn comes.  Tries come from one budget of :data:`NEAREST_TRIES_PER_K` · K per view
+    on average.  After each round ``rejected_by_fit()`` gives the pairs that the rotation-only
+    hand-eye check rejects among those passed so far (None where no fit can be made); they do
+    not count, and the views left short try their next nearest (at most
+    :data:`NEAREST_ROUNDS` rounds; the caller's own check over the pairs has the last word).
+    ``progress(round)``: a progress bar for that round (``step(text)``, ``close()``) or None."""
+    walk = NearestWalk(budget=NEAREST_TRIES_PER_K * k * len(order))
+    for rnd in range(NEAREST_ROUNDS):
+        prog = progress(rnd) if progress is not None else None
+        new = 0
+        try:
+            for v, near in order.items():
+                good = 0
+                for u, _ in near:
+                    if good >= k:
+                        break
+                    key = (min(u, v), max(u, v))
+                    if key not in walk.outcome:
+                        if walk.spent:
+                            break
+                        walk.outcome[key] = bool(test_pair(*key))
+                        walk.tried += 1
+                        new += 1
+                    good += walk.outcome[key] and key not in walk.rejected
+                if prog is not None:
+                    prog.step(f"{good} kept")
+        finally:
+            if prog is not None:
+                prog.close()
+        if not new:
+            break
+        now = rejected_by_fit()
+        if now is None or now <= walk.rejected:
+            break
+        walk.rejected |= now
+    return walk
 
 
 def _rotation_window(spec: str) -> tuple[float, float]:

@@ -41,7 +41,7 @@ from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
 from .checks import fit_handeye_rotation, robot_rotations
-from .pairs import (DEFAULT_PAIRS, NEAREST_TRIES_PER_K, generated as generated_pairs, nearest_k, neighbour_order,
+from .pairs import (DEFAULT_PAIRS, generated as generated_pairs, nearest_k, neighbour_order, walk_nearest,
                     robot_rotation_deg, select_pairs)
 from .poses import load_poses
 
@@ -64,10 +64,6 @@ DEFAULT_MAX_ROTATION_MISMATCH_DEG = {"natural": 2.0, "board": 5.0}
 #: ``inlier_threshold_deg = INLIER_THRESHOLD_FACTOR · ransac_px / focal`` (radians, written in
 #: degrees); see :func:`inlier_threshold_deg`.
 INLIER_THRESHOLD_FACTOR = 4.0
-
-#: ``--pairs nearest:K``: rounds of pair tries (the views that the hand-eye rotation check left
-#: short of K pairs try their next nearest views).
-NEAREST_ROUNDS = 3
 
 
 def inlier_threshold_deg(ransac_px: float, focal_px: float, factor: float = INLIER_THRESHOLD_FACTOR) -> float:
@@ -538,51 +534,25 @@ def match_images(
         finally:
             prog.close()
     else:
-        # Each view's nearest views in robot rotation, tried in that order until K pairs passed
-        # (pairs.py): a pair tried for one view counts for the other when its turn comes.  The
-        # pairs that the rotation-only hand-eye fit below rejects do not count: after each round
-        # the fit is made over the pairs passed so far and the views left short of K try their
-        # next nearest (at most NEAREST_ROUNDS rounds; the fit below has the last word).
+        # Each view's nearest views in robot rotation, tried in that order until K pairs passed,
+        # in rounds that leave out the pairs the rotation-only hand-eye fit rejects (pairs.py;
+        # the fit below has the last word).
         order = neighbour_order(T, usable, opt.min_rotation_deg)
-        outcome: dict = {}
-        # A budget of tries over all views (NEAREST_TRIES_PER_K · K per view on average): a
-        # view whose near views fail keeps trying farther ones, and the whole stays linear in
-        # the views unless most pairs fail.
-        budget = NEAREST_TRIES_PER_K * k_nearest * len(order)
-        tried = 0
-        rejected: set = set()
-        for rnd in range(NEAREST_ROUNDS):
-            # (Progress for the first round only: the later ones try the few views left short.)
-            prog = Progress(len(order), f"match: pairs (the {k_nearest} nearest per view)",
-                            progress and rnd == 0, stream)
-            new = 0
-            try:
-                for v, near in order.items():
-                    good = 0
-                    for u, _ in near:
-                        if good >= k_nearest:
-                            break
-                        key = (min(u, v), max(u, v))
-                        if key not in outcome:
-                            if tried >= budget:
-                                break
-                            outcome[key] = test_pair(*key)
-                            tried += 1
-                            new += 1
-                        good += outcome[key] and key not in rejected
-                    prog.step(f"{good} kept")
-            finally:
-                prog.close()
-            if not new or len(passed) < 4:
-                break
+
+        def rejected_by_fit():
+            if len(passed) < 4:
+                return None
             fit = fit_handeye_rotation(np.stack([c[1] for c in passed]),
                                        robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
             if fit.R_X is None:
-                break
-            now = {tuple(c[0].pair) for k, c in enumerate(passed) if not fit.consistent[k]}
-            if now <= rejected:
-                break
-            rejected |= now
+                return None
+            return {tuple(c[0].pair) for k, c in enumerate(passed) if not fit.consistent[k]}
+
+        # (Progress for the first round only: the later ones try the few views left short.)
+        walk = walk_nearest(order, k_nearest, test_pair, rejected_by_fit,
+                            lambda rnd: Progress(len(order), f"match: pairs (the {k_nearest} nearest per view)",
+                                                 progress and rnd == 0, stream))
+        outcome = walk.outcome
         order_ix = {p: n for n, p in enumerate(sorted(outcome))}
         # Reports and pairs in (i, j) order, as the other modes give them.
         reports.sort(key=lambda r: order_ix[tuple(r.pair)])
@@ -619,15 +589,9 @@ def match_images(
         PI.append(np.full(len(x1), m, np.int64))
 
     if k_nearest is not None:
-        per_view = np.bincount(np.asarray(PAIRS, np.int64).reshape(-1), minlength=V)
-        short = [v for v in order if per_view[v] < k_nearest]
-        if short:
-            notes.append(f"pairs nearest:{k_nearest}: " + ", ".join(
-                f"view {v} ({names[v]}) {per_view[v]} kept of {sum(v in r.pair for r in reports)} tried"
-                for v in short)
-                + (f" (the budget of {budget} tries, {NEAREST_TRIES_PER_K * k_nearest} per view, was "
-                   "spent)" if tried >= budget else " (every other view tried)")
-                + "; a view without a kept pair takes no part")
+        line = walk.note(order, [tuple(p) for p in PAIRS], k_nearest, names)
+        if line:
+            notes.append(line)
     mode = "sift" if board_spec is None else board_spec.text
     params = asdict(opt)
     params["max_rotation_mismatch_deg"] = tol
