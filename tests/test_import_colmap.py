@@ -8,9 +8,9 @@
 * The shared koide_calib_a images reconstructed by pycolmap itself (extract, exhaustive match,
   incremental mapping, one thread), imported and solved (30 s limit): within the
   tolerance of test_match_real.py's match + solve (1.2° / 12 mm of X_reference; bbhec match +
-  solve measured 0.97° / 7.9 mm; this import, single-threaded so that every run reconstructs
-  the same model, 1082 points, 16 motions: 1.00° / 8.3 mm on two runs, about 70 s of
-  reconstruction).  It
+  solve measured 0.70° / 7.0 mm; this import, single-threaded so that every run reconstructs
+  the same model, 1082 points, 43 motions (each view's 3 nearest): 0.89° / 6.6 mm, consecutive
+  pairs (16 motions) 1.00° / 8.3 mm; about 40-70 s of reconstruction).  It
   also needs the Rust extension; set BBHEC_SKIP_COLMAP_RECONSTRUCTION=1 to leave it out locally.
 
 Skipped with a reason when pycolmap (or OpenCV, or the data) is missing; failures when CI=true.
@@ -107,7 +107,15 @@ def test_text_model_with_named_poses_solves_to_the_truth(pycolmap, cli, tmp_path
     code, stdout, err = cli("import", "colmap", tmp_path / "model", "--poses", poses, "--out", out)
     assert code == 0, err
     a = dict(np.load(out, allow_pickle=False))
-    assert list(a["image_files"]) == truth["names"] and len(a["pairs"]) == 7
+    assert list(a["image_files"]) == truth["names"]
+    # The default pairs (nearest:3, as bbhec match): every pair here passes, so they are the
+    # union of each view's 3 nearest views in robot rotation.
+    from bbhec.match.pairs import neighbour_order
+
+    order = neighbour_order(truth["T_base_gripper"], [True] * 8, 1.0)
+    want = {(min(u, v), max(u, v)) for v, near in order.items() for u, _ in near[:3]}
+    assert {tuple(p) for p in a["pairs"]} == want and len(want) > 7
+    assert [tuple(p) for p in a["pairs"]] == sorted(want)
     np.testing.assert_allclose(a["T_base_gripper"], truth["T_base_gripper"], atol=1e-12)
     assert str(a["colmap_camera_model"]) == "OPENCV" and str(a["distortion_model"]) == "pinhole"
     np.testing.assert_allclose(a["camera_matrix"][:2, 2], [321.5, 240.5])  # OpenCV pixel convention
@@ -119,6 +127,32 @@ def test_text_model_with_named_poses_solves_to_the_truth(pycolmap, cli, tmp_path
     assert "wrote" in stdout and float(a["inlier_threshold_deg"]) > 0
     Y = _solve_X(out)
     assert _rot_err_deg(Y, X) < 0.1 and np.linalg.norm(Y[:3, 3] - X[:3, 3]) < 0.002
+
+
+def test_nearest_pairs_route_around_a_bad_pose(pycolmap, cli, tmp_path):
+    """A view whose robot pose is wrong (turned 20° about the gripper's z): its pairs fail the
+    rotation checks, so with nearest:2 it tries every other view and is named in the notes;
+    every other view keeps 2 pairs, and consecutive pairs lose both of its motions."""
+    from scipy.spatial.transform import Rotation
+
+    truth = write_text_model(tmp_path / "model", n_views=9, seed=3)
+    T = truth["T_base_gripper"].copy()
+    T[4, :3, :3] = T[4, :3, :3] @ Rotation.from_euler("z", 20, degrees=True).as_matrix()
+    poses = tmp_path / "poses.csv"
+    _write_named_poses(poses, truth["names"], T)
+    out = tmp_path / "near.npz"
+    code, stdout, err = cli("import", "colmap", tmp_path / "model", "--poses", poses, "--pairs", "nearest:2",
+                            "--out", out)
+    assert code == 0, err
+    pairs = np.load(out)["pairs"]
+    per_view = np.bincount(pairs.reshape(-1), minlength=9)
+    assert per_view[4] == 0 and (np.delete(per_view, 4) >= 2).all(), per_view
+    assert "view 4 (img_004.png) 0 kept of 8 tried" in stdout + err
+    out2 = tmp_path / "cons.npz"
+    code, stdout, err = cli("import", "colmap", tmp_path / "model", "--poses", poses, "--pairs", "consecutive",
+                            "--out", out2)
+    assert code == 0, err
+    assert len(np.load(out2)["pairs"]) == 6  # 8 consecutive pairs less the two with view 4
 
 
 def test_poses_in_image_folder_order_and_by_timestamp(pycolmap, cli, tmp_path):
@@ -258,7 +292,7 @@ def test_koide_reconstruction_imports_and_solves(pycolmap, shared_data, cli, tmp
           f"images registered, {recs[best].num_points3D()} points), import: {len(a['pairs'])} motions, "
           f"{len(a['x1'])} correspondences; solve {time.time() - t1:.0f} s ({sol.status}): X {rot:.3f}°, "
           f"{trans * 1e3:.1f} mm from X_reference")
-    assert len(a["pairs"]) >= 12
+    assert len(a["pairs"]) >= 30  # nearest:3 over 22 views
     assert rot < 1.2 and trans < 0.012  # test_match_real.py's tolerance for match + solve
 
 

@@ -80,8 +80,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="image folder whose sorted file names the pose rows follow (--pair-by name)")
     c.add_argument("--image-time-unit", default="s", choices=("s", "ms", "us", "ns"),
                    help="unit of the time in image names (--pair-by timestamp; default s)")
-    c.add_argument("--pairs", default="consecutive", metavar="WHICH",
-                   help="consecutive (default), all, or a FILE with two view indices/names per line")
+    c.add_argument("--pairs", default="nearest:3", metavar="WHICH",
+                   help="nearest:K (each view with the K views nearest in robot rotation whose pairs pass; "
+                        "default nearest:3, as bbhec match), consecutive, all, rotation:LO-HI, or a FILE with "
+                        "two view indices/names per line")
     c.add_argument("--inlier-px", type=float, default=2.0,
                    help="inlier_threshold_deg = 4 x this / focal (default 2.0 px, as bbhec match)")
     c.add_argument("--camera-id", type=int, default=None, help="use the images of this COLMAP camera only")

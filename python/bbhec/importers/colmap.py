@@ -11,15 +11,22 @@ mapper or pycolmap writes it) is read with pycolmap (extra ``bbhec[import]``).
   start with a time in seconds, each image's time is the first number in its file name (unit
   ``image_time_unit``), and its pose is interpolated between the rows around it (slerp + lerp);
   images outside the rows' time range are skipped (and counted in the notes).
-* **Correspondences** of a motion (``pairs``: consecutive views by default, as ``bbhec match
-  --pairs``) are the model's 3D points whose track holds both images: the two observations,
+* **Motions** (``pairs``, as ``bbhec match --pairs``): by default ``nearest:3``, each view with
+  the 3 views nearest to it in robot rotation whose pairs pass the checks below
+  (:func:`bbhec.match.pairs.walk_nearest`).  Measured on pycolmap's reconstructions of koide's
+  rig (all other defaults; distances of X to the refined 2D-2D X of the same set's board
+  corners): koide_calib_a 0.31° / 2.5 mm (consecutive views 0.44° / 1.9 mm; from X_reference
+  0.89° / 6.6 mm against 1.00° / 8.3 mm), calib_b 0.20° / 0.9 mm (consecutive 0.48° / 9.8 mm).
+* **Correspondences** of a motion are the model's 3D points whose track holds both images: the two observations,
   undistorted with the camera model, as normalised coordinates.  At most ``max_matches`` per
   motion, those with the smallest mean reprojection error first.
 * ``R_cam_rel`` from the model's camera poses (``R_i R_jᵀ``, ``R`` = cam_from_world).  Each
   motion passes the checks of ``bbhec match`` (:mod:`bbhec.match.checks`): its camera rotation
   angle must equal the robot's within ``max_rotation_mismatch_deg`` (a wrong pairing of images
   and poses shows up here), and so must its whole rotation through a robust rotation-only
-  hand-eye fit; motions that fail are skipped and listed.
+  hand-eye fit; motions that fail are skipped and listed.  Where more motions fail these two
+  checks than pass them, the import is refused (the pairing of images and poses is wrong, and
+  the motions that pass agree by chance).
 * ``inlier_threshold_deg`` as ``bbhec match`` writes it (:func:`bbhec.match.pipeline.inlier_threshold_deg`,
   ``4 · inlier_px / focal``), for ``bbhec solve``'s outlier removal.
 
@@ -79,7 +86,7 @@ class ColmapOptions:
     image_time_unit: str = "s"
     units: str = "m"
     setup: str = "eye-in-hand"
-    pairs: str = "consecutive"
+    pairs: str = "nearest:3"
     min_matches: int = 20
     min_rotation_deg: float = 1.0
     max_matches: int = 500
@@ -218,7 +225,7 @@ def _pair_poses(model_names: list, opt: ColmapOptions, poses: str) -> tuple:
 def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = None) -> ColmapImport:
     """Run the import (see the module docstring); raises InputError / MissingDependency."""
     from ..match.checks import fit_handeye_rotation, robot_rotations
-    from ..match.pairs import robot_rotation_deg, select_pairs
+    from ..match.pairs import nearest_k, neighbour_order, robot_rotation_deg, select_pairs, walk_nearest
     from ..match.pipeline import PairReport, _angle_deg, inlier_threshold_deg
 
     opt = opt or ColmapOptions()
@@ -282,7 +289,9 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
 
     reports, passed = [], []
     tol = float(opt.max_rotation_mismatch_deg)
-    for (i, j) in select_pairs(opt.pairs, names, [True] * len(names)):
+
+    def test_pair(i: int, j: int) -> bool:
+        """The per-pair checks of (i, j): its report, and its data in ``passed`` where it passes."""
         rep = PairReport(pair=(i, j), names=(names[i], names[j]))
         reports.append(rep)
         rep.rot_robot_deg = robot_rotation_deg(T, i, j)
@@ -303,9 +312,33 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
             uv1 = np.stack([obs[i][p] for p in keep]) - 0.5  # COLMAP -> OpenCV pixel centres
             uv2 = np.stack([obs[j][p] for p in keep]) - 0.5
             passed.append((rep, R_rel, camera.undistort(uv1), camera.undistort(uv2), np.asarray(keep, np.int64)))
+            return True
+        return False
+
+    def rotation_fit():
+        return fit_handeye_rotation(np.stack([c[1] for c in passed]),
+                                    robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
+
+    k_nearest = nearest_k(opt.pairs)
+    if k_nearest is None:
+        for (i, j) in select_pairs(opt.pairs, names, [True] * len(names), T):
+            test_pair(i, j)
+    else:
+        # As bbhec match: each view with its K nearest views in robot rotation whose pairs pass
+        # (match/pairs.py), leaving out those the rotation-only hand-eye fit rejects.
+        order = neighbour_order(T, [True] * len(names), opt.min_rotation_deg)
+
+        def rejected_by_fit():
+            fit = rotation_fit() if len(passed) >= 4 else None
+            if fit is None or fit.R_X is None:
+                return None
+            return {tuple(c[0].pair) for k, c in enumerate(passed) if not fit.consistent[k]}
+
+        walk = walk_nearest(order, k_nearest, test_pair, rejected_by_fit)
+        reports.sort(key=lambda r: tuple(r.pair))
+        passed.sort(key=lambda c: tuple(c[0].pair))
     if passed:
-        fit = fit_handeye_rotation(np.stack([c[1] for c in passed]),
-                                   robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
+        fit = rotation_fit()
         if fit.R_X is None:
             notes.append(f"hand-eye rotation check {fit.note}")
         else:
@@ -317,6 +350,20 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
     kept = [c for c in passed if not c[0].skipped]
     for c in kept:
         c[0].kept = len(c[2])
+    if k_nearest is not None:
+        line = walk.note(order, [tuple(c[0].pair) for c in kept], k_nearest, names)
+        if line:
+            notes.append(line)
+    # The model's camera rotations come from the whole reconstruction, so a motion whose
+    # rotation disagrees with the robot's says the image and pose do not belong together (or
+    # the pose is wrong).  More such motions than agreeing ones: the pairing is wrong, and the
+    # few that agree do so by chance (nearest:K tries many pairs, and two of 28 agreed within
+    # 2° on a model whose images all had other images' poses).
+    disagree = [r for r in reports if r.skipped and r.skipped.startswith("rotation ")]
+    if len(disagree) > len(kept):
+        first = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in disagree[:2])[:300]
+        raise InputError(f"{len(disagree)} of {len(reports)} motions of {model_dir!r} rotate differently from the robot "
+                         f"and {len(kept)} agree: is each image paired with its own pose? ({first})", key="poses")
     if len(kept) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise InputError(f"only {len(kept)} of {len(reports)} motions of {model_dir!r} are usable (a solve needs at "
