@@ -148,6 +148,12 @@ def test_nearest_pairs_route_around_a_bad_pose(pycolmap, cli, tmp_path):
     per_view = np.bincount(pairs.reshape(-1), minlength=9)
     assert per_view[4] == 0 and (np.delete(per_view, 4) >= 2).all(), per_view
     assert "view 4 (img_004.png) 0 kept of 8 tried" in stdout + err
+    # Every pose inverted (another convention): the angles agree, the rotation fit does not; the
+    # import goes through and leaves the reading to bbhec solve's convention check.
+    inv = tmp_path / "inverted.csv"
+    _write_named_poses(inv, truth["names"], np.linalg.inv(truth["T_base_gripper"]))
+    code, stdout, err = cli("import", "colmap", tmp_path / "model", "--poses", inv, "--out", tmp_path / "inv.npz")
+    assert code == 0 and "hand-eye rotation check not applied" in stdout, err
     out2 = tmp_path / "cons.npz"
     code, stdout, err = cli("import", "colmap", tmp_path / "model", "--poses", poses, "--pairs", "consecutive",
                             "--out", out2)
@@ -226,10 +232,12 @@ def test_refusals_exit_3_nothing_written(pycolmap, cli, tmp_path):
         (tmp_path / "nowhere", poses, "does not exist"),
         (tmp_path / "model", tmp_path / "no_poses.csv", "does not exist"),
     ]
-    # Poses paired the wrong way round: each image gets another image's pose.
+    # Poses paired the wrong way round: each image gets another image's pose.  The default
+    # nearest:3 tries every pair; 2 of 28 agree with the robot's rotation angle by chance.
     wrong = tmp_path / "wrong.csv"
     _write_named_poses(wrong, truth["names"], truth["T_base_gripper"][[1, 5, 0, 7, 2, 6, 3, 4]])
-    cases.append((tmp_path / "model", wrong, "motions of"))
+    cases.append((tmp_path / "model", wrong, "26 of 28 image pairs rotate by another angle than the robot"))
+    cases.append((tmp_path / "model", wrong, "is each image paired with its own pose"))
     for model, p, named in cases:
         code, _, err = cli("import", "colmap", model, "--poses", p, "--out", out, "-q")
         assert code == 3 and named in err and err.count("\n") == 1, (named, err)

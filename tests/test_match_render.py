@@ -356,6 +356,30 @@ def test_pairs_inconsistent_with_the_robot_are_skipped_and_listed(cli, texture_s
     assert "pairs nearest:3: view 4 (" in stdout3 and "0 kept of 7 tried (every other view tried)" in stdout3
 
 
+def test_images_paired_with_other_images_poses_are_refused(cli, texture_set, tmp_path):
+    """The pose rows shuffled (each image given another image's pose): most pairs rotate by
+    another angle than the robot, the few that agree by chance fit no hand-eye rotation, and
+    the match is refused (exit 3, naming the key and the question), the table still printed,
+    nothing written.  Inverted poses (another convention) pass the angle test and are left to
+    ``bbhec solve``'s convention check."""
+    d = texture_set
+    T = d["T_base_gripper"]
+    for name, rows in (("shuffled", T[[3, 6, 0, 7, 1, 5, 2, 4]]), ("inverted", np.linalg.inv(T))):
+        poses = tmp_path / f"poses_{name}.csv"
+        poses.write_text("\n".join(",".join(repr(float(x)) for x in P.reshape(-1)) for P in rows) + "\n")
+        out = tmp_path / f"{name}.npz"
+        code, stdout, err = cli("match", d["images"], "--poses", poses, "--camera", d["camera"], "--out", out)
+        if name == "shuffled":
+            assert code == 3 and not out.exists(), (code, err)
+            line = [ln for ln in err.splitlines() if ln.startswith("bbhec")][-1]
+            assert "is each image paired with its own pose" in line and "--poses" in line, err
+            assert "image pairs rotate by another angle than the robot" in line
+            assert "skipped: rotation angles differ" in err  # the table
+        else:
+            assert code == 0, err
+            assert "hand-eye rotation check not applied" in stdout
+
+
 def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_path):
     """A robot pose turned about an axis that leaves a pair's rotation angle unchanged passes
     the angle test; the rotation-only hand-eye fit over the other pairs catches it."""

@@ -224,7 +224,7 @@ def _pair_poses(model_names: list, opt: ColmapOptions, poses: str) -> tuple:
 
 def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = None) -> ColmapImport:
     """Run the import (see the module docstring); raises InputError / MissingDependency."""
-    from ..match.checks import fit_handeye_rotation, robot_rotations
+    from ..match.checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, robot_rotations
     from ..match.pairs import nearest_k, neighbour_order, robot_rotation_deg, select_pairs, walk_nearest
     from ..match.pipeline import PairReport, _angle_deg, inlier_threshold_deg
 
@@ -304,7 +304,7 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
         elif len(common) < opt.min_matches:
             rep.skipped = f"{len(common)} common 3D points < --min-matches {opt.min_matches}"
         elif abs(rep.rot_cam_deg - rep.rot_robot_deg) > tol:
-            rep.skipped = (f"rotation angles differ by {abs(rep.rot_cam_deg - rep.rot_robot_deg):.2f}° > "
+            rep.skipped = (f"{ANGLE_FAILED} by {abs(rep.rot_cam_deg - rep.rot_robot_deg):.2f}° > "
                            f"--max-rotation-mismatch {tol:g}° (camera {rep.rot_cam_deg:.2f}°, robot "
                            f"{rep.rot_robot_deg:.2f}°): is each image paired with its own pose?")
         else:
@@ -354,16 +354,12 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
         line = walk.note(order, [tuple(c[0].pair) for c in kept], k_nearest, names)
         if line:
             notes.append(line)
-    # The model's camera rotations come from the whole reconstruction, so a motion whose
-    # rotation disagrees with the robot's says the image and pose do not belong together (or
-    # the pose is wrong).  More such motions than agreeing ones: the pairing is wrong, and the
-    # few that agree do so by chance (nearest:K tries many pairs, and two of 28 agreed within
-    # 2° on a model whose images all had other images' poses).
-    disagree = [r for r in reports if r.skipped and r.skipped.startswith("rotation ")]
-    if len(disagree) > len(kept):
-        first = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in disagree[:2])[:300]
-        raise InputError(f"{len(disagree)} of {len(reports)} motions of {model_dir!r} rotate differently from the robot "
-                         f"and {len(kept)} agree: is each image paired with its own pose? ({first})", key="poses")
+    # Images paired with the wrong poses (match/checks.py): most motions fail the angle test and
+    # the few that pass, by chance, fit no common hand-eye rotation.
+    wrong = pairing_problem(sum(1 for r in reports if r.skipped and r.skipped.startswith(ANGLE_FAILED)), len(passed),
+                            bool(passed) and fit.R_X is not None)
+    if wrong:
+        raise InputError(f"COLMAP model {model_dir!r}: {wrong}", key="poses")
     if len(kept) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise InputError(f"only {len(kept)} of {len(reports)} motions of {model_dir!r} are usable (a solve needs at "

@@ -19,6 +19,17 @@ For a motion ``k = (i, j)`` the camera motion is ``A = X⁻¹ B X`` (ALGORITHM.m
 Eye-to-hand: the robot motion is that of the inverted poses, ``B = T_i T_j⁻¹`` (``Problem.R_B``);
 its angle equals the eye-in-hand one (``R_i R_jᵀ`` is conjugate to ``(R_iᵀ R_j)ᵀ``), its axis does
 not, so :func:`robot_rotations` takes the setup.
+
+**Images paired with the wrong poses** (:func:`pairing_problem`).  The angle test does not
+depend on the pose convention (inverting every pose, or the setup, leaves each motion's angle
+as it is), so pairs that fail it say that the images and the poses do not belong together,
+or that the pair's own estimate is wrong.  When most pairs that reach the test fail it and
+the few that pass fit no common hand-eye rotation, the pairing is wrong and those few agree by
+chance (koide_calib_a's 22 images with their pose rows shuffled: 144 of 150 pairs failed, 6
+passed, whose rotations fit no R_X, median residual 20.8°), and a solve over them would
+return a wrong X.  A wrong convention passes the angle test and fails the fit: it is left to
+``bbhec solve``'s convention check, which names the reading that fits.  On the real image
+sets the angle test failed 0-3 pairs against 32-43 that passed.
 """
 from __future__ import annotations
 
@@ -29,7 +40,26 @@ from typing import Optional
 import numpy as np
 
 __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandEyeRotationFit",
-           "fit_handeye_rotation", "handeye_rotation_residuals_deg"]
+           "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED"]
+
+#: How a pair report's ``skipped`` begins when the pair failed the rotation-angle test.
+ANGLE_FAILED = "rotation angles differ"
+
+
+def pairing_problem(n_angle_failed: int, n_angle_passed: int, fit_applied: bool) -> Optional[str]:
+    """Why the images look paired with the wrong poses (see the module doc), or None.
+
+    ``n_angle_failed`` / ``n_angle_passed``: pairs that reached the rotation-angle test and
+    failed / passed it; ``fit_applied``: whether the rotation-only hand-eye fit over the pairs
+    that passed was made (it needs at least 4 and a majority that agree)."""
+    if fit_applied or n_angle_failed <= n_angle_passed:
+        return None
+    fit = (f"{'it does' if n_angle_passed == 1 else 'they do'} not make a hand-eye rotation check possible"
+           if n_angle_passed < 4 else "they fit no common hand-eye rotation")
+    return (f"{n_angle_failed} of {n_angle_failed + n_angle_passed} image pairs rotate by another angle than the robot "
+            f"and {n_angle_passed} agree, and {fit}: is each image paired with its own pose (the images' order "
+            "against the rows of --poses)? If it is, the pairs' own motion estimates are wrong (too little overlap or "
+            "texture)")
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:

@@ -23,6 +23,8 @@ Every pair is checked against the robot (:mod:`.checks`): its camera rotation an
 the robot's within ``--max-rotation-mismatch``, and, where a robust rotation-only hand-eye fit
 over the pairs is justified, its whole relative rotation must agree with the robot's through
 that fit within the same tolerance.  Pairs that fail are skipped and listed with both angles.
+When most pairs fail the angle test and those that pass fit no hand-eye rotation, the images
+are paired with the wrong poses and the match is refused (:func:`.checks.pairing_problem`).
 """
 from __future__ import annotations
 
@@ -40,7 +42,7 @@ from ..camera import DIST_LENGTHS
 from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
-from .checks import fit_handeye_rotation, robot_rotations
+from .checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, robot_rotations
 from .pairs import (DEFAULT_PAIRS, generated as generated_pairs, nearest_k, neighbour_order, walk_nearest,
                     robot_rotation_deg, select_pairs)
 from .poses import load_poses
@@ -297,8 +299,8 @@ class MatchResult:
 class MatchFailed(InputError):
     """Too few usable pairs to write a solvable file; ``result`` holds the per-pair reports."""
 
-    def __init__(self, message: str, result: MatchResult):
-        super().__init__(message, key="pairs")
+    def __init__(self, message: str, result: MatchResult, key: str = "pairs"):
+        super().__init__(message, key=key)
         self.result = result
 
 
@@ -519,7 +521,7 @@ def match_images(
             # A = X⁻¹ B X: the camera's rotation angle must equal the gripper's (checks.py).
             # The mismatch is a lower bound of the rotation error: the essential matrix (or
             # PnP) found a wrong motion, or the robot poses of the pair are off.
-            rep.skipped = (f"rotation angles differ by {mism:.2f}° > --max-rotation-mismatch {tol:g}° "
+            rep.skipped = (f"{ANGLE_FAILED} by {mism:.2f}° > --max-rotation-mismatch {tol:g}° "
                            f"(camera {rep.rot_cam_deg:.2f}°, robot {rep.rot_robot_deg:.2f}°)")
             return False
         passed.append((rep, R_rel, x1, x2, score, cid))
@@ -636,6 +638,10 @@ def match_images(
         **extra_arrays,
     }
     result = MatchResult(arrays=arrays, reports=reports, view_notes=view_notes, notes=list(pose_notes) + notes)
+    wrong = pairing_problem(sum(1 for r in reports if r.skipped and r.skipped.startswith(ANGLE_FAILED)), len(passed),
+                            bool(passed) and fit.R_X is not None)
+    if wrong:
+        raise MatchFailed(wrong, result, key="poses")
     if len(PAIRS) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise MatchFailed(
