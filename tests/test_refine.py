@@ -118,3 +118,41 @@ def test_rotation_stacks_match_scipy():
                         np.zeros((1, 3)), [[np.pi, 0, 0]]])
     np.testing.assert_allclose(R_from_rotvecs(w), Rotation.from_rotvec(w).as_matrix(),
                                rtol=0, atol=1e-14)
+
+
+def test_implausible_refined_X():
+    from bbhec.refine.lsq import implausible
+
+    X = np.eye(4)
+    X[:3, 3] = [0.1, -0.2, 0.05]
+    assert implausible(X, 1.0) is None
+    X[1, 3] = -3.0
+    why = implausible(X, 1.0, "m")
+    assert "|t|∞ = 3 m" in why and "outside the certified box |t|∞ <= 1 m" in why
+    X[0, 0] = np.nan
+    assert implausible(X, 1.0) == "its X is not finite"
+
+
+def test_refinement_outside_the_certified_box_is_not_reported(core, tmp_path):
+    """A box the true translation does not fit in (--max-translation 0.3 x |t_true|∞): the L∞
+    optimum sits on the box's edge, which a warning says, and the refinement (which the box
+    does not hold) leaves it; its X is not reported: X is the certified optimum, the summary,
+    the warnings and result.json's ``refined.rejected`` say why."""
+    p = synth.make_problem(seed=1, motions=5, points=30, noise_px=0.5)
+    t_box = 0.3 * float(np.max(np.abs(p.X_true[:3, 3])))
+    sol = bbhec.solve(p, bbhec.Options(rel_tol=0.1, max_translation=t_box))
+    assert sol.refinement is not None and sol.refinement.rejected
+    assert "outside the certified box" in sol.refinement.rejected
+    np.testing.assert_array_equal(sol.X, sol.linf.X)
+    assert float(np.max(np.abs(sol.X[:3, 3]))) <= t_box * (1 + 1e-9)
+    assert np.max(np.abs(sol.refinement.X[:3, 3])) > t_box
+    assert any("the refined X is not reported" in w for w in sol.warnings)
+    assert any("search box's boundary" in w for w in sol.warnings)
+    assert "X is the certified L∞ optimum: the refinement" in sol.summary()
+    d = sol.to_dict()
+    assert "outside the certified box" in d["refined"]["rejected"] and d["X"] == d["linf"]["X"]
+    # The same problem in a box that holds the truth: refined, reported, no such warnings.
+    ok = bbhec.solve(p, bbhec.Options(rel_tol=0.1))
+    assert ok.refinement.rejected is None and "rejected" not in ok.to_dict()["refined"]
+    assert not any("boundary" in w or "not reported" in w for w in ok.warnings)
+    assert not np.array_equal(ok.X, ok.linf.X)

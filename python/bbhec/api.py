@@ -578,7 +578,13 @@ def solve(
                 full_fit = fit(problem, refinement.X, inliers)
             refinement.pose_noise = full_fit
             refinement.X = refinement.pose_noise.X
-        X = refinement.X
+        from .refine.lsq import implausible, moved
+
+        # What the summary says the refinement moved: every stage together.
+        refinement.moved_rotation_deg, refinement.moved_translation = moved(linf_X, refinement.X)
+        refinement.rejected = implausible(refinement.X, float(raw.get("max_translation", math.inf)),
+                                          problem.units)
+        X = linf_X if refinement.rejected else refinement.X
         stage("refine_time_s")
     board, board_note = None, None
     if problem.has_board and opts.board != "off":
@@ -597,7 +603,9 @@ def solve(
         unc.n_used, unc.n_motions = board.bundle.n_points, len(board.bundle.views)
     else:
         cov = None
-        if refinement is not None and refinement.pose_noise is not None:
+        if refinement is not None and refinement.rejected:
+            pass                                          # the L∞ X: the plain model's
+        elif refinement is not None and refinement.pose_noise is not None:
             cov = refinement.pose_noise.covariance_X      # the model's own, where it has one
         elif refinement is not None and getattr(refinement, "tracks", None) is not None:
             cov = refinement.tracks.covariance_X
@@ -606,7 +614,10 @@ def solve(
     sol = _solution(problem, raw, prior_label, X=X, errors=errors, inliers=inliers,
                     threshold=thr, removal=removal, linf=linf if keep_linf else None,
                     refinement=refinement, unc=unc)
-    warnings = (tuple(sol.warnings) + ((board_note,) if board_note else ())
+    rejected = (f"the refined X is not reported ({refinement.rejected}); X is the certified L∞ optimum",) \
+        if refinement is not None and refinement.rejected else ()
+    warnings = (tuple(sol.warnings) + rejected + _box_warning(linf_X, sol.max_translation, problem.units)
+                + ((board_note,) if board_note else ())
                 + (tuple(board.warnings(problem.units)) if board is not None else ()))
     sol.options["board"] = opts.board if board is not None else "off"
     sol.stats.update({k: float(v) for k, v in stages.items()},
@@ -675,6 +686,23 @@ def _board(problem: Problem, opts: Options, X_2d2d: np.ndarray):
                             X_start=X_2d2d), None
     except TargetError as exc:
         return None, f"board keys present but the target-based solve did not run: {exc}; X is the 2D-2D answer"
+
+
+#: The L∞ optimum's translation is reported as on the search box's boundary when |t|∞ is
+#: within this fraction of the box's half-side.
+BOX_EDGE = 0.99
+
+
+def _box_warning(X: np.ndarray, t_max: float, units: str) -> tuple:
+    """A warning when the L∞ optimum's translation sits on the boundary of the search box
+    ``|t|∞ <= t_max``: the certificate holds within the box only, and an optimum on its edge
+    says the correspondences do not bound the translation (a better X may lie outside)."""
+    t = float(np.max(np.abs(np.asarray(X, float)[:3, 3])))
+    if not (math.isfinite(t_max) and t_max > 0 and t >= BOX_EDGE * t_max):
+        return ()
+    return (f"the L∞ optimum's translation lies on the search box's boundary (|t|∞ = {t:.4g} of {t_max:.4g} {units}): "
+            "the correspondences do not bound the translation, and an X outside the box may fit better "
+            "(--max-translation widens the box; motions that translate the gripper more bound it)",)
 
 
 def _solution(problem: Problem, raw: Mapping[str, Any], prior_label: str, *,

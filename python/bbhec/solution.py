@@ -371,10 +371,15 @@ class Solution:
                              "from X")
         if self.refinement is not None and self.board is None:
             r = self.refinement
-            lines.append(f"  X is refined (robust least squares, {r.loss} loss, from the certified "
-                         f"L∞ optimum: moved {r.moved_rotation_deg:.3g}° / "
-                         f"{r.moved_translation:.3g} {unit}); residual sigma "
-                         f"{math.degrees(r.sigma_rad):.3g} deg")
+            if r.rejected:
+                lines.append(f"  X is the certified L∞ optimum: the refinement (robust least squares, {r.loss} "
+                             f"loss; moved {r.moved_rotation_deg:.3g}° / {r.moved_translation:.3g} {unit}) was "
+                             f"rejected: {r.rejected}")
+            else:
+                lines.append(f"  X is refined (robust least squares, {r.loss} loss, from the certified "
+                             f"L∞ optimum: moved {r.moved_rotation_deg:.3g}° / "
+                             f"{r.moved_translation:.3g} {unit}); residual sigma "
+                             f"{math.degrees(r.sigma_rad):.3g} deg")
             if r.model_choice is not None:
                 mc = r.model_choice
                 sc = ", ".join(f"{k} {v:.3g}" for k, v in mc.scores.items())

@@ -18,6 +18,7 @@ both are reported, and the certified lower bound holds for every X.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Optional
@@ -67,6 +68,9 @@ class Refinement:
     #: The second stage over tracks (:class:`bbhec.refine.tracks.TracksRefinement`), when it
     #: ran; X is then its X.
     tracks: Any = None
+    #: Why the refined X was not reported (the solve then reports the certified L∞ optimum;
+    #: :func:`implausible`), else None.
+    rejected: Optional[str] = None
 
     def to_dict(self) -> dict[str, Any]:
         """The ``refined`` block of result.json (FORMAT.md)."""
@@ -89,6 +93,8 @@ class Refinement:
             "moved_translation": float(self.moved_translation),
             "wall_time_s": float(self.wall_time_s),
         }
+        if self.rejected is not None:
+            d["rejected"] = self.rejected
         if self.pose_noise is not None:
             d["pose_noise"] = self.pose_noise.to_dict()
         if self.model_choice is not None:
@@ -96,6 +102,29 @@ class Refinement:
         if self.tracks is not None:
             d["tracks"] = self.tracks.to_dict()
         return d
+
+
+def moved(X0: np.ndarray, X: np.ndarray) -> tuple[float, float]:
+    """Rotation (degrees) and translation (robot units) from X0 to X."""
+    R = np.asarray(X0, float)[:3, :3].T @ np.asarray(X, float)[:3, :3]
+    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    return float(np.degrees(np.arccos(c))), float(np.linalg.norm(np.asarray(X)[:3, 3] - np.asarray(X0)[:3, 3]))
+
+
+def implausible(X: np.ndarray, t_max: float, units: str = "") -> Optional[str]:
+    """Why a refined X cannot be reported, or None: it is not finite, or its translation lies
+    outside the box ``|t|∞ <= t_max`` that the certificate covers.  A refinement leaves the box
+    only along directions that its inliers do not observe (the cost is flat there), so what it
+    found is not an answer (seen on images paired with other images' poses: |t| = 9.7e9 m)."""
+    X = np.asarray(X, float)
+    if not np.all(np.isfinite(X)):
+        return "its X is not finite"
+    t = float(np.max(np.abs(X[:3, 3])))
+    if math.isfinite(t_max) and t > t_max:
+        u = f" {units}" if units else ""
+        return (f"its translation |t|∞ = {t:.4g}{u} lies outside the certified box |t|∞ <= {t_max:.4g}{u}: the "
+                "inliers do not observe the translation there")
+    return None
 
 
 def _robust_sigma(r: np.ndarray) -> float:
