@@ -302,6 +302,60 @@ def test_nearest_pairs_spec_and_order():
     assert order[1][0][1] == pytest.approx(9.5)
 
 
+def test_nearest_walk_tries_the_next_nearest_and_leaves_out_rejected_pairs():
+    """walk_nearest on views about z at 0, 10, 20, ..., 70°: pairs with view 5 fail their own
+    tests; after the first round the hand-eye check rejects (1, 2), so views 1 and 2 try their
+    next nearest; the note names view 5 (every other view tried)."""
+    from bbhec.match.pairs import NEAREST_TRIES_PER_K, walk_nearest
+
+    def rz(deg):
+        c, s_ = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s_], [s_, c]]
+        return T
+
+    T = np.stack([rz(10 * v) for v in range(8)])
+    order = neighbour_order_of(T)
+    tried = []
+
+    def test_pair(i, j):
+        tried.append((i, j))
+        return 5 not in (i, j)
+
+    calls = []
+
+    def rejected_by_fit():
+        calls.append(len(tried))
+        return {(1, 2)}
+
+    walk = walk_nearest(order, 2, test_pair, rejected_by_fit)
+    assert len(set(tried)) == len(tried) == walk.tried  # each pair tried once
+    assert walk.rejected == {(1, 2)} and len(calls) == 2  # the second round changed nothing new
+    ok = {p for p, passed in walk.outcome.items() if passed and p not in walk.rejected}
+    for v in set(range(8)) - {5}:
+        assert sum(v in p for p in ok) >= 2, (v, ok)
+    # Round 2: view 1 (kept 0-1, 1-2 rejected) tries its next nearest, 3; view 2 already has 0-2.
+    assert tried[calls[0]:] == [(1, 3)]
+    assert all(walk.outcome[(min(5, u), max(5, u))] is False for u in range(8) if u != 5)
+    assert walk.budget == NEAREST_TRIES_PER_K * 2 * 8 and not walk.spent
+    note = walk.note(order, sorted(ok), 2, [f"v{v}" for v in range(8)])
+    assert note.startswith("pairs nearest:2: view 5 (v5) 0 kept of 7 tried") and "every other view tried" in note
+    # Where every pair fails: all 28 pairs once within a budget of 4 x 2 x 8; of 20 views'
+    # 190 pairs, a budget of 4 x 1 x 20 runs out, and the note says so.
+    none = walk_nearest(order, 2, lambda i, j: False, lambda: None)
+    assert none.tried == 28 and not none.spent
+    order20 = neighbour_order_of(np.stack([rz(5 * v) for v in range(20)]))
+    spent = walk_nearest(order20, 1, lambda i, j: False, lambda: None)
+    assert spent.tried == spent.budget == 80 and spent.spent
+    assert "(the budget of 80 tries, 4 per view, was spent)" in spent.note(order20, [], 1, [str(v) for v in range(20)])
+
+
+def neighbour_order_of(T):
+    from bbhec.match.pairs import neighbour_order
+
+    return neighbour_order(T, [True] * len(T), 1.0)
+
+
 def test_pairs_by_robot_rotation():
     """rotation:LO-HI: every pair of usable views whose robot rotation is within the window,
     in order; a bad window or an empty one is an InputError naming --pairs."""
