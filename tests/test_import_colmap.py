@@ -161,6 +161,29 @@ def test_nearest_pairs_route_around_a_bad_pose(pycolmap, cli, tmp_path):
     assert len(np.load(out2)["pairs"]) == 6  # 8 consecutive pairs less the two with view 4
 
 
+def test_quaternions_read_in_the_wrong_order_are_refused(pycolmap, cli, tmp_path):
+    """Named rows ``name, x y z qx qy qz qw`` read as xyz-qwxyz: every pair passes the angle
+    test but no hand-eye rotation fits; read the other way they do, so the import is refused
+    naming the --pose-format (exit 3, nothing written), and read right it solves."""
+    from scipy.spatial.transform import Rotation
+
+    truth = write_text_model(tmp_path / "model")
+    poses = tmp_path / "poses.csv"
+    with open(poses, "w") as f:
+        for n, T in zip(truth["names"], truth["T_base_gripper"]):
+            f.write(n + "," + ",".join(repr(float(v)) for v in [*T[:3, 3], *Rotation.from_matrix(T[:3, :3]).as_quat()])
+                    + "\n")
+    out = tmp_path / "corr.npz"
+    code, _, err = cli("import", "colmap", tmp_path / "model", "--poses", poses, "--pose-format", "xyz-qwxyz",
+                       "--out", out, "-q")
+    assert code == 3 and not out.exists() and err.count("\n") == 1, err
+    assert "pass --pose-format xyz-qxyzw (the quaternion order is never guessed)" in err
+    code, _, err = cli("import", "colmap", tmp_path / "model", "--poses", poses, "--pose-format", "xyz-qxyzw",
+                       "--out", out, "-q")
+    assert code == 0, err
+    np.testing.assert_allclose(np.load(out)["T_base_gripper"], truth["T_base_gripper"], atol=1e-9)
+
+
 def test_poses_in_image_folder_order_and_by_timestamp(pycolmap, cli, tmp_path):
     names = [f"{1700000000 + 0.5 * v:.3f}.png" for v in range(8)]
     truth = write_text_model(tmp_path / "model", names=names, n_points=150)

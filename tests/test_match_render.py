@@ -378,6 +378,32 @@ def test_images_paired_with_other_images_poses_are_refused(cli, texture_set, tmp
         else:
             assert code == 0, err
             assert "hand-eye rotation check not applied" in stdout
+            assert ("read with --setup eye-to-hand (or every pose inverted), 15 of 15 pairs fit one hand-eye "
+                    "rotation") in stdout and "convention check names the reading" in stdout
+
+
+def test_quaternions_read_in_the_wrong_order_are_refused(cli, texture_set, tmp_path):
+    """Poses written x y z qx qy qz qw and read as xyz-qwxyz: every rotation angle between views
+    survives (the quaternion components are only permuted), so every pair passes the angle test,
+    but no hand-eye rotation fits them; read the other way they do, and the match is refused
+    naming the --pose-format (exit 3, nothing written).  Read right, it goes through."""
+    from scipy.spatial.transform import Rotation
+
+    d = texture_set
+    rows = [" ".join(repr(float(v)) for v in [*P[:3, 3], *Rotation.from_matrix(P[:3, :3]).as_quat()])
+            for P in d["T_base_gripper"]]
+    poses = tmp_path / "poses_xyzw.txt"
+    poses.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "wrong.npz"
+    code, _, err = cli("match", d["images"], "--poses", poses, "--pose-format", "xyz-qwxyz", "--camera", d["camera"],
+                       "--out", out, "--max-matches", "100")
+    assert code == 3 and not out.exists(), err
+    line = [ln for ln in err.splitlines() if ln.startswith("bbhec")][-1]
+    assert "only when the poses are read with --pose-format xyz-qxyzw" in line and "pass --pose-format xyz-qxyzw" in line
+    assert "as declared none does" in line
+    a, _, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "right.npz"), "--pose-format", "xyz-qxyzw",
+                     "--max-matches", "100")
+    np.testing.assert_allclose(a["T_base_gripper"], d["T_base_gripper"], atol=1e-9)
 
 
 def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_path):

@@ -51,7 +51,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -224,7 +224,7 @@ def _pair_poses(model_names: list, opt: ColmapOptions, poses: str) -> tuple:
 
 def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = None) -> ColmapImport:
     """Run the import (see the module docstring); raises InputError / MissingDependency."""
-    from ..match.checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, robot_rotations
+    from ..match.checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, reading_problem, robot_rotations
     from ..match.pairs import nearest_k, neighbour_order, robot_rotation_deg, select_pairs, walk_nearest
     from ..match.pipeline import PairReport, _angle_deg, inlier_threshold_deg
 
@@ -337,10 +337,21 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
         walk = walk_nearest(order, k_nearest, test_pair, rejected_by_fit)
         reports.sort(key=lambda r: tuple(r.pair))
         passed.sort(key=lambda c: tuple(c[0].pair))
+    reading_refusal = None
     if passed:
         fit = rotation_fit()
         if fit.R_X is None:
             notes.append(f"hand-eye rotation check {fit.note}")
+
+            def reload(fmt):
+                again, _ = _pair_poses(list(name_of.values()), replace(opt, pose_format=fmt), poses)
+                return np.stack([again[n] for n in names])
+
+            reading_refusal, reading_note = reading_problem(
+                np.stack([c[1] for c in passed]), [c[0].pair for c in passed], T, opt.setup, opt.pose_format,
+                reload, fit, tol, seed=opt.seed)
+            if reading_note:
+                notes.append(reading_note)
         else:
             for k, c in enumerate(passed):
                 c[0].rot_residual_deg = float(fit.residual_deg[k])
@@ -360,6 +371,8 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
                             bool(passed) and fit.R_X is not None)
     if wrong:
         raise InputError(f"COLMAP model {model_dir!r}: {wrong}", key="poses")
+    if reading_refusal:
+        raise InputError(f"COLMAP model {model_dir!r}: {reading_refusal}", key="pose_format")
     if len(kept) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise InputError(f"only {len(kept)} of {len(reports)} motions of {model_dir!r} are usable (a solve needs at "

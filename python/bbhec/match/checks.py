@@ -30,6 +30,16 @@ passed, whose rotations fit no R_X, median residual 20.8°), and a solve over th
 return a wrong X.  A wrong convention passes the angle test and fails the fit: it is left to
 ``bbhec solve``'s convention check, which names the reading that fits.  On the real image
 sets the angle test failed 0-3 pairs against 32-43 that passed.
+
+**Poses read the wrong way** (:func:`reading_problem`).  Relative rotation angles survive any
+reading of the rotations that is an orthogonal map of the quaternions (inversion, the other
+setup, and the quaternion order: ``2 acos |<q_i, q_j>|`` does not change when the four
+components are permuted), so such a file passes the angle test and only the hand-eye fit sees
+it.  Where the fit fails as declared, the other readings are fitted too: a quaternion order under
+which the pairs agree on one R_X means the file was read wrongly (refused, naming the
+``--pose-format``: a rendered set read as ``xyz-qwxyz`` for ``xyz-qxyzw`` gave X 1.97 m off with
+status optimal); the other setup (the rotations of inverted poses) is left to
+``bbhec solve``'s convention check, with a note.
 """
 from __future__ import annotations
 
@@ -40,7 +50,8 @@ from typing import Optional
 import numpy as np
 
 __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandEyeRotationFit",
-           "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED"]
+           "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED",
+           "reading_problem"]
 
 #: How a pair report's ``skipped`` begins when the pair failed the rotation-angle test.
 ANGLE_FAILED = "rotation angles differ"
@@ -58,8 +69,44 @@ def pairing_problem(n_angle_failed: int, n_angle_passed: int, fit_applied: bool)
            if n_angle_passed < 4 else "they fit no common hand-eye rotation")
     return (f"{n_angle_failed} of {n_angle_failed + n_angle_passed} image pairs rotate by another angle than the robot "
             f"and {n_angle_passed} agree, and {fit}: is each image paired with its own pose (the images' order "
-            "against the rows of --poses)? If it is, the pairs' own motion estimates are wrong (too little overlap or "
-            "texture)")
+            "against the rows of --poses), and are the poses read as written (--pose-format: the quaternion order, "
+            "degrees or radians)? If so, the pairs' own motion estimates are wrong (too little overlap or texture)")
+
+
+#: The other quaternion order of each quaternion pose format (match/poses.py).
+QUATERNION_ORDERS = {"xyz-qxyzw": "xyz-qwxyz", "xyz-qwxyz": "xyz-qxyzw"}
+_OTHER_SETUP = {"eye-in-hand": "eye-to-hand", "eye-to-hand": "eye-in-hand"}
+
+
+def reading_problem(R_cam: np.ndarray, pairs, T: np.ndarray, setup: str, pose_format: str, reload,
+                    declared: HandEyeRotationFit, tol_deg: float, seed: int = 0) -> tuple[Optional[str], Optional[str]]:
+    """``(refusal, note)`` for pairs whose rotation angles agree with the robot's but that fit no
+    hand-eye rotation as declared (``declared``: that fit; see the module doc).  ``reload(fmt)``
+    reads the poses again with another ``--pose-format``.  A quaternion order under which the
+    fit holds gives the refusal; the other setup a note; otherwise ``(None, None)``."""
+    if declared.R_X is not None or "median_residual_deg" not in declared.extra:
+        return None, None
+    other = _OTHER_SETUP[setup]
+    readings = [(f"--setup {other} (or every pose inverted)", T, other, False)]
+    if pose_format in QUATERNION_ORDERS:
+        fmt = QUATERNION_ORDERS[pose_format]
+        T2 = reload(fmt)
+        readings += [(f"--pose-format {fmt}", T2, setup, True),
+                     (f"--pose-format {fmt} with --setup {other} (or every pose inverted)", T2, other, True)]
+    fits = []
+    for label, Tr, st, fmt_change in readings:
+        f = fit_handeye_rotation(R_cam, robot_rotations(Tr, pairs, st), tol_deg, seed=seed)
+        if f.R_X is not None:
+            fits.append((int(f.consistent.sum()), -f.extra["median_residual_deg"], label, fmt_change, f))
+    if not fits:
+        return None, None
+    n, neg_med, label, fmt_change, _ = max(fits, key=lambda x: (x[0], x[1]))
+    how = (f"read with {label}, {n} of {len(R_cam)} pairs fit one hand-eye rotation (median residual "
+           f"{-neg_med:.2f}°); as declared none does (median {declared.extra['median_residual_deg']:.2f}°)")
+    if fmt_change:
+        return (f"the robot's rotations agree with the camera's only when the poses are {how}: pass {label.split(' (')[0]} "
+                "(the quaternion order is never guessed)"), None
+    return None, f"{how}: bbhec solve's convention check names the reading that fits"
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:

@@ -24,7 +24,9 @@ the robot's within ``--max-rotation-mismatch``, and, where a robust rotation-onl
 over the pairs is justified, its whole relative rotation must agree with the robot's through
 that fit within the same tolerance.  Pairs that fail are skipped and listed with both angles.
 When most pairs fail the angle test and those that pass fit no hand-eye rotation, the images
-are paired with the wrong poses and the match is refused (:func:`.checks.pairing_problem`).
+are paired with the wrong poses and the match is refused (:func:`.checks.pairing_problem`);
+when the angles agree but no hand-eye rotation fits, the other readings of the poses are fitted,
+and a quaternion order that fits is named in a refusal (:func:`.checks.reading_problem`).
 """
 from __future__ import annotations
 
@@ -42,7 +44,7 @@ from ..camera import DIST_LENGTHS
 from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
-from .checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, robot_rotations
+from .checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, reading_problem, robot_rotations
 from .pairs import (DEFAULT_PAIRS, generated as generated_pairs, nearest_k, neighbour_order, walk_nearest,
                     robot_rotation_deg, select_pairs)
 from .poses import load_poses
@@ -563,12 +565,18 @@ def match_images(
     # The whole relative rotation against the robot's, through a robust rotation-only hand-eye
     # fit over the pairs that passed (checks.py; applied only where the fit is justified).
     notes: list = []
+    reading_refusal = None
     if passed:
         R_cam = np.stack([c[1] for c in passed])
         fit = fit_handeye_rotation(R_cam, robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol,
                                    seed=opt.seed)
         if fit.R_X is None:
             notes.append(f"hand-eye rotation check {fit.note}")
+            reading_refusal, reading_note = reading_problem(
+                R_cam, [c[0].pair for c in passed], T, opt.setup, opt.pose_format,
+                lambda fmt: load_poses(poses_path, fmt)[0], fit, tol, seed=opt.seed)
+            if reading_note:
+                notes.append(reading_note)
         else:
             for k, c in enumerate(passed):
                 rep = c[0]
@@ -642,6 +650,8 @@ def match_images(
                             bool(passed) and fit.R_X is not None)
     if wrong:
         raise MatchFailed(wrong, result, key="poses")
+    if reading_refusal:
+        raise MatchFailed(reading_refusal, result, key="pose_format")
     if len(PAIRS) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise MatchFailed(
