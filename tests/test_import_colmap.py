@@ -161,7 +161,7 @@ def test_nearest_pairs_route_around_a_bad_pose(pycolmap, cli, tmp_path):
     assert len(np.load(out2)["pairs"]) == 6  # 8 consecutive pairs less the two with view 4
 
 
-def test_quaternions_read_in_the_wrong_order_are_refused(pycolmap, cli, tmp_path):
+def test_quaternions_read_in_the_wrong_order_are_refused(pycolmap, cli, tmp_path, core):
     """Named rows ``name, x y z qx qy qz qw`` read as xyz-qwxyz: every pair passes the angle
     test but no hand-eye rotation fits; read the other way they do, so the import is refused
     naming the --pose-format (exit 3, nothing written), and read right it solves."""

@@ -149,3 +149,62 @@ def _T_rot(w):
     T = np.eye(4)
     T[:3, :3] = _exp(w)
     return T
+
+
+def _poses_from_rotations(R):
+    T = np.tile(np.eye(4), (len(R), 1, 1))
+    T[:, :3, :3] = R
+    return T
+
+
+def test_reading_problem_finds_the_reading_whose_rotations_fit():
+    """Views with random gripper rotations and a camera X: the pairs fit as declared (nothing
+    said); with every pose inverted the other setup fits (a note); with the quaternions'
+    components cycled the other order fits, and so do the inverted poses of that reading (a
+    4-cycle of the components is an inversion up to fixed rotations: the check hands both to
+    the translations); with each pair's robot rotation turned about a random axis (its angle
+    kept) nothing fits (a refusal)."""
+    from scipy.spatial.transform import Rotation
+
+    from bbhec.match.checks import reading_problem
+
+    rng = np.random.default_rng(4)
+    V = 8
+    R_X = _random_rotation(rng)
+    R_g = np.stack([_random_rotation(rng, 0, 60) for _ in range(V)])
+    T = _poses_from_rotations(R_g)
+    pairs = [(i, j) for i in range(V) for j in range(i + 1, V) if j - i <= 2]
+    R_cam = np.stack([R_X.T @ R for R in robot_rotations(T, pairs)]) @ R_X
+    fit = fit_handeye_rotation(R_cam, robot_rotations(T, pairs), 2.0)
+    assert fit.R_X is not None
+    chk = reading_problem(R_cam, pairs, T, "eye-in-hand", "matrix", None, fit, 2.0)
+    assert chk.refusal is None and chk.note is None and chk.other_format is None
+    # Inverted poses: the other setup's rotations fit.
+    Ti = np.linalg.inv(T)
+    f = fit_handeye_rotation(R_cam, robot_rotations(Ti, pairs), 2.0)
+    assert f.R_X is None
+    chk = reading_problem(R_cam, pairs, Ti, "eye-in-hand", "matrix", None, f, 2.0)
+    assert chk.refusal is None and "read with --setup eye-to-hand (or every pose inverted)" in chk.note
+    assert f"{len(pairs)} of {len(pairs)} pairs fit" in chk.note
+    # The quaternion order: x y z w read as w x y z.
+    q = Rotation.from_matrix(R_g).as_quat()                           # x y z w
+    T_wrong = _poses_from_rotations(Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix())  # read as w x y z
+    f = fit_handeye_rotation(R_cam, robot_rotations(T_wrong, pairs), 2.0)
+    assert f.R_X is None
+    assert fit_handeye_rotation(R_cam, robot_rotations(T_wrong, pairs, "eye-to-hand"), 2.0).R_X is not None
+    chk = reading_problem(R_cam, pairs, T_wrong, "eye-in-hand", "xyz-qwxyz", lambda fmt: T, f, 2.0)
+    assert chk.other_format == "xyz-qxyzw" and chk.T_other is T and chk.refusal is None and chk.note is None
+    # Angles kept, axes scrambled: no reading fits.
+    R_B = robot_rotations(T, pairs)
+    R_scr = np.stack([_exp(_unit(rng) * math.radians(rotation_angle_deg(R))) for R in R_B])
+    R_cam2 = np.stack([R_X.T @ R @ R_X for R in R_scr])
+    f = fit_handeye_rotation(R_cam2, R_B, 2.0)
+    assert f.R_X is None and "median_residual_deg" in f.extra
+    chk = reading_problem(R_cam2, pairs, T, "eye-in-hand", "xyz-qxyzw", lambda fmt: T_wrong, f, 2.0)
+    assert chk.refusal and "no hand-eye rotation fits their rotations" in chk.refusal
+    assert "--setup eye-to-hand (or every pose inverted); --pose-format xyz-qwxyz" in chk.refusal
+
+
+def _unit(rng):
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)

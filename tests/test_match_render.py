@@ -382,11 +382,13 @@ def test_images_paired_with_other_images_poses_are_refused(cli, texture_set, tmp
                     "rotation") in stdout and "convention check names the reading" in stdout
 
 
-def test_quaternions_read_in_the_wrong_order_are_refused(cli, texture_set, tmp_path):
+def test_quaternions_read_in_the_wrong_order_are_refused(cli, texture_set, tmp_path, core):
     """Poses written x y z qx qy qz qw and read as xyz-qwxyz: every rotation angle between views
     survives (the quaternion components are only permuted), so every pair passes the angle test,
-    but no hand-eye rotation fits them; read the other way they do, and the match is refused
-    naming the --pose-format (exit 3, nothing written).  Read right, it goes through."""
+    but no hand-eye rotation fits them; read the other way they do (and so, rotation-wise, do
+    the inverted poses of the declared reading), a quick solve of each tells them apart, and the
+    match is refused naming the --pose-format (exit 3, nothing written).  Read right, it goes
+    through; inverted poses read right go through with a note (solve's convention check)."""
     from scipy.spatial.transform import Rotation
 
     d = texture_set
@@ -399,11 +401,17 @@ def test_quaternions_read_in_the_wrong_order_are_refused(cli, texture_set, tmp_p
                        "--out", out, "--max-matches", "100")
     assert code == 3 and not out.exists(), err
     line = [ln for ln in err.splitlines() if ln.startswith("bbhec")][-1]
-    assert "only when the poses are read with --pose-format xyz-qxyzw" in line and "pass --pose-format xyz-qxyzw" in line
-    assert "as declared none does" in line
+    assert "the poses fit the images when read with --pose-format xyz-qxyzw" in line
+    assert "pass --pose-format xyz-qxyzw" in line and "with the poses inverted (or --setup eye-to-hand)" in line
     a, _, _ = _match(cli, dict(d, poses=str(poses)), str(tmp_path / "right.npz"), "--pose-format", "xyz-qxyzw",
                      "--max-matches", "100")
     np.testing.assert_allclose(a["T_base_gripper"], d["T_base_gripper"], atol=1e-9)
+    inv = tmp_path / "poses_inverted_xyzw.txt"
+    inv.write_text("\n".join(" ".join(repr(float(v)) for v in [*P[:3, 3], *Rotation.from_matrix(P[:3, :3]).as_quat()])
+                             for P in np.linalg.inv(d["T_base_gripper"])) + "\n")
+    _, stdout, _ = _match(cli, dict(d, poses=str(inv)), str(tmp_path / "inv.npz"), "--pose-format", "xyz-qxyzw",
+                          "--max-matches", "100")
+    assert "the poses fit as xyz-qxyzw inverted (or with --setup eye-to-hand)" in stdout
 
 
 def test_axis_error_is_caught_through_the_hand_eye_fit(cli, texture_set, tmp_path):

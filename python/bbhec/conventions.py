@@ -53,8 +53,8 @@ import numpy as np
 from .problem import Problem
 
 __all__ = ["Reading", "ConventionReport", "score_readings", "convention_warning",
-           "alternative_problem", "RATIO", "MIN_DECLARED_DEG", "NODE_LIMIT", "TIME_LIMIT_S",
-           "REL_TOL"]
+           "alternative_problem", "quaternion_order_verdict", "reading_verdict", "RATIO", "MIN_DECLARED_DEG",
+           "NODE_LIMIT", "TIME_LIMIT_S", "REL_TOL"]
 
 #: Another reading "fits clearly better" when its E is at most this fraction of the declared E.
 RATIO = 0.5
@@ -361,3 +361,56 @@ def convention_warning(problem: Union[Problem, str], declared_error_rad: float, 
     if not _fits_better(declared_deg, s.error_deg):
         return None
     return _warning_text(problem.setup, declared_deg, s.error_deg)
+
+
+def quaternion_order_verdict(problem: Problem, T_other: np.ndarray, declared_format: str,
+                             other_format: str, *, time_limit_s: float = TIME_LIMIT_S,
+                             node_limit: int = NODE_LIMIT, threads: int = 0) -> tuple[Optional[str], str]:
+    """``(refusal, note)`` for matched poses whose rotations fit a hand-eye rotation only when
+    read with the other quaternion order (``T_other``, ``other_format``) or, equivalently for
+    rotations, inverted / with the other setup: a permutation of a quaternion's four components
+    is an orthogonal map of R⁴ of determinant -1 (a 4-cycle), that is an inversion composed with
+    fixed rotations on either side, which X and Z absorb.  The translations tell the two apart:
+    one quick solve of each (``problem`` as declared with the other setup, which is the motions
+    of inverted poses, and ``problem`` with ``T_other``), compared by the rule of the module
+    doc.  The refusal names the ``--pose-format``; where the inverted poses fit clearly better,
+    or the images cannot tell, a note (``bbhec solve``'s convention check then scores the
+    readings of the file)."""
+    inv = alternative_problem(problem)
+    alt = replace(problem, T_base_gripper=np.asarray(T_other, dtype=np.float64), X_true=None)
+    e_inv = _quick_solve(inv, time_limit_s, node_limit, threads).error_deg
+    e_alt = _quick_solve(alt, time_limit_s, node_limit, threads).error_deg
+    other = _OTHER[problem.setup]
+    if _fits_better(e_inv, e_alt):
+        return (f"the poses fit the images when read with --pose-format {other_format}: E {e_alt:.3g}° there, "
+                f"against {e_inv:.3g}° read as {declared_format} with the poses inverted (or --setup {other}), the "
+                f"only other reading whose rotations fit, and none as declared; pass --pose-format {other_format} "
+                "(the quaternion order is never guessed)"), ""
+    if _fits_better(e_alt, e_inv):
+        return None, (f"the poses fit as {declared_format} inverted (or with --setup {other}): E {e_inv:.3g}° "
+                      f"against {e_alt:.3g}° read as {other_format}; bbhec solve's convention check names the "
+                      "reading")
+    return None, (f"the pairs' rotations fit either with --pose-format {other_format} (E {e_alt:.3g}°) or with the "
+                  f"poses inverted / --setup {other} (E {e_inv:.3g}°), not as declared; the images do not tell the two "
+                  "apart here: check the pose file's quaternion order and convention")
+
+
+def reading_verdict(check, arrays, declared_format: str, source: str = "<match>") -> tuple[Optional[str], Optional[str]]:
+    """``(refusal, note)`` of a :class:`bbhec.match.checks.ReadingCheck` for the corr arrays a
+    match or import is about to write: its own refusal or note, or, where the other quaternion
+    order's rotations fit, :func:`quaternion_order_verdict` on those arrays (a note naming both
+    readings where the core is not built)."""
+    if check.other_format is None:
+        return check.refusal, check.note
+    from .errors import InputError
+    from .io import problem_from_mapping
+
+    try:
+        problem = problem_from_mapping(arrays, source, check_observability=False)
+        refusal, note = quaternion_order_verdict(problem, check.T_other, declared_format, check.other_format)
+    except (ImportError, InputError) as exc:
+        return None, (f"the pairs' rotations fit either with --pose-format {check.other_format} or with the poses "
+                      f"inverted / the other setup, not as declared (not told apart here: {exc}); check the pose "
+                      "file's quaternion order and convention")
+    return refusal, note or None
+

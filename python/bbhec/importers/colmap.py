@@ -337,7 +337,7 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
         walk = walk_nearest(order, k_nearest, test_pair, rejected_by_fit)
         reports.sort(key=lambda r: tuple(r.pair))
         passed.sort(key=lambda c: tuple(c[0].pair))
-    reading_refusal = None
+    reading = None
     if passed:
         fit = rotation_fit()
         if fit.R_X is None:
@@ -347,11 +347,8 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
                 again, _ = _pair_poses(list(name_of.values()), replace(opt, pose_format=fmt), poses)
                 return np.stack([again[n] for n in names])
 
-            reading_refusal, reading_note = reading_problem(
-                np.stack([c[1] for c in passed]), [c[0].pair for c in passed], T, opt.setup, opt.pose_format,
-                reload, fit, tol, seed=opt.seed)
-            if reading_note:
-                notes.append(reading_note)
+            reading = reading_problem(np.stack([c[1] for c in passed]), [c[0].pair for c in passed], T, opt.setup,
+                                      opt.pose_format, reload, fit, tol, seed=opt.seed)
         else:
             for k, c in enumerate(passed):
                 c[0].rot_residual_deg = float(fit.residual_deg[k])
@@ -371,8 +368,21 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
                             bool(passed) and fit.R_X is not None)
     if wrong:
         raise InputError(f"COLMAP model {model_dir!r}: {wrong}", key="poses")
-    if reading_refusal:
-        raise InputError(f"COLMAP model {model_dir!r}: {reading_refusal}", key="pose_format")
+    if reading is not None and len(kept) >= 2:
+        # Told apart by the translations where two readings' rotations fit (conventions.py).
+        from ..conventions import reading_verdict
+
+        corr = {"format_version": np.array(1, np.int64), "T_base_gripper": np.ascontiguousarray(T, np.float64),
+                "pairs": np.array([c[0].pair for c in kept], np.int64).reshape(-1, 2),
+                "x1": np.concatenate([c[2] for c in kept]), "x2": np.concatenate([c[3] for c in kept]),
+                "pair_index": np.concatenate([np.full(len(c[2]), m, np.int64) for m, c in enumerate(kept)]),
+                "R_cam_rel": np.stack([c[1] for c in kept]), "setup": np.array(opt.setup),
+                "units": np.array(opt.units)}
+        refusal, note = reading_verdict(reading, corr, opt.pose_format, f"COLMAP model {model_dir!r}")
+        if refusal:
+            raise InputError(f"COLMAP model {model_dir!r}: {refusal}", key="pose_format")
+        if note:
+            notes.append(note)
     if len(kept) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise InputError(f"only {len(kept)} of {len(reports)} motions of {model_dir!r} are usable (a solve needs at "

@@ -35,11 +35,15 @@ sets the angle test failed 0-3 pairs against 32-43 that passed.
 reading of the rotations that is an orthogonal map of the quaternions (inversion, the other
 setup, and the quaternion order: ``2 acos |<q_i, q_j>|`` does not change when the four
 components are permuted), so such a file passes the angle test and only the hand-eye fit sees
-it.  Where the fit fails as declared, the other readings are fitted too: a quaternion order under
-which the pairs agree on one R_X means the file was read wrongly (refused, naming the
-``--pose-format``: a rendered set read as ``xyz-qwxyz`` for ``xyz-qxyzw`` gave X 1.97 m off with
-status optimal); the other setup (the rotations of inverted poses) is left to
-``bbhec solve``'s convention check, with a note.
+it.  Where the fit fails as declared, the other readings are fitted too: the other setup (the
+rotations of inverted poses; left to ``bbhec solve``'s convention check, with a note) and the
+other quaternion order.  A quaternion permutation is an inversion up to fixed rotations on
+either side, so when the other order fits, the inverted poses fit as well, and only the
+translations tell them apart: the caller compares the two by a quick solve each
+(:func:`bbhec.conventions.quaternion_order_verdict`) and refuses when the other order fits
+clearly better (a rendered set read as ``xyz-qwxyz`` for ``xyz-qxyzw`` gave X 1.97 m off with
+status optimal).  Where no reading fits, most pairs contradict AX = XB whatever X is, and the
+match is refused as well.
 """
 from __future__ import annotations
 
@@ -51,7 +55,7 @@ import numpy as np
 
 __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandEyeRotationFit",
            "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED",
-           "reading_problem"]
+           "reading_problem", "ReadingCheck", "QUATERNION_ORDERS"]
 
 #: How a pair report's ``skipped`` begins when the pair failed the rotation-angle test.
 ANGLE_FAILED = "rotation angles differ"
@@ -78,35 +82,59 @@ QUATERNION_ORDERS = {"xyz-qxyzw": "xyz-qwxyz", "xyz-qwxyz": "xyz-qxyzw"}
 _OTHER_SETUP = {"eye-in-hand": "eye-to-hand", "eye-to-hand": "eye-in-hand"}
 
 
+@dataclass
+class ReadingCheck:
+    """What :func:`reading_problem` found."""
+
+    #: A refusal (no reading of the poses fits a hand-eye rotation), else None.
+    refusal: Optional[str] = None
+    #: A note for the match's summary, else None.
+    note: Optional[str] = None
+    #: Where the rotations fit when the quaternions are read in the other order: that format
+    #: and those poses.  The declared poses inverted then fit as well (a permutation of a
+    #: quaternion is an inversion up to fixed rotations), so only the translations can tell
+    #: the two apart (:func:`bbhec.conventions.quaternion_order_verdict`).
+    other_format: Optional[str] = None
+    T_other: Optional[np.ndarray] = None
+
+
 def reading_problem(R_cam: np.ndarray, pairs, T: np.ndarray, setup: str, pose_format: str, reload,
-                    declared: HandEyeRotationFit, tol_deg: float, seed: int = 0) -> tuple[Optional[str], Optional[str]]:
-    """``(refusal, note)`` for pairs whose rotation angles agree with the robot's but that fit no
-    hand-eye rotation as declared (``declared``: that fit; see the module doc).  ``reload(fmt)``
-    reads the poses again with another ``--pose-format``.  A quaternion order under which the
-    fit holds gives the refusal; the other setup a note; otherwise ``(None, None)``."""
+                    declared: "HandEyeRotationFit", tol_deg: float, seed: int = 0) -> ReadingCheck:
+    """Which other reading of the poses makes pairs whose rotation angles agree with the
+    robot's fit one hand-eye rotation, where the declared reading fits none (``declared``: that
+    fit; see the module doc).  ``reload(fmt)`` reads the poses again with another
+    ``--pose-format``.  Readings tried: the other setup (the rotations of inverted poses) and,
+    for quaternion formats, the other quaternion order.  None that fits: a refusal (most pairs
+    then contradict AX = XB whatever X is, so no solve over them can be right).  Nothing is
+    said where the declared fit holds or was not made for other reasons (too few pairs,
+    parallel axes)."""
     if declared.R_X is not None or "median_residual_deg" not in declared.extra:
-        return None, None
+        return ReadingCheck()
     other = _OTHER_SETUP[setup]
-    readings = [(f"--setup {other} (or every pose inverted)", T, other, False)]
+    readings = [(f"--setup {other} (or every pose inverted)", T, other, None)]
     if pose_format in QUATERNION_ORDERS:
         fmt = QUATERNION_ORDERS[pose_format]
-        T2 = reload(fmt)
-        readings += [(f"--pose-format {fmt}", T2, setup, True),
-                     (f"--pose-format {fmt} with --setup {other} (or every pose inverted)", T2, other, True)]
+        readings.append((f"--pose-format {fmt}", reload(fmt), setup, fmt))
     fits = []
-    for label, Tr, st, fmt_change in readings:
+    for label, Tr, st, fmt in readings:
         f = fit_handeye_rotation(R_cam, robot_rotations(Tr, pairs, st), tol_deg, seed=seed)
         if f.R_X is not None:
-            fits.append((int(f.consistent.sum()), -f.extra["median_residual_deg"], label, fmt_change, f))
+            fits.append((label, Tr, fmt, f))
+    med0 = declared.extra["median_residual_deg"]
     if not fits:
-        return None, None
-    n, neg_med, label, fmt_change, _ = max(fits, key=lambda x: (x[0], x[1]))
-    how = (f"read with {label}, {n} of {len(R_cam)} pairs fit one hand-eye rotation (median residual "
-           f"{-neg_med:.2f}°); as declared none does (median {declared.extra['median_residual_deg']:.2f}°)")
-    if fmt_change:
-        return (f"the robot's rotations agree with the camera's only when the poses are {how}: pass {label.split(' (')[0]} "
-                "(the quaternion order is never guessed)"), None
-    return None, f"{how}: bbhec solve's convention check names the reading that fits"
+        tried = "; ".join(label for label, *_ in readings)
+        return ReadingCheck(refusal=(
+            f"the pairs' rotation angles agree with the robot's, but no hand-eye rotation fits their rotations "
+            f"(median residual {med0:.2f}° > --max-rotation-mismatch {tol_deg:g}°), nor read with {tried}: are "
+            "the poses' rotations read as written (--pose-format), and is the tolerance right for this robot?"))
+    for label, Tr, fmt, f in fits:
+        if fmt is not None:
+            return ReadingCheck(other_format=fmt, T_other=Tr)
+    label, _, _, f = fits[0]
+    return ReadingCheck(note=(
+        f"read with {label}, {int(f.consistent.sum())} of {len(R_cam)} pairs fit one hand-eye rotation (median "
+        f"residual {f.extra['median_residual_deg']:.2f}°); as declared none does (median {med0:.2f}°): bbhec "
+        "solve's convention check names the reading that fits"))
 
 
 def rotation_angle_deg(R: np.ndarray) -> np.ndarray:

@@ -565,18 +565,15 @@ def match_images(
     # The whole relative rotation against the robot's, through a robust rotation-only hand-eye
     # fit over the pairs that passed (checks.py; applied only where the fit is justified).
     notes: list = []
-    reading_refusal = None
+    reading = None
     if passed:
         R_cam = np.stack([c[1] for c in passed])
         fit = fit_handeye_rotation(R_cam, robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol,
                                    seed=opt.seed)
         if fit.R_X is None:
             notes.append(f"hand-eye rotation check {fit.note}")
-            reading_refusal, reading_note = reading_problem(
-                R_cam, [c[0].pair for c in passed], T, opt.setup, opt.pose_format,
-                lambda fmt: load_poses(poses_path, fmt)[0], fit, tol, seed=opt.seed)
-            if reading_note:
-                notes.append(reading_note)
+            reading = reading_problem(R_cam, [c[0].pair for c in passed], T, opt.setup, opt.pose_format,
+                                      lambda fmt: load_poses(poses_path, fmt)[0], fit, tol, seed=opt.seed)
         else:
             for k, c in enumerate(passed):
                 rep = c[0]
@@ -645,6 +642,14 @@ def match_images(
         "match_summary": np.array(json.dumps(summary, default=float)),
         **extra_arrays,
     }
+    reading_refusal = None
+    if reading is not None:
+        # Told apart by the translations where two readings' rotations fit (conventions.py).
+        from ..conventions import reading_verdict
+
+        reading_refusal, reading_note = reading_verdict(reading, arrays, opt.pose_format)
+        if reading_note:
+            notes.append(reading_note)
     result = MatchResult(arrays=arrays, reports=reports, view_notes=view_notes, notes=list(pose_notes) + notes)
     wrong = pairing_problem(sum(1 for r in reports if r.skipped and r.skipped.startswith(ANGLE_FAILED)), len(passed),
                             bool(passed) and fit.R_X is not None)
