@@ -144,6 +144,34 @@ def test_inspect_clean_file_no_warnings(cli, tmp_path):
     assert code == 0 and "no warnings" in out
 
 
+def _with_camera_rotations(a):
+    """The arrays with R_cam_rel = inv(X) B X of each motion (the truth's camera rotations)."""
+    T, X = a["T_base_gripper"], a["X_true"]
+    a = dict(a)
+    a["R_cam_rel"] = np.stack([(np.linalg.inv(X) @ np.linalg.inv(T[i]) @ T[j] @ X)[:3, :3] for i, j in a["pairs"]])
+    return a
+
+
+def test_inspect_checks_the_camera_rotations_against_the_robot(cli, tmp_path):
+    """With R_cam_rel: each motion's rotation angle against the robot's and the rotation-only
+    hand-eye fit; poses inverted: the other setup fits (a warning pointing to --conventions);
+    R_cam_rel of the wrong motions: most angles disagree (a warning asking about the pairing)."""
+    a = _with_camera_rotations(make_arrays(seed=1, motions=6, points=5))
+    code, out, err = cli("inspect", write(tmp_path / "ok.npz", a), "--no-uncertainty")
+    assert code == 0, err
+    assert "rotation angles differ by median " in out and "0 of 6 beyond 2°" in out
+    assert "rotation-only hand-eye fit: 6 of 6 motions within 2°" in out and "no warnings" in out
+    inv = dict(a, T_base_gripper=np.linalg.inv(a["T_base_gripper"]))
+    code, out, err = cli("inspect", write(tmp_path / "inv.npz", inv), "--no-uncertainty")
+    assert code == 0, err
+    assert "fit no hand-eye rotation as declared, and 6 of 6 motions fit one with the other setup" in out
+    assert "--conventions tells the readings of this file apart" in out
+    shuffled = dict(a, R_cam_rel=a["R_cam_rel"][[3, 0, 5, 1, 2, 4]])
+    code, out, err = cli("inspect", write(tmp_path / "shuffled.npz", shuffled), "--no-uncertainty")
+    assert code == 0, err
+    assert "motions rotate by another angle than the robot" in out and "is each image paired with its own pose" in out
+
+
 def test_inspect_unobservable_prints_then_exit_3(cli, tmp_path):
     a = make_arrays(seed=2, motions=3, points=5)
     z = np.array([0, 0, 1.0])
