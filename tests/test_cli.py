@@ -172,6 +172,31 @@ def test_inspect_checks_the_camera_rotations_against_the_robot(cli, tmp_path):
     assert "motions rotate by another angle than the robot" in out and "is each image paired with its own pose" in out
 
 
+def test_solve_warns_when_the_camera_rotations_fit_no_hand_eye_rotation(cli, tmp_path, core):
+    """A file made with each pose's quaternion read in the wrong order (x y z w as w x y z):
+    every motion keeps its rotation angle, no hand-eye rotation fits as declared, and the solve
+    says so (beside the convention check, which cannot undo a permuted quaternion)."""
+    import json
+
+    from scipy.spatial.transform import Rotation
+
+    a = _with_camera_rotations(make_arrays(seed=1, motions=6, points=20, noise_px=0.3))
+    T = a["T_base_gripper"].copy()
+    q = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    T[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    corr = write(tmp_path / "q.npz", dict(a, T_base_gripper=T))
+    out = tmp_path / "q.json"
+    code, stdout, err = cli("solve", "--corr", corr, "--out", out, "--time-limit", "10", "--tol", "0.1", "-q")
+    assert code == 0, err
+    w = json.loads(out.read_text())["warnings"]
+    assert any("the camera rotations fit no hand-eye rotation as declared" in x for x in w), w
+    # The right file: no such warning.
+    code, _, err = cli("solve", "--corr", write(tmp_path / "ok.npz", a), "--out", tmp_path / "ok.json",
+                       "--time-limit", "10", "--tol", "0.1", "-q")
+    assert code == 0, err
+    assert not any("camera rotations" in x for x in json.loads((tmp_path / "ok.json").read_text()).get("warnings", []))
+
+
 def test_inspect_unobservable_prints_then_exit_3(cli, tmp_path):
     a = make_arrays(seed=2, motions=3, points=5)
     z = np.array([0, 0, 1.0])

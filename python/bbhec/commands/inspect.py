@@ -113,59 +113,6 @@ def analyse(problem) -> tuple[list[dict], list[str], Optional[str], Optional[str
     return rows, warnings, reason, key
 
 
-#: Tolerance of the camera-vs-robot rotation checks of inspect (degrees; ``bbhec match``'s
-#: default for natural features).
-ROTATION_CHECK_DEG = 2.0
-
-
-def rotation_check(problem, tol_deg: float = ROTATION_CHECK_DEG) -> tuple[list[str], list[str]]:
-    """Lines and warnings comparing the file's camera rotations (``R_cam_rel``) with the
-    robot's, as ``bbhec match`` checks its pairs (:mod:`bbhec.match.checks`): each motion's
-    rotation angle (equal for AX = XB whatever X is) and the rotation-only hand-eye fit over the
-    motions.  Empty where the file has no ``R_cam_rel``."""
-    from ..match.checks import angle_mismatch_deg, fit_handeye_rotation, pairing_problem
-
-    if problem.R_cam_rel is None:
-        return [], []
-    R_cam = np.asarray(problem.R_cam_rel, dtype=float)
-    R_B = np.asarray(problem.R_B, dtype=float)
-    mism = angle_mismatch_deg(R_cam, R_B)
-    worst = int(np.argmax(mism))
-    lines = [f"camera rotations (R_cam_rel) against the robot's: rotation angles differ by median "
-             f"{np.median(mism):.3g}°, max {mism[worst]:.3g}° (motion {worst}); "
-             f"{int((mism > tol_deg).sum())} of {len(mism)} beyond {tol_deg:g}°"]
-    warnings = []
-    ok = mism <= tol_deg
-    fit = fit_handeye_rotation(R_cam[ok], R_B[ok], tol_deg) if ok.any() else None
-    if fit is not None and fit.R_X is not None:
-        lines.append(f"rotation-only hand-eye fit: {int(fit.consistent.sum())} of {int(ok.sum())} motions within "
-                     f"{tol_deg:g}° (median residual {fit.extra['median_residual_deg']:.3g}°)")
-    elif fit is not None:
-        lines.append(f"rotation-only hand-eye fit {fit.note}")
-    wrong = pairing_problem(int((~ok).sum()), int(ok.sum()), fit is not None and fit.R_X is not None)
-    if wrong:
-        warnings.append(wrong.replace("image pairs", "motions"))
-    elif fit is not None and fit.R_X is None and "median_residual_deg" in fit.extra:
-        other = fit_handeye_rotation(R_cam[ok], _other_setup_rotations(problem)[ok], tol_deg)
-        if other.R_X is not None:
-            warnings.append(f"the camera rotations fit no hand-eye rotation as declared, and {int(other.consistent.sum())} "
-                            f"of {int(ok.sum())} motions fit one with the other setup, whose rotations are also those "
-                            "of every pose inverted and of quaternions read in the wrong order when the file was "
-                            "made: --conventions tells the readings of this file apart by their translations")
-        else:
-            warnings.append("the camera rotations fit no hand-eye rotation, as declared or with the other setup (or "
-                            "the poses inverted): are the poses' rotations read as written (a quaternion order, "
-                            "degrees or radians)?")
-    return lines, warnings
-
-
-def _other_setup_rotations(problem) -> np.ndarray:
-    from ..match.checks import robot_rotations
-
-    other = "eye-to-hand" if problem.setup == "eye-in-hand" else "eye-in-hand"
-    return robot_rotations(problem.T_base_gripper, problem.pairs, other)
-
-
 def print_uncertainty(problem, seconds: float, threads: int) -> None:
     """How well the data determine X: a quick solve (relative tolerance 0.1, the file's inlier
     threshold, refined) and the 1-sigma of :mod:`bbhec.refine.uncertainty` at its answer, with
@@ -238,6 +185,8 @@ def run(args) -> int:
                   if r["axis"] is not None and r["note"] not in ("pure translation", "no motion") else "-")
             print(f"  {r['index']:6d}  {str(r['pair']):10s}  {r['corr']:4d}  {r['rotation_deg']:14.3f}  "
                   f"{ax:26s}  {r['translation']:.6g}  {r['note']}")
+        from ..conventions import rotation_check
+
         rot_lines, rot_warnings = rotation_check(problem)
         for line in rot_lines:
             print(f"  {line}")

@@ -221,15 +221,20 @@ def check_writable(out: Path) -> None:
 
 def with_convention_warning(problem, sol):
     """``sol`` with a warning added when the poses fit clearly better read the other way round
-    (:mod:`bbhec.conventions`; scored on the inliers, with the L∞ error of the same set)."""
+    (:mod:`bbhec.conventions`; scored on the inliers, with the L∞ error of the same set), and
+    those of :func:`bbhec.conventions.rotation_check`."""
     import dataclasses
 
-    from ..conventions import convention_warning
+    from ..conventions import convention_warning, rotation_check
 
     inl = problem if sol.outliers.size == 0 else problem.select(corr=sol.inliers)
     e = sol.linf.error_rad if sol.linf is not None else sol.error_rad
     w = convention_warning(inl, e, threads=int(sol.options.get("threads", 0) or 0))
-    return dataclasses.replace(sol, warnings=sol.warnings + (w,)) if w else sol
+    # The file's camera rotations against the robot's (R_cam_rel, where the file has it): a
+    # pairing or reading that no hand-eye rotation fits, including one the readings above
+    # cannot undo (a quaternion order permuted when the file was made).
+    extra = ((w,) if w else ()) + tuple(rotation_check(problem)[1])
+    return dataclasses.replace(sol, warnings=sol.warnings + extra) if extra else sol
 
 
 def run(args) -> int:
