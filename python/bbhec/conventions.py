@@ -446,9 +446,9 @@ def rotation_check(problem, tol_deg: float = ROTATION_CHECK_DEG) -> tuple[list[s
                      f"{tol_deg:g}° (median residual {fit.extra['median_residual_deg']:.3g}°)")
     elif fit is not None:
         lines.append(f"rotation-only hand-eye fit {fit.note}")
-    wrong = pairing_problem(int((~ok).sum()), int(ok.sum()), fit is not None and fit.R_X is not None)
+    wrong = pairing_problem(int((~ok).sum()), int(ok.sum()), fit is not None and fit.R_X is not None, "motions")
     if wrong:
-        warnings.append(wrong.replace("image pairs", "motions"))
+        warnings.append(wrong)
     elif fit is not None and fit.R_X is None and "median_residual_deg" in fit.extra:
         other = fit_handeye_rotation(R_cam[ok], _other_setup_rotations(problem)[ok], tol_deg)
         if other.R_X is not None:
@@ -466,5 +466,4 @@ def rotation_check(problem, tol_deg: float = ROTATION_CHECK_DEG) -> tuple[list[s
 def _other_setup_rotations(problem) -> np.ndarray:
     from .match.checks import robot_rotations
 
-    other = "eye-to-hand" if problem.setup == "eye-in-hand" else "eye-in-hand"
-    return robot_rotations(problem.T_base_gripper, problem.pairs, other)
+    return robot_rotations(problem.T_base_gripper, problem.pairs, _OTHER[problem.setup])

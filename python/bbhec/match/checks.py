@@ -61,17 +61,19 @@ __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandE
 ANGLE_FAILED = "rotation angles differ"
 
 
-def pairing_problem(n_angle_failed: int, n_angle_passed: int, fit_applied: bool) -> Optional[str]:
+def pairing_problem(n_angle_failed: int, n_angle_passed: int, fit_applied: bool,
+                    what: str = "image pairs") -> Optional[str]:
     """Why the images look paired with the wrong poses (see the module doc), or None.
 
     ``n_angle_failed`` / ``n_angle_passed``: pairs that reached the rotation-angle test and
     failed / passed it; ``fit_applied``: whether the rotation-only hand-eye fit over the pairs
-    that passed was made (it needs at least 4 and a majority that agree)."""
+    that passed was made (it needs at least 4 and a majority that agree); ``what``: how the
+    message names them."""
     if fit_applied or n_angle_failed <= n_angle_passed:
         return None
     fit = (f"{'it does' if n_angle_passed == 1 else 'they do'} not make a hand-eye rotation check possible"
            if n_angle_passed < 4 else "they fit no common hand-eye rotation")
-    return (f"{n_angle_failed} of {n_angle_failed + n_angle_passed} image pairs rotate by another angle than the robot "
+    return (f"{n_angle_failed} of {n_angle_failed + n_angle_passed} {what} rotate by another angle than the robot "
             f"and {n_angle_passed} agree, and {fit}: is each image paired with its own pose (the images' order "
             "against the rows of --poses), and are the poses read as written (--pose-format: the quaternion order, "
             "degrees or radians)? If so, the pairs' own motion estimates are wrong (too little overlap or texture)")
