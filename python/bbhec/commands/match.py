@@ -20,8 +20,10 @@ undistorted coordinates, board corners as the detected pixels with K/dist).
 Images: png/jpg/jpeg/bmp in IMAGES_DIR, sorted by name, one per robot pose (row of --poses).
 Poses (CSV or JSON): --pose-format matrix = 16 numbers of T_base_gripper per row (row-major);
 xyz-qxyzw = x y z qx qy qz qw; xyz-qwxyz = x y z qw qx qy qz (the quaternion order is never
-guessed).  Camera: OpenCV YAML/JSON (camera_matrix, distortion_coefficients, image_width,
-image_height) or ROS camera_info YAML (K, D, width, height, distortion_model plumb_bob).
+guessed: where the robot's rotations fit the images only read in the other order, the match is
+refused and names it).
+Camera: OpenCV YAML/JSON (camera_matrix, distortion_coefficients, image_width, image_height) or
+ROS camera_info YAML (K, D, width, height, distortion_model plumb_bob).
 
 Default: natural features (SIFT, Lowe ratio + mutual check, essential-matrix RANSAC per pair);
 the file then carries inlier_threshold_deg = 4 x --ransac-px / focal (radians, written in
@@ -29,7 +31,8 @@ degrees: a RANSAC inlier's angular error is at most ransac-px/focal under its pa
 epipolar geometry; the factor allows for the robot's pose errors), which bbhec solve uses to
 remove outliers.
 Pairs whose camera rotation disagrees with the robot's (--max-rotation-mismatch) are skipped
-and listed in the summary table with both angles.
+and listed in the summary table with both angles; when most do and the rest fit no hand-eye
+rotation, the images are paired with the wrong poses and the match is refused (exit 3).
 --board chessboard:COLSxROWS[:SQUARE] uses the inner corners of a chessboard (COLS per row);
 the 180-degree ambiguity of symmetric boards is resolved with the robot motion (the camera's
 relative rotation angle must equal the gripper's).  --board
