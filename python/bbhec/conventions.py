@@ -369,8 +369,8 @@ def quaternion_order_verdict(problem: Problem, T_other: np.ndarray, declared_for
                              node_limit: int = NODE_LIMIT, threads: int = 0) -> tuple[Optional[str], str]:
     """``(refusal, note)`` for matched poses whose rotations fit a hand-eye rotation only when
     read with the other quaternion order (``T_other``, ``other_format``) or, equivalently for
-    rotations, inverted / with the other setup: a permutation of a quaternion's four components
-    is an orthogonal map of R⁴ of determinant -1 (a 4-cycle), that is an inversion composed with
+    rotations, inverted / with the other setup: the 4-cycle of the components that turns one order
+    into the other is an orthogonal map of R⁴ of determinant -1, that is an inversion composed with
     fixed rotations on either side, which X and Z absorb.  The translations tell the two apart:
     one quick solve of each (``problem`` as declared with the other setup, which is the motions
     of inverted poses, and ``problem`` with ``T_other``), compared by the rule of the module

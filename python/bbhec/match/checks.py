@@ -37,8 +37,8 @@ setup, and the quaternion order: ``2 acos |<q_i, q_j>|`` does not change when th
 components are permuted), so such a file passes the angle test and only the hand-eye fit sees
 it.  Where the fit fails as declared, the other readings are fitted too: the other setup (the
 rotations of inverted poses; left to ``bbhec solve``'s convention check, with a note) and the
-other quaternion order.  A quaternion permutation is an inversion up to fixed rotations on
-either side, so when the other order fits, the inverted poses fit as well, and only the
+other quaternion order.  Reading ``x y z w`` as ``w x y z`` cycles the four components, an odd
+permutation and so an inversion up to fixed rotations on either side, so when the other order fits, the inverted poses fit as well, and only the
 translations tell them apart: the caller compares the two by a quick solve each
 (:func:`bbhec.conventions.quaternion_order_verdict`) and refuses when the other order fits
 clearly better (a rendered set read as ``xyz-qwxyz`` for ``xyz-qxyzw`` gave X 1.97 m off with
@@ -93,9 +93,9 @@ class ReadingCheck:
     #: A note for the match's summary, else None.
     note: Optional[str] = None
     #: Where the rotations fit when the quaternions are read in the other order: that format
-    #: and those poses.  The declared poses inverted then fit as well (a permutation of a
-    #: quaternion is an inversion up to fixed rotations), so only the translations can tell
-    #: the two apart (:func:`bbhec.conventions.quaternion_order_verdict`).
+    #: and those poses.  The declared poses inverted then fit as well (the other order cycles
+    #: the four components: an inversion up to fixed rotations), so only the translations can
+    #: tell the two apart (:func:`bbhec.conventions.quaternion_order_verdict`).
     other_format: Optional[str] = None
     T_other: Optional[np.ndarray] = None
 
