@@ -38,8 +38,10 @@ components are permuted), so such a file passes the angle test and only the hand
 it.  Where the fit fails as declared, the other readings are fitted too: the other setup (the
 rotations of inverted poses; left to ``bbhec solve``'s convention check, with a note) and the
 other quaternion order.  Reading ``x y z w`` as ``w x y z`` cycles the four components, an odd
-permutation and so an inversion up to fixed rotations on either side, so when the other order fits, the inverted poses fit as well, and only the
-translations tell them apart: the caller compares the two by a quick solve each
+permutation and so an inversion up to fixed rotations on either side: when the other order
+fits, the inverted poses fit as well, and only the translations tell them apart (an even
+permutation would be fixed rotations alone, another X that fits as declared; neither format
+gives one).  The caller compares the two by a quick solve each
 (:func:`bbhec.conventions.quaternion_order_verdict`) and refuses when the other order fits
 clearly better (a rendered set read as ``xyz-qwxyz`` for ``xyz-qxyzw`` gave X 1.97 m off with
 status optimal).  Where no reading fits, most pairs contradict AX = XB whatever X is, and the
