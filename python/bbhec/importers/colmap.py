@@ -24,9 +24,10 @@ mapper or pycolmap writes it) is read with pycolmap (extra ``bbhec[import]``).
   motion passes the checks of ``bbhec match`` (:mod:`bbhec.match.checks`): its camera rotation
   angle must equal the robot's within ``max_rotation_mismatch_deg`` (a wrong pairing of images
   and poses shows up here), and so must its whole rotation through a robust rotation-only
-  hand-eye fit; motions that fail are skipped and listed.  Where more motions fail these two
-  checks than pass them, the import is refused (the pairing of images and poses is wrong, and
-  the motions that pass agree by chance).
+  hand-eye fit; motions that fail are skipped and listed.  Where more motions fail the angle
+  test than pass it and those that pass fit no hand-eye rotation, the import is refused (the
+  pairing of images and poses is wrong, and the motions that pass agree by chance); so is a
+  quaternion order that the poses fit only read the other way (:mod:`bbhec.match.checks`).
 * ``inlier_threshold_deg`` as ``bbhec match`` writes it (:func:`bbhec.match.pipeline.inlier_threshold_deg`,
   ``4 · inlier_px / focal``), for ``bbhec solve``'s outlier removal.
 
@@ -224,7 +225,7 @@ def _pair_poses(model_names: list, opt: ColmapOptions, poses: str) -> tuple:
 
 def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = None) -> ColmapImport:
     """Run the import (see the module docstring); raises InputError / MissingDependency."""
-    from ..match.checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, reading_problem, robot_rotations
+    from ..match.checks import ANGLE_FAILED, fit_handeye_rotation, reading_problem, robot_rotations, wrong_pairing
     from ..match.pairs import nearest_k, neighbour_order, robot_rotation_deg, select_pairs, walk_nearest
     from ..match.pipeline import PairReport, _angle_deg, inlier_threshold_deg
 
@@ -364,25 +365,9 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
             notes.append(line)
     # Images paired with the wrong poses (match/checks.py): most motions fail the angle test and
     # the few that pass, by chance, fit no common hand-eye rotation.
-    wrong = pairing_problem(sum(1 for r in reports if r.skipped and r.skipped.startswith(ANGLE_FAILED)), len(passed),
-                            bool(passed) and fit.R_X is not None)
+    wrong = wrong_pairing(reports, len(passed), fit if passed else None)
     if wrong:
         raise InputError(f"COLMAP model {model_dir!r}: {wrong}", key="poses")
-    if reading is not None and len(kept) >= 2:
-        # Told apart by the translations where two readings' rotations fit (conventions.py).
-        from ..conventions import reading_verdict
-
-        corr = {"format_version": np.array(1, np.int64), "T_base_gripper": np.ascontiguousarray(T, np.float64),
-                "pairs": np.array([c[0].pair for c in kept], np.int64).reshape(-1, 2),
-                "x1": np.concatenate([c[2] for c in kept]), "x2": np.concatenate([c[3] for c in kept]),
-                "pair_index": np.concatenate([np.full(len(c[2]), m, np.int64) for m, c in enumerate(kept)]),
-                "R_cam_rel": np.stack([c[1] for c in kept]), "setup": np.array(opt.setup),
-                "units": np.array(opt.units)}
-        refusal, note = reading_verdict(reading, corr, opt.pose_format, f"COLMAP model {model_dir!r}")
-        if refusal:
-            raise InputError(f"COLMAP model {model_dir!r}: {refusal}", key="pose_format")
-        if note:
-            notes.append(note)
     if len(kept) < 2:
         reasons = "; ".join(f"{r.pair[0]}-{r.pair[1]}: {r.skipped}" for r in reports if r.skipped)[:300]
         raise InputError(f"only {len(kept)} of {len(reports)} motions of {model_dir!r} are usable (a solve needs at "
@@ -417,4 +402,13 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
         "match_options": np.array(json.dumps(params, allow_nan=False)),
         "match_summary": np.array(json.dumps([asdict(r) for r in reports], default=float)),
     }
+    if reading is not None:
+        # Told apart by the translations where two readings' rotations fit (conventions.py).
+        from ..conventions import reading_verdict
+
+        refusal, note = reading_verdict(reading, arrays, opt.pose_format, f"COLMAP model {model_dir!r}")
+        if refusal:
+            raise InputError(f"COLMAP model {model_dir!r}: {refusal}", key="pose_format")
+        if note:
+            notes.append(note)
     return ColmapImport(arrays=arrays, reports=reports, notes=notes)

@@ -57,10 +57,18 @@ import numpy as np
 
 __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandEyeRotationFit",
            "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED",
-           "reading_problem", "ReadingCheck", "QUATERNION_ORDERS"]
+           "reading_problem", "ReadingCheck", "QUATERNION_ORDERS", "wrong_pairing"]
 
 #: How a pair report's ``skipped`` begins when the pair failed the rotation-angle test.
 ANGLE_FAILED = "rotation angles differ"
+
+
+def wrong_pairing(reports, n_passed: int, fit: Optional["HandEyeRotationFit"]) -> Optional[str]:
+    """:func:`pairing_problem` of a match's pair reports (``skipped`` beginning with
+    :data:`ANGLE_FAILED` for the pairs that failed the angle test), the number of pairs that
+    passed every per-pair test, and the rotation-only fit over those (None when there are none)."""
+    failed = sum(1 for r in reports if r.skipped and r.skipped.startswith(ANGLE_FAILED))
+    return pairing_problem(failed, n_passed, fit is not None and fit.R_X is not None)
 
 
 def pairing_problem(n_angle_failed: int, n_angle_passed: int, fit_applied: bool,

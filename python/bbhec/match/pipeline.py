@@ -44,7 +44,7 @@ from ..camera import DIST_LENGTHS
 from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
-from .checks import ANGLE_FAILED, fit_handeye_rotation, pairing_problem, reading_problem, robot_rotations
+from .checks import ANGLE_FAILED, fit_handeye_rotation, reading_problem, robot_rotations, wrong_pairing
 from .pairs import (DEFAULT_PAIRS, generated as generated_pairs, nearest_k, neighbour_order, walk_nearest,
                     robot_rotation_deg, select_pairs)
 from .poses import load_poses
@@ -651,8 +651,7 @@ def match_images(
         if reading_note:
             notes.append(reading_note)
     result = MatchResult(arrays=arrays, reports=reports, view_notes=view_notes, notes=list(pose_notes) + notes)
-    wrong = pairing_problem(sum(1 for r in reports if r.skipped and r.skipped.startswith(ANGLE_FAILED)), len(passed),
-                            bool(passed) and fit.R_X is not None)
+    wrong = wrong_pairing(reports, len(passed), fit if passed else None)
     if wrong:
         raise MatchFailed(wrong, result, key="poses")
     if reading_refusal:
