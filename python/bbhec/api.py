@@ -578,10 +578,11 @@ def solve(
                 full_fit = fit(problem, refinement.X, inliers)
             refinement.pose_noise = full_fit
             refinement.X = refinement.pose_noise.X
-        from .refine.lsq import implausible, moved
+        from .geometry import transform_difference
+        from .refine.lsq import implausible
 
         # What the summary says the refinement moved: every stage together.
-        refinement.moved_rotation_deg, refinement.moved_translation = moved(linf_X, refinement.X)
+        refinement.moved_rotation_deg, refinement.moved_translation = transform_difference(linf_X, refinement.X)
         refinement.rejected = implausible(refinement.X, float(raw.get("max_translation", math.inf)),
                                           problem.units)
         X = linf_X if refinement.rejected else refinement.X

@@ -16,6 +16,7 @@ __all__ = [
     "inv_T",
     "make_T",
     "rotation_angle",
+    "transform_difference",
     "rotation_axis",
     "rotvec_from_R",
     "R_from_rotvec",
@@ -66,6 +67,14 @@ def rotation_angle(R: np.ndarray) -> np.ndarray:
     s = 0.5 * np.linalg.norm(w, axis=-1)
     c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
     return np.arctan2(s, c)
+
+
+def transform_difference(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(angle of the rotation between A and B in degrees, distance of their translations) of
+    two (4, 4) transforms."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    return (float(np.degrees(rotation_angle(A[:3, :3].T @ B[:3, :3]))),
+            float(np.linalg.norm(A[:3, 3] - B[:3, 3])))
 
 
 def rotvec_from_R(R: np.ndarray) -> np.ndarray:

@@ -104,13 +104,6 @@ class Refinement:
         return d
 
 
-def moved(X0: np.ndarray, X: np.ndarray) -> tuple[float, float]:
-    """Rotation (degrees) and translation (robot units) from X0 to X."""
-    R = np.asarray(X0, float)[:3, :3].T @ np.asarray(X, float)[:3, :3]
-    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    return float(np.degrees(np.arccos(c))), float(np.linalg.norm(np.asarray(X)[:3, 3] - np.asarray(X0)[:3, 3]))
-
-
 def implausible(X: np.ndarray, t_max: float, units: str = "") -> Optional[str]:
     """Why a refined X cannot be reported, or None: it is not finite, or its translation lies
     outside the box ``|t|∞ <= t_max`` that the certificate covers.  A refinement leaves the box

@@ -163,14 +163,10 @@ def uncertainty_rows(unc: dict, units: Optional[str]) -> list[list[Any]]:
 # -- the calibration board -----------------------------------------------------------------------
 def x_difference(A: Any, B: Any) -> tuple[float, float]:
     """(angle of the rotation between A and B in degrees, distance of their translations) of
-    two 4x4 transforms."""
-    import numpy as np
+    two 4x4 transforms (:func:`bbhec.geometry.transform_difference`)."""
+    from ..geometry import transform_difference
 
-    from ..geometry import rotation_angle
-
-    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
-    return (math.degrees(float(rotation_angle(A[:3, :3].T @ B[:3, :3]))),
-            float(np.linalg.norm(A[:3, 3] - B[:3, 3])))
+    return transform_difference(A, B)
 
 
 def _K_text(K: Any) -> str:
