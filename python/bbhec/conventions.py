@@ -50,7 +50,7 @@ from typing import Any, Optional, Union
 
 import numpy as np
 
-from .problem import Problem
+from .problem import OTHER_SETUP, Problem
 
 __all__ = ["Reading", "ConventionReport", "score_readings", "convention_warning",
            "alternative_problem", "quaternion_order_verdict", "reading_verdict", "rotation_check",
@@ -66,7 +66,6 @@ REL_TOL = 0.1
 NODE_LIMIT = 5000
 TIME_LIMIT_S = 3.0
 
-_OTHER = {"eye-in-hand": "eye-to-hand", "eye-to-hand": "eye-in-hand"}
 
 
 @dataclass(frozen=True)
@@ -206,7 +205,7 @@ def alternative_problem(problem: Problem) -> Problem:
     """The other distinct problem: the declared one with the setup flipped (solver poses
     inverted; equivalently, poses inverted with the declared setup).  No checks are run;
     ``X_true`` is dropped."""
-    return replace(problem, setup=_OTHER[problem.setup], X_true=None)
+    return replace(problem, setup=OTHER_SETUP[problem.setup], X_true=None)
 
 
 def _unobservable(problem: Problem) -> str:
@@ -262,7 +261,7 @@ def _quick_solve(problem: Problem, time_limit_s: float, node_limit: int, threads
 
 def _labels(setup: str) -> tuple[tuple[str, str], ...]:
     """(poses, setup) of the four readings in report order, for a declared setup."""
-    other = _OTHER[setup]
+    other = OTHER_SETUP[setup]
     return (("as given", setup), ("inverted", other), ("inverted", setup), ("as given", other))
 
 
@@ -272,7 +271,7 @@ def _fits_better(declared_deg: float, other_deg: float) -> bool:
 
 def _warning_text(setup: str, declared_deg: float, other_deg: float,
                   declared_lb_deg: float = 0.0) -> str:
-    other = _OTHER[setup]
+    other = OTHER_SETUP[setup]
     fixed = "fixed in the base" if other == "eye-to-hand" else "on the gripper"
     proof = " (certified: no X of the declared reading beats it)" if declared_lb_deg > other_deg else ""
     return (f"pose convention: the images fit 'poses inverted, {setup}' (the same motions as "
@@ -381,7 +380,7 @@ def quaternion_order_verdict(problem: Problem, T_other: np.ndarray, declared_for
     alt = replace(problem, T_base_gripper=np.asarray(T_other, dtype=np.float64), X_true=None)
     e_inv = _quick_solve(inv, time_limit_s, node_limit, threads).error_deg
     e_alt = _quick_solve(alt, time_limit_s, node_limit, threads).error_deg
-    other = _OTHER[problem.setup]
+    other = OTHER_SETUP[problem.setup]
     if _fits_better(e_inv, e_alt):
         return (f"the poses fit the images when read with --pose-format {other_format}: E {e_alt:.3g}° there, "
                 f"against {e_inv:.3g}° read as {declared_format} with the poses inverted (or --setup {other}), the "
@@ -466,4 +465,4 @@ def rotation_check(problem, tol_deg: float = ROTATION_CHECK_DEG) -> tuple[list[s
 def _other_setup_rotations(problem) -> np.ndarray:
     from .match.checks import robot_rotations
 
-    return robot_rotations(problem.T_base_gripper, problem.pairs, _OTHER[problem.setup])
+    return robot_rotations(problem.T_base_gripper, problem.pairs, OTHER_SETUP[problem.setup])

@@ -8,10 +8,12 @@ import numpy as np
 
 from .geometry import inv_T
 
-__all__ = ["Problem", "SETUPS"]
+__all__ = ["Problem", "SETUPS", "OTHER_SETUP"]
 
 #: The two setups of ALGORITHM.md §1.
 SETUPS = ("eye-in-hand", "eye-to-hand")
+#: Each setup's other one.
+OTHER_SETUP = {"eye-in-hand": "eye-to-hand", "eye-to-hand": "eye-in-hand"}
 
 
 @dataclass(eq=False)

@@ -55,6 +55,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..problem import OTHER_SETUP
+
 __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandEyeRotationFit",
            "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED",
            "reading_problem", "ReadingCheck", "QUATERNION_ORDERS", "wrong_pairing"]
@@ -91,7 +93,6 @@ def pairing_problem(n_angle_failed: int, n_angle_passed: int, fit_applied: bool,
 
 #: The other quaternion order of each quaternion pose format (match/poses.py).
 QUATERNION_ORDERS = {"xyz-qxyzw": "xyz-qwxyz", "xyz-qwxyz": "xyz-qxyzw"}
-_OTHER_SETUP = {"eye-in-hand": "eye-to-hand", "eye-to-hand": "eye-in-hand"}
 
 
 @dataclass
@@ -122,7 +123,7 @@ def reading_problem(R_cam: np.ndarray, pairs, T: np.ndarray, setup: str, pose_fo
     parallel axes)."""
     if declared.R_X is not None or "median_residual_deg" not in declared.extra:
         return ReadingCheck()
-    other = _OTHER_SETUP[setup]
+    other = OTHER_SETUP[setup]
     readings = [(f"--setup {other} (or every pose inverted)", T, other, None)]
     if pose_format in QUATERNION_ORDERS:
         fmt = QUATERNION_ORDERS[pose_format]
