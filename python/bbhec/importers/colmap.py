@@ -225,7 +225,8 @@ def _pair_poses(model_names: list, opt: ColmapOptions, poses: str) -> tuple:
 
 def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = None) -> ColmapImport:
     """Run the import (see the module docstring); raises InputError / MissingDependency."""
-    from ..match.checks import ANGLE_FAILED, fit_handeye_rotation, reading_problem, robot_rotations, wrong_pairing
+    from ..match.checks import (ANGLE_FAILED, fit_handeye_rotation, reading_problem, rejected_by_rotation_fit,
+                                robot_rotations, wrong_pairing)
     from ..match.pairs import nearest_k, neighbour_order, robot_rotation_deg, select_pairs, walk_nearest
     from ..match.pipeline import PairReport, _angle_deg, inlier_threshold_deg
 
@@ -316,10 +317,6 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
             return True
         return False
 
-    def rotation_fit():
-        return fit_handeye_rotation(np.stack([c[1] for c in passed]),
-                                    robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
-
     k_nearest = nearest_k(opt.pairs)
     if k_nearest is None:
         for (i, j) in select_pairs(opt.pairs, names, [True] * len(names), T):
@@ -330,17 +327,16 @@ def import_colmap(model_dir: str, poses: str, opt: Optional[ColmapOptions] = Non
         order = neighbour_order(T, [True] * len(names), opt.min_rotation_deg)
 
         def rejected_by_fit():
-            fit = rotation_fit() if len(passed) >= 4 else None
-            if fit is None or fit.R_X is None:
-                return None
-            return {tuple(c[0].pair) for k, c in enumerate(passed) if not fit.consistent[k]}
+            return rejected_by_rotation_fit([c[0].pair for c in passed], [c[1] for c in passed], T, opt.setup,
+                                            tol, seed=opt.seed)
 
         walk = walk_nearest(order, k_nearest, test_pair, rejected_by_fit)
         reports.sort(key=lambda r: tuple(r.pair))
         passed.sort(key=lambda c: tuple(c[0].pair))
     reading = None
     if passed:
-        fit = rotation_fit()
+        fit = fit_handeye_rotation(np.stack([c[1] for c in passed]),
+                                   robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
         if fit.R_X is None:
             notes.append(f"hand-eye rotation check {fit.note}")
 

@@ -59,10 +59,23 @@ from ..problem import OTHER_SETUP
 
 __all__ = ["rotation_angle_deg", "robot_rotations", "angle_mismatch_deg", "HandEyeRotationFit",
            "fit_handeye_rotation", "handeye_rotation_residuals_deg", "pairing_problem", "ANGLE_FAILED",
-           "reading_problem", "ReadingCheck", "QUATERNION_ORDERS", "wrong_pairing"]
+           "reading_problem", "ReadingCheck", "QUATERNION_ORDERS", "wrong_pairing", "rejected_by_rotation_fit"]
 
 #: How a pair report's ``skipped`` begins when the pair failed the rotation-angle test.
 ANGLE_FAILED = "rotation angles differ"
+
+
+def rejected_by_rotation_fit(pairs, R_cam, T: np.ndarray, setup: str, tol_deg: float,
+                             seed: int = 0) -> Optional[set]:
+    """The pairs ``(i, j)`` that the rotation-only hand-eye fit over ``pairs`` (their camera
+    rotations ``R_cam``) rejects, or None where the fit is not made (fewer than 4 pairs, or not
+    justified): what ``nearest:K`` leaves out after each round (:func:`.pairs.walk_nearest`)."""
+    if len(pairs) < 4:
+        return None
+    fit = fit_handeye_rotation(np.stack(R_cam), robot_rotations(T, pairs, setup), tol_deg, seed=seed)
+    if fit.R_X is None:
+        return None
+    return {tuple(p) for k, p in enumerate(pairs) if not fit.consistent[k]}
 
 
 def wrong_pairing(reports, n_passed: int, fit: Optional["HandEyeRotationFit"]) -> Optional[str]:

@@ -44,7 +44,8 @@ from ..camera import DIST_LENGTHS
 from ..io import MIN_BOARD_POINTS, MIN_BOARD_VIEWS
 from ._common import InputError, require_cv2
 from .camera import Camera, load_camera
-from .checks import ANGLE_FAILED, fit_handeye_rotation, reading_problem, robot_rotations, wrong_pairing
+from .checks import (ANGLE_FAILED, fit_handeye_rotation, reading_problem, rejected_by_rotation_fit, robot_rotations,
+                     wrong_pairing)
 from .pairs import (DEFAULT_PAIRS, generated as generated_pairs, nearest_k, neighbour_order, walk_nearest,
                     robot_rotation_deg, select_pairs)
 from .poses import load_poses
@@ -544,13 +545,8 @@ def match_images(
         order = neighbour_order(T, usable, opt.min_rotation_deg)
 
         def rejected_by_fit():
-            if len(passed) < 4:
-                return None
-            fit = fit_handeye_rotation(np.stack([c[1] for c in passed]),
-                                       robot_rotations(T, [c[0].pair for c in passed], opt.setup), tol, seed=opt.seed)
-            if fit.R_X is None:
-                return None
-            return {tuple(c[0].pair) for k, c in enumerate(passed) if not fit.consistent[k]}
+            return rejected_by_rotation_fit([c[0].pair for c in passed], [c[1] for c in passed], T, opt.setup,
+                                            tol, seed=opt.seed)
 
         # (Progress for the first round only: the later ones try the few views left short.)
         walk = walk_nearest(order, k_nearest, test_pair, rejected_by_fit,
