@@ -73,10 +73,15 @@ pub struct Options {
     /// with the middle tier: `L ≥ 0.9 E` after 11.3-12.3 s with 256, 15.7 s with 512, 16.1 s
     /// with 128; before the middle tier 19.1 s with 1024, 22.2 s with 2048).
     pub second_order_prefilter: usize,
-    /// A second-order test first tightens its translation box over its own rows (six small
-    /// LPs, bound tightening; [`crate::second_order`]): a smaller box, smaller products
-    /// `ω · t`. Default `false`: measured on the README sample at `--tol 0.01`, 75,597 ->
-    /// 71,269 cubes for 3x the time (2.3 s -> 6.8 s, 2 threads).
+    /// A second-order test that keeps a cube whose translation box is wide tightens the box
+    /// over its own rows (six small LPs a pass, bound tightening; [`crate::second_order`]),
+    /// tests again on it and hands it to the cube's children: smaller boxes, smaller products
+    /// `ω · t`. Default `true`: measured at `--tol 1e-2` (callgrind, 1 thread), README sample
+    /// 4.36 -> 3.85 G instructions (81,621 -> 80,581 cubes; with the earlier start of long
+    /// searches on small problems that it makes pay, 46,822 cubes, `LONG_SEARCH_CUBES` in
+    /// `bnb.rs`), koide_calib_a 21.7 -> 19.7 G (38,413 -> 37,589), kuka_1 2.3-3.5 -> 2.1-2.3 s
+    /// on 2 threads (176,191 -> 175,023 cubes), CS_synthetic_1/2/3 +0.8 / +0.9 / +1.2%, the
+    /// golden cases (at 0.1) -3.5 / +0.9 / +0.9%.
     pub second_order_tighten: bool,
     /// Cubes of more than this half-side (radians) get the first-order test over a fixed
     /// subset of at most `coarse_max_correspondences` correspondences (every k-th) instead of
@@ -101,8 +106,8 @@ pub struct Options {
     pub coarse_first_correspondences: usize,
     /// Most open cubes (a count) before the search takes the newest children first
     /// (depth-first) instead of finishing the level breadth-first; bounds the memory of a long
-    /// search (216 bytes per open cube, at most twice that with the vectors' spare capacity).
-    /// Default `1_048_576` (about 0.23 GB, under 0.5 GB with the spare capacity).
+    /// search (240 bytes per open cube, at most twice that with the vectors' spare capacity).
+    /// Default `1_048_576` (about 0.25 GB, about 0.5 GB with the spare capacity).
     pub max_open_cubes: usize,
     /// Progress callback, about every `progress_interval_s` seconds. Default `None`.
     pub progress: Option<ProgressFn>,
@@ -133,7 +138,7 @@ impl Default for Options {
             second_order_lifted: false,
             second_order_max_correspondences: 16_384,
             second_order_prefilter: 256,
-            second_order_tighten: false,
+            second_order_tighten: true,
             coarse_half_side: 0.03,
             coarse_max_correspondences: 2048,
             coarse_first_correspondences: 128,

@@ -66,14 +66,23 @@
 //! sample at `--tol 0.01` it cuts the cubes from 75,605 to 60,125 but triples the time (a
 //! sixteen-unknown LP), and changes CS_synthetic_1/2/3 by under 1%.
 //!
-//! **Bound tightening** ([`SecondOrder::tighten`], option `second_order_tighten`, default
-//! off). The rows (4) hold for every `(R, t)` of the cube with error at most `ε` and `t` in the
-//! box, and every such `t` is in the box; so the least and largest `t_j` over rows (4) (an LP
-//! in `(t, ω)`, `min ±u_j + K s` with the rows' slack `s`, certified by its dual bound: a
-//! point on the rows within the margin has `s ≤ margin`, so `±u_j ≥ bound − K · margin`)
-//! bound every feasible `t` again: a smaller valid box, and rows (4) rebuilt on it (smaller
-//! `β`) are valid by the same proof. Measured on the README sample at `--tol 0.01`: 75,597 ->
-//! 71,269 cubes for 3x the time.
+//! **Bound tightening** ([`SecondQuery::tighten`], option `second_order_tighten`, default
+//! on). The rows (4) hold for every `(R, t)` of the cube with error at most `ε` and `t` in the
+//! box (with slack 0), and every such `t` is in the box; so the least and largest `t_j` over
+//! the points of rows (4) with slack at most the margin (LPs in `(t, ω)`, `min ±u_j`, each
+//! certified by its dual bound, valid for any subset of the rows and hence at every
+//! cutting-plane round) bound every feasible `t` again: a smaller valid box, and the rows (4)
+//! rebuilt on it (`Row::rebox`: smaller `β`) are valid by the same proof. The test runs
+//! again on each new box, while a pass shrinks it by more than a tenth and it stays wide
+//! (`TIGHTEN_WIDE`). A box valid for a cube at `ε` is valid for every cube inside it at
+//! every `ε' ≤ ε`, so the search hands a kept cube's box to its children, which meet it with
+//! their own. Why it pays: the first-order box is loose where the translation is weakly
+//! observed (on the README sample half-widths of 0.5-5 times the largest robot translation at
+//! the levels of the test, for a translation of 0.1 m), so `β ∝ ρ w` dominates the rows; the
+//! box that the lifted LP of rows (5) proves was 0.2-0.4 of it there, and iterated passes of
+//! rows (4) reach that at a fraction of the cost (the lifted LP is 16-dimensional).
+//! An earlier form (`min ±u_j + K s`, the primal method, before the test) cost 3x the time for
+//! 6% fewer cubes: its penalty bound is weak wherever the slack's optimum is well below 0.
 //!
 //! On large problems a test uses the [`SecondOrder::max_correspondences`] correspondences
 //! whose first-order lenses are nearest to cutting the cube's witness: fewer rows can only
@@ -113,15 +122,34 @@ const SAFE: f64 = 1e-12;
 /// `R_B = Q + D` with `Q` a rotation and `‖D‖ ≤ 5·10⁻⁷`, which moves the true ray `c` from
 /// `exp([R_B ω]) q` by at most `3 ‖D‖ |ω|` (to first order in `‖D‖`).
 const ORTHO: f64 = 4e-6;
-/// Weight of the slack in the bound-tightening LPs (scaled units): large, so that their
-/// optimum stays on the rows.
-const TIGHTEN_K: f64 = 1e3;
 /// Most cutting-plane rounds of one translation-box LP (then its last dual bound is used).
 const BOX_ROUNDS: usize = 12;
 /// Rows added per round of a translation-box LP.
 const BOX_CUTS: usize = 8;
 /// Violation (scaled units, `t = t_max u`) above which a row joins a translation-box LP.
 const BOX_VIOLATION: f64 = 1e-12;
+/// Most passes of bound tightening in one test ([`SecondQuery::tighten`]). Measured on the
+/// README sample at `--tol 0.01` (callgrind, 1 thread; with the search's start of the test
+/// in long searches, `bnb.rs`): 3 / 5 / 20 passes 48,746 / 47,202 / 46,340 cubes, 7.36 /
+/// 7.27 / 7.44 G instructions (before the side skipping and warm starts of
+/// [`TIGHTEN_SIDE_GAIN`]); a box that converges stops long before 20.
+const TIGHTEN_PASSES: usize = 20;
+/// Another pass of bound tightening follows while a pass leaves the box's half-widths
+/// (summed) at most this fraction of what they were (0.95: 46,164 cubes, +2% instructions).
+const TIGHTEN_CONTINUE: f64 = 0.9;
+/// A kept cube's box is tightened only while some half-width exceeds this fraction of the
+/// largest robot translation: there the products' bound `β ∝ ρ w` dominates its rows' slack.
+/// Measured at the second-order levels (half-widths over the largest robot translation,
+/// medians): README sample 0.5 at half-side 0.006 and 5.3 at 0.025, koide_calib_a 0.08 /
+/// 0.11, CS_synthetic_2 0.02 / 0.08. Tightening every kept cube cost CS_synthetic_2 / 3
+/// +14% / +18% instructions for 1% fewer cubes; with this gate +1.5%, while the sample keeps
+/// its -10% (callgrind, `--tol 1e-2`).
+const TIGHTEN_WIDE: f64 = 0.1;
+/// A side of the box whose tightening LP moved it by less than this fraction of the box is
+/// not tried again in the test's later passes (about half of them: 23,103 of 50,310 on the
+/// README sample; -8% instructions, +0.4% cubes). The others start from the basis of their
+/// side's LP in the pass before (-4%).
+const TIGHTEN_SIDE_GAIN: f64 = 0.01;
 /// Most correspondences cut per round.
 const CUTS_PER_ROUND: usize = 6;
 
@@ -391,6 +419,8 @@ struct Row {
     /// `ρ Σ_ij |c_ij| w_j`: the most `Σ c_ij z_ij` reaches in the box of `z` (robot units).
     beta_box: f64,
     b: f64,
+    /// `At t_B`: with `c = At M`, the `a_w = At τ(t_ref) = c t_ref + At t_B` of any box centre.
+    at_tb: Vector3<f64>,
 }
 
 /// Per-correspondence data of one test.
@@ -443,6 +473,16 @@ pub struct Scratch {
     /// cube): with `ζ = 0` a start of the LP of rows (5) (each row (5) is at most its row (4)
     /// there).
     seed_x: Option<[f64; 6]>,
+    /// The tightened translation box of the last test with [`SecondQuery::tighten`] that kept
+    /// its cube (every `t` of a rotation of the cube with error at most its `ε` lies in it).
+    pub tight: Option<TranslationBox>,
+    /// The corner rows the tightening LPs of the current test needed (each starts with them).
+    tight_src: Vec<(usize, usize)>,
+    /// The last basis of each side's tightening LP in the current test, the basis that the
+    /// next tightening LP starts from, and the last optimal basis of a tightening LP.
+    side_basis: [Option<[usize; 7]>; 6],
+    warm_basis: Option<[usize; 7]>,
+    last_basis: Option<[usize; 7]>,
     /// Correspondences (ascending) whose corner rows start the next translation box's LPs
     /// ([`SecondOrder::seed_box`]).
     box_seed: Vec<u32>,
@@ -498,6 +538,8 @@ pub struct SecondQuery<'q> {
     pub tbox: &'q TranslationBox,
     pub start: &'q [f64; 3],
     pub lifted: bool,
+    /// Whether a kept cube's translation box is tightened (left in [`Scratch::tight`]).
+    pub tighten: bool,
 }
 
 /// Second-order tests of one problem.
@@ -848,6 +890,7 @@ impl<'a> SecondOrder<'a> {
             tbox,
             start,
             lifted: self.lifted,
+            tighten: self.tighten,
         };
         self.test_lifted(&q, s, counts)
     }
@@ -868,7 +911,9 @@ impl<'a> SecondOrder<'a> {
             tbox,
             start,
             lifted,
+            ..
         } = *q;
+        s.tight = None;
         if tbox.lo.iter().zip(&tbox.hi).any(|(l, h)| l > h) {
             return true; // an empty (valid) box: no translation at all
         }
@@ -881,52 +926,39 @@ impl<'a> SecondOrder<'a> {
         self.rays(rotation, eps + rho, start, s);
         self.build_rows(s, sin_eps, rho, &t_ref, &w);
         let (mut t_ref, mut w) = (t_ref, w);
-        if self.tighten {
-            // Bound tightening: the extreme t_j over the rows (4) themselves, each certified
-            // by its dual bound, give a box that still holds every feasible t (the rows hold
-            // for every feasible (R, t) with t in the box, and every feasible t is in it), so
-            // the rows rebuilt on it (smaller β) are valid too.
-            let mut rows = std::mem::take(&mut s.rows7);
-            let mut u_lo = [-1.0f64; 3];
-            let mut u_hi = [1.0f64; 3];
-            for j in 0..3 {
-                if w[j] <= 0.0 {
-                    continue;
-                }
-                for sign in [1.0, -1.0] {
-                    let (_, b) = self.relax::<7>(
-                        &mut rows,
-                        s,
-                        rho,
-                        &t_ref,
-                        &w,
-                        start,
-                        counts,
-                        Some((j, sign)),
-                    );
-                    let b = b - 1e-9 - 1e-12 * b.abs();
-                    if sign > 0.0 {
-                        u_lo[j] = u_lo[j].max(b);
-                    } else {
-                        u_hi[j] = u_hi[j].min(-b);
-                    }
-                }
-            }
-            s.rows7 = rows;
-            if (0..3).any(|j| u_lo[j] > u_hi[j]) {
-                return true; // no t at all: the cube is infeasible
-            }
-            let tight = TranslationBox {
-                lo: std::array::from_fn(|j| t_ref[j] + w[j] * u_lo[j]),
-                hi: std::array::from_fn(|j| t_ref[j] + w[j] * u_hi[j]),
-            }
-            .meet(tbox);
-            t_ref = tight.centre();
-            w = tight.half_widths();
-            self.build_rows(s, sin_eps, rho, &t_ref, &w);
-        }
         let mut rows = std::mem::take(&mut s.rows7);
-        let (pruned, above) = self.relax::<7>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
+        let (mut pruned, mut above) =
+            self.relax::<7>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
+        let wide = TIGHTEN_WIDE * self.motions_scale();
+        if !pruned && q.tighten && w.max() > wide {
+            // Bound tightening of a kept cube (module comment): the box of the extreme t_j over
+            // its rows (4), those rows rebuilt on it (smaller products), the test again, while
+            // a pass shrinks the box by more than a tenth.
+            let mut tight = *tbox;
+            let mut sides = [true; 6];
+            s.tight_src.clear();
+            s.side_basis = [None; 6];
+            for _pass in 0..TIGHTEN_PASSES {
+                let Some(b) =
+                    self.tightened(&mut rows, s, rho, &t_ref, &w, start, counts, &mut sides)
+                else {
+                    pruned = true; // no translation has slack within the margin
+                    break;
+                };
+                let before = w.sum();
+                tight = b.meet(&tight);
+                (t_ref, w) = (tight.centre(), tight.half_widths());
+                self.rebox_rows(s, rho, &t_ref, &w);
+                (pruned, above) =
+                    self.relax::<7>(&mut rows, s, rho, &t_ref, &w, start, counts, None);
+                if pruned || w.sum() > TIGHTEN_CONTINUE * before || w.max() <= wide {
+                    break;
+                }
+            }
+            if !pruned {
+                s.tight = Some(tight);
+            }
+        }
         s.rows7 = rows;
         if pruned || !lifted {
             return pruned;
@@ -953,11 +985,11 @@ impl<'a> SecondOrder<'a> {
     /// (`M = 16`: `t`, `ω`, `z`, slack), by cutting planes over the corner rows of `s`.
     /// With `coord = None` the test: `true` where the LP proves the slack above the margin.
     /// With `coord = Some((j, sign))` bound tightening: returns `b` with `sign · u_j ≥ b` for
-    /// every `(u, v)` of the rows (4) (`t = t_ref + w ⊙ u`), from the dual bound of
-    /// `min sign · u_j + K s` (`K = TIGHTEN_K`; valid for any subset of the rows, so at every
-    /// round; a point of the rows within the margin has an `s ≤ margin`, so
-    /// `sign · u_j ≥ bound − K · margin`, subtracted here), or `−1` (the box) where no LP
-    /// certified anything.
+    /// every point of the rows with slack at most the margin (`t = t_ref + w ⊙ u`; every
+    /// feasible `(R, t)` satisfies its rows with slack 0), from the dual bound of
+    /// `min sign · u_j` over them (valid for any subset of the rows, so at every round), or
+    /// `−1` (the box) where no LP certified anything; a `b > 1` proves that no point has slack
+    /// within the margin.
     #[allow(clippy::too_many_arguments)]
     fn relax<const M: usize>(
         &self,
@@ -1039,15 +1071,37 @@ impl<'a> SecondOrder<'a> {
                 s.row_src.push((k, j));
             }
         }
+        if coord.is_some() {
+            for i in 0..s.tight_src.len() {
+                let (k, j) = s.tight_src[i];
+                rows.push(to_lp(&s.corrs[k].corners[j]));
+                s.row_src.push((k, j));
+            }
+        }
         let mut c = [0.0; M];
         c[sl] = 1.0;
         let mut best = -1.0f64;
         if let Some((j, sign)) = coord {
+            c = [0.0; M];
             c[j] = sign;
-            c[sl] = TIGHTEN_K;
+            hi[sl] = margin;
         }
         let mut basis = None;
-        for _round in 0..self.max_rounds {
+        // A tightening LP starts from the last basis of the same side's LP in the test's pass
+        // before (its rows keep their indices: the fixed rows, then the test's tightening rows
+        // in order), where that is still dual feasible (else from the cold basis below).
+        if let (Some(_), 7) = (coord, M) {
+            if let Some(b) = s.warm_basis.take() {
+                if b.iter()
+                    .all(|&id| id >= active_set::BOX_SIDE || id < rows.len())
+                {
+                    let mut w = [0usize; M];
+                    w.copy_from_slice(&b);
+                    basis = Some(w);
+                }
+            }
+        }
+        for round in 0..self.max_rounds {
             let t = t_ref + wv.component_mul(&Vector3::new(x[0], x[1], x[2]));
             let om = Vector3::new(x[3], x[4], x[5]) * rho;
             let z = if lifted {
@@ -1056,7 +1110,11 @@ impl<'a> SecondOrder<'a> {
                 Matrix3::zeros()
             };
             self.separate(s, &t, &om, &z, lifted);
-            if s.violated.is_empty() {
+            // Rows of the LP count as met (its optimum meets them to its own tolerance, which
+            // may exceed the margin): adding them again would repeat the round unchanged.
+            let in_lp = &s.row_src;
+            s.violated.retain(|&(_, k, j)| !in_lp.contains(&(k, j)));
+            if s.violated.is_empty() && (round > 0 || s.row_src.is_empty()) {
                 // A point that satisfies every row built: kept (the test), or the LP's optimum
                 // over every row (tightening). In the test, its largest row value, at most
                 // the LP's slack (the rows of the LP) or the margin (the others): an upper
@@ -1076,9 +1134,6 @@ impl<'a> SecondOrder<'a> {
             }
             for i in 0..s.violated.len() {
                 let (_, k, j) = s.violated[i];
-                if s.row_src.contains(&(k, j)) {
-                    continue; // a seeded row (in the LP already)
-                }
                 rows.push(to_lp(&s.corrs[k].corners[j]));
                 s.row_src.push((k, j));
             }
@@ -1091,22 +1146,31 @@ impl<'a> SecondOrder<'a> {
             x[sl] = (s0 * (1.0 + 1e-12) + 1e-15).min(hi[sl]);
             counts.lps += 1;
             // The dual method from the last round's basis (still dual feasible: only rows were
-            // added), the first round from the slack's cold basis (the test; tightening keeps
-            // the primal method, whose objective is not the slack alone); where it fails, the
-            // primal method from `x`. The test stops it once its objective passes the margin:
-            // its multipliers then bound the LP from below all the same (checked below).
-            let stop = if coord.is_none() {
-                margin
-            } else {
-                f64::INFINITY
+            // added), the first round from a cold basis of box sides: the slack's lower side
+            // (the test), or the side of `u_j` against `c` (tightening; the others' sides
+            // nearest `x`, multipliers 0). Where it fails, the primal method from `x`. It stops
+            // once its objective passes the margin (the test) or 1 (tightening: `u_j` cannot
+            // exceed its box, so no point of the rows is within the margin): its multipliers
+            // then bound the LP from below all the same (checked below).
+            let stop = if coord.is_none() { margin } else { 1.0 };
+            let cold = match coord {
+                None => dual::slack_basis(&x, &lo, &hi),
+                Some((j, sign)) => std::array::from_fn(|v| {
+                    let upper = if v == j {
+                        sign < 0.0
+                    } else {
+                        v == sl || x[v] > 0.5 * (lo[v] + hi[v])
+                    };
+                    active_set::BOX_SIDE + 2 * v + usize::from(upper)
+                }),
             };
-            let restarted = match (basis, coord) {
-                (Some(b), _) => dual::resolve(rows, &c, &lo, &hi, &b, stop),
-                (None, None) => {
-                    dual::resolve(rows, &c, &lo, &hi, &dual::slack_basis(&x, &lo, &hi), stop)
-                }
-                (None, Some(_)) => None,
-            };
+            let restarted = dual::resolve(rows, &c, &lo, &hi, &basis.unwrap_or(cold), stop)
+                .or_else(|| {
+                    basis
+                        .is_some()
+                        .then(|| dual::resolve(rows, &c, &lo, &hi, &cold, stop))
+                        .flatten()
+                });
             let above = restarted.is_some_and(|d| d.stop == dual::Stop::Above);
             let ans = match restarted {
                 Some(d) => d.into_answer(),
@@ -1122,6 +1186,11 @@ impl<'a> SecondOrder<'a> {
                 return (false, best);
             }
             basis = ans.basis;
+            if let (Some(_), 7, Some(b)) = (coord, M, ans.basis) {
+                let mut w = [0usize; 7];
+                w.copy_from_slice(&b);
+                s.last_basis = Some(w);
+            }
             let bound = active_set::dual_bound(
                 rows,
                 &c,
@@ -1131,7 +1200,10 @@ impl<'a> SecondOrder<'a> {
                 ans.row_multipliers(),
             );
             if coord.is_some() {
-                best = best.max(bound - TIGHTEN_K * margin);
+                best = best.max(bound);
+                if above {
+                    return (false, best);
+                }
                 x = ans.x;
                 continue;
             }
@@ -1180,6 +1252,79 @@ impl<'a> SecondOrder<'a> {
             c.n_corners = n;
         }
         s.lift_gap = 2.0 * gap;
+    }
+
+    /// The rows (4) of `s` rebuilt on the box of centre `t_ref` and half-widths `w` (the same
+    /// corners: only the products' bounds and `a_w` depend on the box, [`Row::rebox`]).
+    fn rebox_rows(&self, s: &mut Scratch, rho: f64, t_ref: &Vector3<f64>, w: &Vector3<f64>) {
+        let mut gap = 0.0f64;
+        for c in s.corrs.iter_mut() {
+            for r in c.corners[..c.n_corners].iter_mut() {
+                r.rebox(t_ref, w, rho);
+                gap = gap.max(r.beta_box);
+            }
+        }
+        s.lift_gap = 2.0 * gap;
+    }
+
+    /// Bound tightening over the rows (4) of `s` on the box of centre `t_ref` and half-widths
+    /// `w` (which holds every feasible `t`): the least and largest `t_j` over the points of the
+    /// rows with slack at most the margin, each from the dual bound of its LP
+    /// ([`SecondOrder::relax`]), so the box returned holds every feasible `t` too; `None`
+    /// where a bound proves that no point of the rows is within the margin.
+    #[allow(clippy::too_many_arguments)]
+    fn tightened(
+        &self,
+        rows: &mut Vec<([f64; 7], f64)>,
+        s: &mut Scratch,
+        rho: f64,
+        t_ref: &Vector3<f64>,
+        w: &Vector3<f64>,
+        start: &[f64; 3],
+        counts: &mut SecondOrderCounts,
+        sides: &mut [bool; 6],
+    ) -> Option<TranslationBox> {
+        let mut u_lo = [-1.0f64; 3];
+        let mut u_hi = [1.0f64; 3];
+        for j in 0..3 {
+            if w[j] <= 0.0 {
+                continue;
+            }
+            for sign in [1.0, -1.0] {
+                let side = 2 * j + usize::from(sign < 0.0);
+                if !sides[side] {
+                    continue;
+                }
+                s.warm_basis = s.side_basis[side];
+                s.last_basis = None;
+                let (_, b) =
+                    self.relax::<7>(rows, s, rho, t_ref, w, start, counts, Some((j, sign)));
+                s.side_basis[side] = s.last_basis;
+                for i in 0..s.row_src.len() {
+                    let r = s.row_src[i];
+                    if !s.tight_src.contains(&r) {
+                        s.tight_src.push(r);
+                    }
+                }
+                if b < TIGHTEN_SIDE_GAIN - 1.0 {
+                    sides[side] = false;
+                }
+                // (Padded for the rounding of t = t_ref + w u.)
+                let b = b - 1e-9 - 1e-12 * b.abs();
+                if sign > 0.0 {
+                    u_lo[j] = u_lo[j].max(b);
+                } else {
+                    u_hi[j] = u_hi[j].min(-b);
+                }
+                if u_lo[j] > u_hi[j] {
+                    return None;
+                }
+            }
+        }
+        Some(TranslationBox {
+            lo: std::array::from_fn(|j| t_ref[j] + w[j] * u_lo[j]),
+            hi: std::array::from_fn(|j| t_ref[j] + w[j] * u_hi[j]),
+        })
     }
 
     fn motions_scale(&self) -> f64 {
@@ -1290,10 +1435,26 @@ fn make_row(
         c,
         beta: rho * column_form(&c, w),
         b: -n0.dot(tb),
+        at_tb: at * tb,
     }
 }
 
 impl Row {
+    /// The same corner row (the same `n₀`, `At`) on the box of centre `t_ref` and half-widths
+    /// `w`: the box enters only `a_w` and the products' bounds (`β`, `beta_box`), as in
+    /// [`make_row`].
+    fn rebox(&mut self, t_ref: &Vector3<f64>, w: &Vector3<f64>, rho: f64) {
+        let mut beta = 0.0;
+        for i in 0..3 {
+            for j in 0..3 {
+                beta += self.c[(i, j)].abs() * w[j];
+            }
+        }
+        self.beta_box = rho * beta;
+        self.a_w = self.c * t_ref + self.at_tb;
+        self.beta = rho * column_form(&self.c, w);
+    }
+
     /// The value of row (5) at `(t, ω, z)`, or of row (4) at `(t, ω)` (robot units).
     fn value(&self, t: &Vector3<f64>, om: &Vector3<f64>, z: &Matrix3<f64>, lifted: bool) -> f64 {
         let v = self.a_t.dot(t) + self.a_w.dot(om) - self.b;
@@ -1526,7 +1687,7 @@ mod tests {
     #[test]
     fn second_order_test_keeps_every_cube_that_holds_a_solution() {
         let mut rng = Rng::new(92);
-        let (mut kept, mut pruned_low) = (0usize, 0usize);
+        let (mut kept, mut pruned_low, mut tightened) = (0usize, 0usize, 0usize);
         let mut s = Scratch::default();
         let mut counts = SecondOrderCounts::default();
         for trial in 0..3000 {
@@ -1550,6 +1711,13 @@ mod tests {
                 !so.test(&rc, rho, e, &tbox, &t.into(), &mut s, &mut counts),
                 "trial {trial}: a cube holding E = {e} pruned at that ε (σ = {sigma})"
             );
+            if let Some(tight) = s.tight {
+                assert!(
+                    tight.contains(&t),
+                    "trial {trial}: tightened box {tight:?} misses t = {t:?}"
+                );
+                tightened += 1;
+            }
             if so.max_correspondences < problem.correspondences.len() {
                 // The prefilter of the search: the full test in the subset's box.
                 let mut full = SecondOrder::new(&problem, 10.0, 1e-9, 20);
@@ -1564,8 +1732,9 @@ mod tests {
             pruned_low +=
                 so.test(&rc, rho, 0.5 * e, &tbox, &t.into(), &mut s, &mut counts) as usize;
         }
-        eprintln!("{kept} kept, {pruned_low} pruned at ε = E/2");
+        eprintln!("{kept} kept ({tightened} boxes tightened), {pruned_low} pruned at ε = E/2");
         assert!(pruned_low > 300, "only {pruned_low} pruned at ε = E/2");
+        assert!(tightened > 100, "only {tightened} boxes tightened");
     }
 
     /// The tests as the search runs them since issue 10 keep every cube that holds a solution:
@@ -1578,7 +1747,7 @@ mod tests {
     #[test]
     fn chosen_subsets_cutting_plane_boxes_and_the_lift_gate_keep_every_solution() {
         let mut rng = Rng::new(1093);
-        let (mut pruned_low, mut lifted_more) = (0usize, 0usize);
+        let (mut pruned_low, mut lifted_more, mut tightened) = (0usize, 0usize, 0usize);
         let mut s = Scratch::default();
         let mut counts = SecondOrderCounts::default();
         let trials = 100_000;
@@ -1605,6 +1774,8 @@ mod tests {
                 "trial {trial}: box {tbox:?} misses t = {t:?}"
             );
             let start: [f64; 3] = t.into();
+            let tighten = trial % 2 == 0;
+            let rot_r = log(&rot);
             let query = |eps, lifted| SecondQuery {
                 rotation: &rc,
                 rho,
@@ -1612,12 +1783,54 @@ mod tests {
                 tbox: &tbox,
                 start: &start,
                 lifted,
+                tighten,
             };
             for lifted in [false, true] {
                 assert!(
                     !so.test_lifted(&query(e, lifted), &mut s, &mut counts),
                     "trial {trial}: a cube holding E = {e} pruned (σ = {sigma}, lifted {lifted})"
                 );
+                // A tightened box holds t, and so does the box of a child cube that holds the
+                // rotation (the tightened box met with the child's own), whose test keeps it.
+                if let Some(tight) = s.tight {
+                    assert!(
+                        tight.contains(&t),
+                        "trial {trial}: tightened box {tight:?} misses t = {t:?}"
+                    );
+                    tightened += 1;
+                    let child = cube
+                        .children()
+                        .into_iter()
+                        .find(|c| {
+                            let r = Vector3::from(c.centre);
+                            (0..3).all(|i| (rot_r[i] - r[i]).abs() <= c.half_side)
+                        })
+                        .expect("a child holds the rotation");
+                    let cr = child.centre_rotation();
+                    let crho = child.uncertainty_angle();
+                    let own = so.translation_box(&cr, e + crho, &start, &mut s, &mut counts);
+                    let inherited = own.meet(&tight);
+                    assert!(inherited.contains(&t), "trial {trial}: child box misses t");
+                    let q = SecondQuery {
+                        rotation: &cr,
+                        rho: crho,
+                        eps: e,
+                        tbox: &inherited,
+                        start: &start,
+                        lifted,
+                        tighten,
+                    };
+                    assert!(
+                        !so.test_lifted(&q, &mut s, &mut counts),
+                        "trial {trial}: the child holding E = {e} pruned in its inherited box"
+                    );
+                    if let Some(b) = s.tight {
+                        assert!(
+                            b.contains(&t),
+                            "trial {trial}: child's tightened box misses t"
+                        );
+                    }
+                }
             }
             let low = 0.5 * e;
             let plain = so.test_lifted(&query(low, false), &mut s, &mut counts);
@@ -1635,6 +1848,8 @@ mod tests {
             counts.lifted_bounds
         );
         assert!(pruned_low > 10_000, "only {pruned_low} pruned at ε = E/2");
+        eprintln!("{tightened} boxes tightened");
+        assert!(tightened > 5_000, "only {tightened} boxes tightened");
         // The bound of rows (5) from the multipliers of rows (4) ran (and, by the asserts
         // above, never pruned a cube holding a solution).
         assert!(

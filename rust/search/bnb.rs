@@ -10,7 +10,12 @@
 //!   problems, [`SMALL_SECOND_ORDER_DIVISOR`]), the second-order test
 //!   ([`crate::second_order`]) at the same `ε` may still discard it (both tests are valid, so
 //!   either one failing discards the cube); else it is split into 8 (children outside the ball
-//!   are dropped).
+//!   are dropped). On small problems a search that has visited [`LONG_SEARCH_CUBES`] cubes
+//!   gives the second-order test to larger cubes (twice `second_order_half_side`).
+//! * The translation box of a cube's second-order test (tightened where the test kept a cube
+//!   whose box is wide, [`crate::second_order`]) goes to its children, which meet it with
+//!   their own (`Node::tbox`): it holds every `t` of a rotation of the parent with error at
+//!   most the parent's threshold, a superset of what a child's box must hold.
 //! * On large problems (more than `coarse_max_correspondences`), cubes of more than
 //!   `coarse_half_side` get the first-order test over a fixed subset (every k-th
 //!   correspondence, [`CoarseSubset`]: a subset of the constraints, so still valid), and the
@@ -143,6 +148,28 @@ const STAGED_AFTER_CUBES: u64 = 8192;
 /// 2,281 / 2,199 / 2,322 M from depth 5 / 6 / 7; koide_calib_a at rel_tol 0.1: 35,716 /
 /// 45,028 / 59,076 cubes). Both tests are valid at any size, so this only moves work.
 const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
+/// Batches that start after this many cubes have been visited give the second-order test on
+/// small problems to cubes of up to [`LONG_SECOND_ORDER_FACTOR`] x `second_order_half_side`
+/// (0.06 rad by default: depth 4 instead of 7). A search that long is in a cluster that the
+/// first-order test does not thin (the README sample: 17,506 / 18,835 / 12,152 / 13,304 /
+/// 14,728 cubes at depths 3-7), where the test pays in cubes through its tightened
+/// translation boxes, which every descendant inherits (`Node::tbox`): the sample at `--tol
+/// 0.01` 80,581 -> 46,822 cubes (-42%; depths 5-7 12,152 / 13,304 / 14,728 -> 2,721 / 1,784
+/// / 1,920), for 3.85 -> 6.39 G instructions (+66%, callgrind, 1 thread; 2 threads, medians
+/// of 5: 0.32 -> 0.46 s), at `--tol 1e-3` 47,190 cubes (the first-order test alone, before
+/// issue 10, needed 1,548,637 at 0.01). Without the tightened boxes the same start gives
+/// 68,963 cubes for 9.80 G. The short searches (the golden cases, 3,500-5,500 cubes;
+/// CS_synthetic_2 / 3, 6,300-7,100) never get there and keep the start of
+/// [`SMALL_SECOND_ORDER_DIVISOR`]: there the earlier start cost +40-55% instructions for
+/// 7-12% fewer cubes. Larger problems keep theirs: on kuka_1 the start at 0.06 rad cost 5.1
+/// -> 9.6 s at `--tol 1e-2` (176,007 -> 137,027 cubes; each test runs three tiers of
+/// correspondences). The count is taken at the batch's start, so the schedule is the same for
+/// any number of threads.
+const LONG_SEARCH_CUBES: u64 = 16_384;
+/// See [`LONG_SEARCH_CUBES`]: on small problems the test then starts at this times
+/// `second_order_half_side` (0.03 rad at depth 5, i.e. 2.0: one level coarser, 56,261
+/// cubes at 1.0 on the sample, 48,746 at 2.0).
+const LONG_SECOND_ORDER_FACTOR: f64 = 2.0;
 /// On problems of at most this many correspondences that have a subset cascade (more than
 /// `coarse_first_correspondences`), a cube's first-order test starts with the LPs over the
 /// lenses of its hints alone, in the full problem's numbering ([`Tester::test_hints_only`]: a
@@ -243,6 +270,58 @@ struct Node {
     /// Its parent's number (the count of cubes visited before it; an initial cube: its own
     /// grid index from `u32::MAX` down): siblings share it ([`SIBLING_HINTS`]).
     family: u32,
+    /// The translation box of the parent's second-order test (tightened where it kept the
+    /// parent): it holds every `t` of a rotation of the parent, a superset of this cube, with
+    /// error at most the parent's threshold, at least this cube's, so it is valid here.
+    tbox: PackedBox,
+}
+
+/// A [`second_order::TranslationBox`] in single precision, rounded outwards (so it holds
+/// whatever the box held), for the open-cube records; NaN sides for none.
+#[derive(Clone, Copy, Debug)]
+struct PackedBox {
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl PackedBox {
+    const NONE: PackedBox = PackedBox {
+        lo: [f32::NAN; 3],
+        hi: [f32::NAN; 3],
+    };
+
+    fn pack(b: Option<&second_order::TranslationBox>) -> PackedBox {
+        let Some(b) = b else {
+            return PackedBox::NONE;
+        };
+        let down = |x: f64| {
+            let f = x as f32;
+            if f as f64 > x {
+                f.next_down()
+            } else {
+                f
+            }
+        };
+        let up = |x: f64| {
+            let f = x as f32;
+            if (f as f64) < x {
+                f.next_up()
+            } else {
+                f
+            }
+        };
+        PackedBox {
+            lo: b.lo.map(down),
+            hi: b.hi.map(up),
+        }
+    }
+
+    fn unpack(&self) -> Option<second_order::TranslationBox> {
+        (!self.lo[0].is_nan()).then(|| second_order::TranslationBox {
+            lo: self.lo.map(f64::from),
+            hi: self.hi.map(f64::from),
+        })
+    }
 }
 
 impl Node {
@@ -287,6 +366,8 @@ enum Tested {
         /// The witness of a staged test that was feasible: `E(R_c, t) ≤ α` is below the
         /// threshold, a candidate for `U`.
         better: Option<[f64; 3]>,
+        /// The translation box of its second-order test, for its children.
+        tbox: Option<second_order::TranslationBox>,
     },
 }
 
@@ -486,6 +567,8 @@ struct Search<'a> {
     /// Whether `second_pre` is the small problems' prefilter (`SMALL_PREFILTER`): where it
     /// keeps a cube, the full test forms its own translation box.
     small_pre: bool,
+    /// At most `second_order_prefilter` correspondences (see [`SMALL_SECOND_ORDER_DIVISOR`]).
+    small_problem: bool,
     /// Its second pass, over `MID_FACTOR` times as many, on problems of at least twice that.
     second_mid: Option<SecondOrder<'a>>,
     second_counts: SecondOrderCounts,
@@ -585,6 +668,7 @@ impl<'a> Search<'a> {
             second,
             second_pre,
             small_pre,
+            small_problem: n <= options.second_order_prefilter,
             hint_stage,
             second_mid,
             second_counts: SecondOrderCounts::default(),
@@ -839,6 +923,8 @@ impl<'a> Search<'a> {
     fn test_batch(&self, batch: &[Node], eps: f64) -> Vec<(Tested, Work)> {
         // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
         let staged_due = self.stats.cubes_visited >= STAGED_AFTER_CUBES;
+        // Likewise the second-order test from larger cubes on small problems.
+        let long = self.stats.cubes_visited >= LONG_SEARCH_CUBES;
         // Siblings (the children of one cube, consecutive in a batch) are tested in order by
         // one task, each hinted by the lenses that pruned the last one; families in parallel.
         let families: Vec<&[Node]> = batch.chunk_by(|a, b| a.family == b.family).collect();
@@ -848,7 +934,7 @@ impl<'a> Search<'a> {
                 let mut siblings = Hints::default();
                 family
                     .iter()
-                    .map(|node| self.test_node(node, eps, staged_due, &mut siblings))
+                    .map(|node| self.test_node(node, eps, staged_due, long, &mut siblings))
                     .collect()
             })
             .collect();
@@ -864,9 +950,11 @@ impl<'a> Search<'a> {
         node: &Node,
         eps: f64,
         staged_due: bool,
+        long: bool,
         siblings: &mut Hints,
     ) -> (Tested, Work) {
         let seed = self.options.seed;
+        let inherited = node.tbox.unpack();
         let mut counts = TestCounts::default();
         let mut second = SecondOrderCounts::default();
         let mut times = [0.0; 3];
@@ -879,7 +967,7 @@ impl<'a> Search<'a> {
         // Coarse cubes get the subsets' tests alone; the others get them first and the
         // full test only where they keep the cube (see `CoarseSubset`).
         let only_subset = self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
-        let second_order = node.cube.half_side <= self.second_half_side;
+        let second_order = node.cube.half_side <= self.second_half_side(long);
         // The full second-order test after the middle tier only where it pays: once the
         // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), and in decision mode.
         let full = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
@@ -1033,6 +1121,7 @@ impl<'a> Search<'a> {
                     &t,
                     Some(scored),
                     seed.as_slice(),
+                    inherited.as_ref(),
                     &mut second,
                 );
                 early_box = Some(tbox);
@@ -1133,6 +1222,7 @@ impl<'a> Search<'a> {
                         &t,
                         (!only_subset || self.coarse.is_empty()).then_some(&*s),
                         hints.as_slice(),
+                        inherited.as_ref(),
                         full,
                         &mut second,
                     ),
@@ -1199,6 +1289,7 @@ impl<'a> Search<'a> {
                 hints,
                 lb,
                 better,
+                tbox: kept_box,
             }
         });
         let work = Work {
@@ -1225,6 +1316,7 @@ impl<'a> Search<'a> {
         t: &[f64; 3],
         first: Option<&Scratch>,
         seed: &[u32],
+        inherited: Option<&second_order::TranslationBox>,
         full: bool,
         counts: &mut SecondOrderCounts,
     ) -> Option<second_order::TranslationBox> {
@@ -1239,14 +1331,16 @@ impl<'a> Search<'a> {
         let scored = first
             .filter(|_| self.second_pre.is_some())
             .map(|fs| fs.lens_values());
-        let (mut tbox, pre_pruned) =
-            self.prefilter_step(test, rotation, delta, eps, t, scored, seed, counts);
+        let (mut tbox, pre_pruned) = self.prefilter_step(
+            test, rotation, delta, eps, t, scored, seed, inherited, counts,
+        );
         // The small problems' full test in its own box (see `SMALL_PREFILTER`).
         if !pre_pruned && self.small_pre {
             tbox = self.with_full_scratch(|s| {
                 self.second.seed_box(seed, s);
                 self.second
                     .translation_box(rotation, eps + delta, t, s, counts)
+                    .meet(&tbox)
             });
         }
         let pruned = pre_pruned
@@ -1283,6 +1377,7 @@ impl<'a> Search<'a> {
         t: &[f64; 3],
         scored: Option<impl Iterator<Item = (f64, usize)>>,
         seed: &[u32],
+        inherited: Option<&second_order::TranslationBox>,
         counts: &mut SecondOrderCounts,
     ) -> (second_order::TranslationBox, bool) {
         SECOND.with(|s| {
@@ -1291,7 +1386,10 @@ impl<'a> Search<'a> {
                 test.choose(rotation, scored, s);
             }
             test.seed_box(seed, s);
-            let tbox = test.translation_box(rotation, eps + delta, t, s, counts);
+            let mut tbox = test.translation_box(rotation, eps + delta, t, s, counts);
+            if let Some(b) = inherited {
+                tbox = tbox.meet(b);
+            }
             let query = SecondQuery {
                 rotation,
                 rho: delta,
@@ -1299,8 +1397,14 @@ impl<'a> Search<'a> {
                 tbox: &tbox,
                 start: t,
                 lifted: self.options.second_order_lifted,
+                tighten: self.options.second_order_tighten,
             };
             let pruned = test.test_lifted(&query, s, counts);
+            // The tightened box where the test kept the cube: the later tiers' box and the
+            // children's.
+            if let (false, Some(b)) = (pruned, s.tight) {
+                tbox = b;
+            }
             (tbox, pruned)
         })
     }
@@ -1331,6 +1435,7 @@ impl<'a> Search<'a> {
             tbox,
             start: t,
             lifted,
+            tighten: false,
         };
         let mut tier =
             |test: &SecondOrder, s: &mut second_order::Scratch| test.test_lifted(&query, s, counts);
@@ -1346,6 +1451,17 @@ impl<'a> Search<'a> {
             }
         }
         self.with_full_scratch(|s| tier(&self.second, s))
+    }
+
+    /// The largest cubes that get the second-order test: `second_order_half_side`, on small
+    /// problems a [`SMALL_SECOND_ORDER_DIVISOR`]th of it, and there twice it in a `long`
+    /// search (see [`LONG_SEARCH_CUBES`]).
+    fn second_half_side(&self, long: bool) -> f64 {
+        if long && self.small_problem {
+            LONG_SECOND_ORDER_FACTOR * self.options.second_order_half_side
+        } else {
+            self.second_half_side
+        }
     }
 
     /// `f` with the buffers of the full second-order test: `SECOND_FULL` where a prefilter
@@ -1423,6 +1539,7 @@ impl<'a> Search<'a> {
                 hints: Hints::default(),
                 lb: 0.0,
                 family: u32::MAX - i as u32,
+                tbox: PackedBox::NONE,
             })
             .collect();
         frontier.reverse(); // popped from the back in grid order
@@ -1544,6 +1661,7 @@ impl<'a> Search<'a> {
                         hints,
                         lb,
                         better,
+                        tbox,
                     } => {
                         // A centre whose staged test was feasible fits below the threshold:
                         // those come first.
@@ -1584,6 +1702,7 @@ impl<'a> Search<'a> {
                                         hints,
                                         lb,
                                         family: number,
+                                        tbox: PackedBox::pack(tbox.as_ref()),
                                     });
                                 }
                             }
@@ -1826,12 +1945,34 @@ mod tests {
         assert_eq!(one.rotation, two.rotation);
     }
 
-    /// The memory budget of [`crate::Options::max_open_cubes`] assumes 216 bytes per open cube
+    /// The memory budget of [`crate::Options::max_open_cubes`] assumes 240 bytes per open cube
     /// (its record).
     #[test]
     fn open_cube_record_fits_the_budget() {
         let size = std::mem::size_of::<Node>();
         eprintln!("open cube record: {size} bytes");
-        assert!(size <= 216, "{size} bytes");
+        assert!(size <= 240, "{size} bytes");
+    }
+
+    /// A packed translation box holds whatever the box held (rounded outwards to single
+    /// precision), and no box packs to none.
+    #[test]
+    fn packed_boxes_round_outwards() {
+        let mut rng = crate::testutil::Rng::new(7);
+        assert!(PackedBox::pack(None).unpack().is_none());
+        for trial in 0..20_000 {
+            let scale = [1e-9, 1e-3, 1.0, 37.0, 1e4][trial % 5];
+            let a: [f64; 3] = std::array::from_fn(|_| rng.uniform(-1.0, 1.0) * scale);
+            let b: [f64; 3] = std::array::from_fn(|i| a[i] + rng.uniform(0.0, 1.0) * scale);
+            let exact = second_order::TranslationBox { lo: a, hi: b };
+            let packed = PackedBox::pack(Some(&exact)).unpack().expect("a box");
+            for i in 0..3 {
+                assert!(
+                    packed.lo[i] <= a[i] && packed.hi[i] >= b[i],
+                    "trial {trial}"
+                );
+                assert!(packed.lo[i] >= a[i] - 1e-6 * scale.max(a[i].abs()));
+            }
+        }
     }
 }
