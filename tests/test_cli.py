@@ -239,3 +239,16 @@ def test_inspect_warns_about_few_correspondences_and_unused_views(cli, tmp_path)
     assert "warning: motion 1 (1, 2): only 3 correspondences" in out
     assert "warning: views not used by any motion: [5]" in out
     assert "per motion min 3, median 6, max 6" in out
+
+
+def test_second_order_tighten_flag_both_ways():
+    """`--[no-]second-order-tighten` sets the option either way; absent, the core's default."""
+    import argparse
+
+    from bbhec.commands.solve import add_parser, options_from_args
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="cmd"))
+    for extra, want in (([], None), (["--second-order-tighten"], True),
+                        (["--no-second-order-tighten"], False)):
+        args = parser.parse_args(["solve", "--corr", "x.npz", *extra])
+        assert options_from_args(args).second_order_tighten is want, extra

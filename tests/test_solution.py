@@ -140,7 +140,7 @@ TUNING = {
     "coarse_first_correspondences": (0, 128),
     "max_open_cubes": (0, 1 << 20), "second_order_half_side": (-0.01, 0.03),
     "coarse_half_side": (float("nan"), 0.03), "second_order_lifted": ("yes", False),
-    "second_order_tighten": (1, False),
+    "second_order_tighten": (1, True),
 }
 
 
@@ -172,7 +172,7 @@ def test_tuning_options_reach_the_core(core):
     for name, (_, default) in TUNING.items():
         assert sol.options[name] == default, name
     given = dict(max_open_cubes=77, second_order_half_side=0.01, second_order_prefilter=9,
-                 coarse_half_side=0.2, coarse_max_correspondences=11, second_order_tighten=True,
+                 coarse_half_side=0.2, coarse_max_correspondences=11, second_order_tighten=False,
                  coarse_first_correspondences=5,
                  max_cut_rounds=40, second_order_lifted=True, second_order_max_correspondences=13)
     sol = bbhec.solve(problem, Options(**fast, **given))

@@ -42,8 +42,8 @@ def solve(
       second_order_max_correspondences (16384: the most a second-order test uses, those nearest
       to cutting the cube's first-order witness), second_order_prefilter (256: on larger
       problems a second-order test first runs over this many, the full one only where that
-      keeps the cube), second_order_tighten (False: tighten the test's translation box over
-      its own rows first), coarse_half_side (0.03) and coarse_max_correspondences (2048): cubes of
+      keeps the cube), second_order_tighten (True: tighten the translation box of a kept
+      cube whose box is wide over the test's own rows, for it and its children), coarse_half_side (0.03) and coarse_max_correspondences (2048): cubes of
       more than that half-side get the first-order test over every k-th correspondence, at
       most that many (a valid, weaker test; large problems only; every cube gets it first, the
       full test only where it keeps the cube), coarse_first_correspondences (128: a smaller

@@ -114,9 +114,9 @@ class Options:
     #: runs over this many, and the full test only where that keeps the cube.  None
     #: (default): the core's, 256.
     second_order_prefilter: Optional[int] = None
-    #: Tighten the second-order test's translation box over its own rows first (six small
-    #: LPs: a few fewer cubes, about 3x the time on the README sample).  None (default): the
-    #: core's, False.
+    #: Where the second-order test keeps a cube whose translation box is wide, tighten the
+    #: box over the test's own rows (six small LPs a pass), test again and hand the box to the
+    #: cube's children.  None (default): the core's, True.
     second_order_tighten: Optional[bool] = None
     #: Cubes of more than this half-side, radians, get the first-order test over a fixed
     #: subset of at most ``coarse_max_correspondences`` correspondences on large problems.

@@ -108,9 +108,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--second-order-half-side", type=float, metavar="DEG", default=None,
                    help="cubes of at most this half-side also get the second-order test "
                         "(default 1.72 deg = 0.03 rad; 0 = off)")
-    g.add_argument("--second-order-tighten", action="store_true",
-                   help="tighten the second-order test's translation box first (fewer cubes, "
-                        "more time per cube)")
+    g.add_argument("--second-order-tighten", action=argparse.BooleanOptionalAction,
+                   default=None,
+                   help="tighten the translation box of a kept cube whose box is wide and hand "
+                        "it to its children (default on: fewer cubes where the translation is "
+                        "weakly observed)")
     g.add_argument("--second-order-prefilter", type=int, metavar="N", default=None,
                    help="on larger problems a second-order test first uses the N "
                         "correspondences nearest to cutting the witness (default 256)")
@@ -187,8 +189,8 @@ def options_from_args(args) -> "Options":
     for key in ("second_order_half_side", "coarse_half_side"):
         if getattr(args, key, None) is not None:
             setattr(o, key, math.radians(getattr(args, key)))
-    if getattr(args, "second_order_tighten", False):
-        o.second_order_tighten = True
+    if getattr(args, "second_order_tighten", None) is not None:
+        o.second_order_tighten = bool(args.second_order_tighten)
     if getattr(args, "second_order_lifted", False):
         o.second_order_lifted = True
     flag = {"max_open_cubes": "--max-open-cubes",
