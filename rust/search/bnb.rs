@@ -158,7 +158,7 @@ const SMALL_SECOND_ORDER_DIVISOR: f64 = 4.0;
 /// / 1,920), for 3.85 -> 6.39 G instructions (+66%, callgrind, 1 thread; 2 threads, medians
 /// of 5: 0.32 -> 0.46 s), at `--tol 1e-3` 47,190 cubes (the first-order test alone, before
 /// issue 10, needed 1,548,637 at 0.01). Without the tightened boxes the same start gives
-/// 68,963 cubes for 9.80 G. The short searches (the golden cases, 3,500-5,500 cubes;
+/// 68,963 cubes for 9.80 G, so it comes only with them (`second_order_tighten`). The short searches (the golden cases, 3,500-5,500 cubes;
 /// CS_synthetic_2 / 3, 6,300-7,100) never get there and keep the start of
 /// [`SMALL_SECOND_ORDER_DIVISOR`]: there the earlier start cost +40-55% instructions for
 /// 7-12% fewer cubes. Larger problems keep theirs: on kuka_1 the start at 0.06 rad cost 5.1
@@ -1455,9 +1455,10 @@ impl<'a> Search<'a> {
 
     /// The largest cubes that get the second-order test: `second_order_half_side`, on small
     /// problems a [`SMALL_SECOND_ORDER_DIVISOR`]th of it, and there twice it in a `long`
-    /// search (see [`LONG_SEARCH_CUBES`]).
+    /// search with `second_order_tighten` (see [`LONG_SEARCH_CUBES`]; without the tightened
+    /// boxes the earlier start costs more than it saves).
     fn second_half_side(&self, long: bool) -> f64 {
-        if long && self.small_problem {
+        if long && self.small_problem && self.options.second_order_tighten {
             LONG_SECOND_ORDER_FACTOR * self.options.second_order_half_side
         } else {
             self.second_half_side
