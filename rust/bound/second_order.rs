@@ -478,11 +478,9 @@ pub struct Scratch {
     pub tight: Option<TranslationBox>,
     /// The corner rows the tightening LPs of the current test needed (each starts with them).
     tight_src: Vec<(usize, usize)>,
-    /// The last basis of each side's tightening LP in the current test, the basis that the
-    /// next tightening LP starts from, and the last optimal basis of a tightening LP.
+    /// The last optimal basis of each side's tightening LP in the current test (side
+    /// `2j + 1` for the largest `t_j`), where that side's next LP starts.
     side_basis: [Option<[usize; 7]>; 6],
-    warm_basis: Option<[usize; 7]>,
-    last_basis: Option<[usize; 7]>,
     /// Correspondences (ascending) whose corner rows start the next translation box's LPs
     /// ([`SecondOrder::seed_box`]).
     box_seed: Vec<u32>,
@@ -1090,8 +1088,9 @@ impl<'a> SecondOrder<'a> {
         // A tightening LP starts from the last basis of the same side's LP in the test's pass
         // before (its rows keep their indices: the fixed rows, then the test's tightening rows
         // in order), where that is still dual feasible (else from the cold basis below).
-        if let (Some(_), 7) = (coord, M) {
-            if let Some(b) = s.warm_basis.take() {
+        let side = coord.map(|(j, sign)| 2 * j + usize::from(sign < 0.0));
+        if let (Some(side), 7) = (side, M) {
+            if let Some(b) = s.side_basis[side] {
                 if b.iter()
                     .all(|&id| id >= active_set::BOX_SIDE || id < rows.len())
                 {
@@ -1186,10 +1185,10 @@ impl<'a> SecondOrder<'a> {
                 return (false, best);
             }
             basis = ans.basis;
-            if let (Some(_), 7, Some(b)) = (coord, M, ans.basis) {
+            if let (Some(side), 7, Some(b)) = (side, M, ans.basis) {
                 let mut w = [0usize; 7];
                 w.copy_from_slice(&b);
-                s.last_basis = Some(w);
+                s.side_basis[side] = Some(w);
             }
             let bound = active_set::dual_bound(
                 rows,
@@ -1295,11 +1294,8 @@ impl<'a> SecondOrder<'a> {
                 if !sides[side] {
                     continue;
                 }
-                s.warm_basis = s.side_basis[side];
-                s.last_basis = None;
                 let (_, b) =
                     self.relax::<7>(rows, s, rho, t_ref, w, start, counts, Some((j, sign)));
-                s.side_basis[side] = s.last_basis;
                 for i in 0..s.row_src.len() {
                     let r = s.row_src[i];
                     if !s.tight_src.contains(&r) {
