@@ -1416,23 +1416,30 @@ fn make_row(
     rho: f64,
 ) -> Row {
     let c = at * m;
+    let (beta_box, beta) = product_bounds(&c, w, rho);
+    Row {
+        beta_box,
+        a_t: m.transpose() * n0,
+        a_w: at * tau_ref,
+        c,
+        beta,
+        b: -n0.dot(tb),
+        at_tb: at * tb,
+    }
+}
+
+/// The bounds of a row's products `ω · c (t − t_ref)` over `|ω| ≤ ρ` and the box of
+/// half-widths `w`: `(ρ Σ_ij |c_ij| w_j, β)`, the box form (the most `Σ c_ij z_ij` reaches in
+/// the box of `z`) and `β`, the column form, which is at most the box and Frobenius forms
+/// (`|c_j| ≤ Σ_i |c_ij|`; Cauchy-Schwarz), so it alone is `β`.
+fn product_bounds(c: &Matrix3<f64>, w: &Vector3<f64>, rho: f64) -> (f64, f64) {
     let mut beta = 0.0;
     for i in 0..3 {
         for j in 0..3 {
             beta += c[(i, j)].abs() * w[j];
         }
     }
-    // The column form is at most the box and Frobenius forms (`|c_j| ≤ Σ_i |c_ij|`;
-    // Cauchy-Schwarz), so it alone is `β`.
-    Row {
-        beta_box: rho * beta,
-        a_t: m.transpose() * n0,
-        a_w: at * tau_ref,
-        c,
-        beta: rho * column_form(&c, w),
-        b: -n0.dot(tb),
-        at_tb: at * tb,
-    }
+    (rho * beta, rho * column_form(c, w))
 }
 
 impl Row {
@@ -1440,15 +1447,8 @@ impl Row {
     /// `w`: the box enters only `a_w` and the products' bounds (`β`, `beta_box`), as in
     /// [`make_row`].
     fn rebox(&mut self, t_ref: &Vector3<f64>, w: &Vector3<f64>, rho: f64) {
-        let mut beta = 0.0;
-        for i in 0..3 {
-            for j in 0..3 {
-                beta += self.c[(i, j)].abs() * w[j];
-            }
-        }
-        self.beta_box = rho * beta;
+        (self.beta_box, self.beta) = product_bounds(&self.c, w, rho);
         self.a_w = self.c * t_ref + self.at_tb;
-        self.beta = rho * column_form(&self.c, w);
     }
 
     /// The value of row (5) at `(t, ω, z)`, or of row (4) at `(t, ω)` (robot units).

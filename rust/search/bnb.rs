@@ -552,10 +552,7 @@ struct Search<'a> {
     coarse_subset: bool,
     /// The tester of the staged tests (fewer cutting-plane rounds).
     bound_tester: Tester<'a>,
-    /// The half-side of the cubes that get the second-order test: `second_order_half_side`,
-    /// an eighth of it on small problems (see [`SMALL_SECOND_ORDER_DIVISOR`]).
-    second_half_side: f64,
-    /// The second-order test of the kept cubes of at most `second_half_side`.
+    /// The second-order test of the kept cubes of at most [`Search::second_half_side`].
     second: SecondOrder<'a>,
     /// Its first pass over a subset, on problems of more than `second_order_prefilter`, and
     /// over `SMALL_PREFILTER` on the smaller ones of at least `SMALL_PREFILTER_MIN_FACTOR`
@@ -630,11 +627,6 @@ impl<'a> Search<'a> {
                 && options.second_order_prefilter < options.second_order_max_correspondences)
                 .then(|| second_order(options.second_order_prefilter))
         };
-        let second_half_side = if n <= options.second_order_prefilter {
-            options.second_order_half_side / SMALL_SECOND_ORDER_DIVISOR
-        } else {
-            options.second_order_half_side
-        };
         let mid = options.second_order_prefilter.saturating_mul(MID_FACTOR);
         let second_mid = (second_pre.is_some()
             && n >= mid.saturating_mul(2)
@@ -664,7 +656,6 @@ impl<'a> Search<'a> {
             coarse,
             coarse_subset: n > options.coarse_max_correspondences,
             bound_tester,
-            second_half_side,
             second,
             second_pre,
             small_pre,
@@ -1458,10 +1449,14 @@ impl<'a> Search<'a> {
     /// search with `second_order_tighten` (see [`LONG_SEARCH_CUBES`]; without the tightened
     /// boxes the earlier start costs more than it saves).
     fn second_half_side(&self, long: bool) -> f64 {
-        if long && self.small_problem && self.options.second_order_tighten {
-            LONG_SECOND_ORDER_FACTOR * self.options.second_order_half_side
-        } else {
-            self.second_half_side
+        let h = self.options.second_order_half_side;
+        match (
+            self.small_problem,
+            long && self.options.second_order_tighten,
+        ) {
+            (true, true) => LONG_SECOND_ORDER_FACTOR * h,
+            (true, false) => h / SMALL_SECOND_ORDER_DIVISOR,
+            (false, _) => h,
         }
     }
 
