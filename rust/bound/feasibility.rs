@@ -131,16 +131,15 @@ impl Scratch {
     pub fn hints(&self) -> Hints {
         let mut h = Hints::default();
         for &k in self.cut.iter().rev() {
-            if h.n == HINTS {
+            if h.len() == HINTS {
                 break;
             }
             if !h.as_slice().contains(&k) {
-                h.k[h.n] = k;
-                h.n += 1;
+                h.push(k);
             }
         }
         // Too few cut (e.g. a witness hit): the lenses nearest to cutting the witness.
-        if h.n < RESIDUAL_HINTS {
+        if h.len() < RESIDUAL_HINTS {
             let mut top = [(f64::NEG_INFINITY, 0u32); RESIDUAL_HINTS];
             for (&(k, _, _), &v) in self.lenses.iter().zip(&self.values) {
                 if v > top[RESIDUAL_HINTS - 1].0 && v.is_finite() {
@@ -153,12 +152,11 @@ impl Scratch {
                 }
             }
             for &(v, k) in &top {
-                if h.n == RESIDUAL_HINTS || v == f64::NEG_INFINITY {
+                if h.len() == RESIDUAL_HINTS || v == f64::NEG_INFINITY {
                     break;
                 }
                 if !h.as_slice().contains(&k) {
-                    h.k[h.n] = k;
-                    h.n += 1;
+                    h.push(k);
                 }
             }
         }
@@ -179,7 +177,9 @@ const RESIDUAL_HINTS: usize = 16;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Hints {
     k: [u32; HINTS],
-    n: usize,
+    /// How many of `k` are hints (`u32`: the open-cube record holds one, see
+    /// `open_cube_record_fits_the_budget`).
+    n: u32,
 }
 
 impl Default for Hints {
@@ -194,19 +194,34 @@ impl Default for Hints {
 impl Hints {
     /// The correspondence indices.
     pub fn as_slice(&self) -> &[u32] {
-        &self.k[..self.n]
+        &self.k[..self.n as usize]
+    }
+
+    /// How many hints.
+    pub fn len(&self) -> usize {
+        self.n as usize
+    }
+
+    /// Whether there is none.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Appends `k` (the caller keeps the count below [`HINTS`] and the indices distinct).
+    fn push(&mut self, k: u32) {
+        self.k[self.n as usize] = k;
+        self.n += 1;
     }
 
     /// The first [`HINTS`] distinct correspondences of `ks`.
     pub fn from_slice(ks: &[u32]) -> Hints {
         let mut h = Hints::default();
         for &k in ks {
-            if h.n == HINTS {
+            if h.len() == HINTS {
                 break;
             }
             if !h.as_slice().contains(&k) {
-                h.k[h.n] = k;
-                h.n += 1;
+                h.push(k);
             }
         }
         h
@@ -217,8 +232,7 @@ impl Hints {
     pub fn map(&self, f: impl Fn(u32) -> Option<u32>) -> Hints {
         let mut h = Hints::default();
         for k in self.as_slice().iter().filter_map(|&k| f(k)) {
-            h.k[h.n] = k;
-            h.n += 1;
+            h.push(k);
         }
         h
     }
@@ -539,7 +553,7 @@ impl<'a> Tester<'a> {
         let angle = LensAngle::new(alpha);
         // With hints, only their lenses are built until an LP over them is feasible: a cube
         // that they prune never needs the others.
-        let all = hints.n == 0;
+        let all = hints.is_empty();
         self.clear_lenses(s, rotation);
         self.add_lenses(s, rotation, &angle, (!all).then_some(hints.as_slice()));
         self.cut_loop(rotation, &angle, warm, !all, seed, s, counts)
@@ -708,11 +722,10 @@ mod tests {
             for trial in 0..10_000 {
                 let sigma = [0.3, 0.05, 0.01, 1e-3][trial % 4];
                 let mut hints = Hints::default();
-                while hints.n < 1 + trial % HINTS {
+                while hints.len() < 1 + trial % HINTS {
                     let k = rng.below(n) as u32;
                     if !hints.as_slice().contains(&k) {
-                        hints.k[hints.n] = k;
-                        hints.n += 1;
+                        hints.push(k);
                     }
                 }
                 let cube = crate::so3::Cube {

@@ -49,7 +49,8 @@
 //!   prefilter of its own ([`SMALL_PREFILTER`]).
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
 //!   per call so the library is fork-safe; the siblings of a batch in order by one task,
-//!   [`SIBLING_HINTS`]); `U` is updated between batches, so every batch
+//!   [`SIBLING_HINTS`]; the tasks by list scheduling, longest predicted first,
+//!   [`pool::run_in_order`]); `U` is updated between batches, so every batch
 //!   prunes with the newest `U`, and the result does not depend on the number of threads.
 //!   Once more than `max_open_cubes` cubes are open, batches are taken from the newest children
 //!   (depth-first) until the count falls back, which bounds the memory of any search.
@@ -88,6 +89,7 @@ use crate::error::errors_parallel;
 use crate::feasibility::{Hints, Scratch, TestCounts, Tester, Verdict};
 use crate::options::Options;
 use crate::problem::Problem;
+use crate::search::pool;
 use crate::search::schedule::Schedule;
 use crate::second_order::{self, SecondOrder, SecondOrderCounts, SecondQuery};
 use crate::seed::seed_rotation;
@@ -274,6 +276,9 @@ struct Node {
     /// parent): it holds every `t` of a rotation of the parent, a superset of this cube, with
     /// error at most the parent's threshold, at least this cube's, so it is valid here.
     tbox: PackedBox,
+    /// Wall seconds of the parent's test (0 for an initial cube): the predicted cost of this
+    /// one's, which orders the batch's work ([`pool::longest_first`]) and nothing else.
+    cost: f32,
 }
 
 /// A [`second_order::TranslationBox`] in single precision, rounded outwards (so it holds
@@ -351,6 +356,8 @@ struct Work {
     times: [f64; 3],
     /// CPU seconds of the cube's whole test (for the schedule model, [`Schedule`]).
     whole_s: f64,
+    /// Wall seconds of the cube's whole test (its children's predicted cost, [`Node::cost`]).
+    seconds: f64,
 }
 
 // Transient (one per cube of a batch): the size of the feasible variant does not matter.
@@ -735,6 +742,10 @@ impl<'a> Search<'a> {
     /// of one batch's candidates run during the next batch instead of between the two, where
     /// they were a serial section (two probes per 256 cubes): every schedule probes the same
     /// candidates at the same `u`, so the answer still does not depend on the thread count.
+    ///
+    /// The items (each probe, and each family of siblings, tested in order by one task) are
+    /// run by [`pool::run_in_order`]: probes first, then the families by their predicted cost
+    /// (the seconds of their parent's test times their size), longest first.
     fn test_batch_probing(
         &mut self,
         batch: &[Node],
@@ -742,22 +753,52 @@ impl<'a> Search<'a> {
         pending: &[Pending],
         u: f64,
     ) -> Vec<(Tested, Work)> {
-        let (results, probed) = {
-            let this = &*self;
-            rayon::join(
-                || this.test_batch(batch, eps),
-                || {
-                    pending
-                        .par_iter()
-                        .map(|c| {
-                            let cpu = this.schedule.now();
-                            let (cand, counts) = this.probe_candidate(c, u);
-                            (cand, counts, this.schedule.now() - cpu)
-                        })
-                        .collect::<Vec<_>>()
-                },
+        // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
+        let staged_due = self.stats.cubes_visited >= STAGED_AFTER_CUBES;
+        // Likewise the second-order test from larger cubes on small problems.
+        let long = self.stats.cubes_visited >= LONG_SEARCH_CUBES;
+        // Siblings (the children of one cube, consecutive in a batch) are tested in order by
+        // one task, each hinted by the lenses that pruned the last one; families in parallel.
+        let families: Vec<&[Node]> = batch.chunk_by(|a, b| a.family == b.family).collect();
+        let np = pending.len();
+        let costs: Vec<f64> = (0..np)
+            .map(|_| f64::MAX)
+            .chain(
+                families
+                    .iter()
+                    .map(|f| f.iter().map(|n| n.cost as f64).sum()),
             )
+            .collect();
+        enum Done {
+            Family(Vec<(Tested, Work)>),
+            Probe(Option<Candidate>, TestCounts, f64),
+        }
+        let done = {
+            let this = &*self;
+            pool::run_in_order(&pool::longest_first(&costs), |i| {
+                if i < np {
+                    let cpu = this.schedule.now();
+                    let (cand, counts) = this.probe_candidate(&pending[i], u);
+                    Done::Probe(cand, counts, this.schedule.now() - cpu)
+                } else {
+                    let mut siblings = Hints::default();
+                    Done::Family(
+                        families[i - np]
+                            .iter()
+                            .map(|node| this.test_node(node, eps, staged_due, long, &mut siblings))
+                            .collect(),
+                    )
+                }
+            })
         };
+        let mut probed = Vec::with_capacity(np);
+        let mut results = Vec::with_capacity(batch.len());
+        for d in done {
+            match d {
+                Done::Probe(cand, counts, s) => probed.push((cand, counts, s)),
+                Done::Family(r) => results.extend(r),
+            }
+        }
         if self.schedule.on {
             // One item per family: its cubes are tested in order by one task.
             let mut items: Vec<f64> = Vec::new();
@@ -911,28 +952,7 @@ impl<'a> Search<'a> {
 
     /// Tests every cube of `batch` at threshold `eps`, and each cube kept at its staged level
     /// ([`Search::bound_level`]) where that is due.
-    fn test_batch(&self, batch: &[Node], eps: f64) -> Vec<(Tested, Work)> {
-        // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
-        let staged_due = self.stats.cubes_visited >= STAGED_AFTER_CUBES;
-        // Likewise the second-order test from larger cubes on small problems.
-        let long = self.stats.cubes_visited >= LONG_SEARCH_CUBES;
-        // Siblings (the children of one cube, consecutive in a batch) are tested in order by
-        // one task, each hinted by the lenses that pruned the last one; families in parallel.
-        let families: Vec<&[Node]> = batch.chunk_by(|a, b| a.family == b.family).collect();
-        let results: Vec<Vec<(Tested, Work)>> = families
-            .par_iter()
-            .map(|family| {
-                let mut siblings = Hints::default();
-                family
-                    .iter()
-                    .map(|node| self.test_node(node, eps, staged_due, long, &mut siblings))
-                    .collect()
-            })
-            .collect();
-        results.into_iter().flatten().collect()
-    }
-
-    /// The tests of one cube of a batch at threshold `eps` (see [`Search::test_batch`]):
+    /// The tests of one cube of a batch at threshold `eps` (see [`Search::test_batch_probing`]):
     /// `siblings` holds the correspondences whose lenses proved the last pruned sibling
     /// infeasible ([`SIBLING_HINTS`]), and is updated where this cube's first-order test
     /// prunes it.
@@ -1289,6 +1309,7 @@ impl<'a> Search<'a> {
             staged,
             times,
             whole_s: self.schedule.now() - cpu,
+            seconds: clock.elapsed().as_secs_f64(),
         };
         (tested, work)
     }
@@ -1536,6 +1557,7 @@ impl<'a> Search<'a> {
                 lb: 0.0,
                 family: u32::MAX - i as u32,
                 tbox: PackedBox::NONE,
+                cost: 0.0,
             })
             .collect();
         frontier.reverse(); // popped from the back in grid order
@@ -1699,6 +1721,7 @@ impl<'a> Search<'a> {
                                         lb,
                                         family: number,
                                         tbox: PackedBox::pack(tbox.as_ref()),
+                                        cost: work.seconds as f32,
                                     });
                                 }
                             }

@@ -1,6 +1,7 @@
 //! The branch-and-bound search (ALGORITHM.md §4–§5): the search, its upper bounds and its seed.
 
 pub mod bnb;
+pub(crate) mod pool;
 pub(crate) mod schedule;
 pub mod seed;
 pub mod upper;
