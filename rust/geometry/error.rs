@@ -222,6 +222,22 @@ pub fn errors_parallel(
         .collect()
 }
 
+/// The largest exact error of the correspondences `indices` of `problem` under
+/// `gripper_from_camera = (R, t)`, radians (0 for none): the same function of each as
+/// [`errors`], so at most [`max_error`].
+pub fn largest_error_of(
+    problem: &Problem,
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+    indices: &[usize],
+) -> f64 {
+    let taus = motion_taus(problem, translation);
+    indices
+        .iter()
+        .map(|&k| error_at(problem, rotation, &taus, &problem.correspondences[k]))
+        .fold(0.0, f64::max)
+}
+
 /// The fewest correspondences of one task of [`errors_parallel`] (one error costs about a
 /// microsecond; a task costs a few).
 pub const PARALLEL_CHUNK: usize = 64;

@@ -7,7 +7,9 @@
 //! §2 at the returned `t` ([`crate::error::max_error`]), evaluated independently of the test.
 
 use crate::active_set;
-use crate::error::{correspondence_error_unproven, errors_parallel, max_error, RayPair};
+use crate::error::{
+    correspondence_error_unproven, errors_parallel, largest_error_of, max_error, RayPair,
+};
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
 use crate::problem::Problem;
 use crate::so3;
@@ -139,6 +141,14 @@ pub fn polish(
             .collect()
     };
     let mut errs = errors_parallel(problem, &best.rotation, &best.translation);
+    // The order of the current point's correspondences and the rows of its last step (by
+    // position in that order), kept while a step is refused: the point, its errors and
+    // hence its order and rows stay the same, and the smaller trust region's active set is a
+    // prefix of the last one (its band `e − 4ρ` only rises), so its rows are a prefix of
+    // these, the same values bit for bit.
+    let mut order: Vec<usize> = Vec::new();
+    let mut rows: Vec<([f64; 7], f64)> = Vec::new();
+    let mut moved = true;
     for _ in 0..max_iterations {
         let e = best.error;
         if e <= good_enough || rho < 1e-11 {
@@ -147,13 +157,15 @@ pub fn polish(
         // Correspondences that the step could make the maximum.
         // (The first `ACTIVE_MAX` in the order of a stable sort by decreasing error: selected,
         // then sorted, with the index breaking ties as the stable sort does.)
-        let by_error = |a: &usize, b: &usize| errs[*b].total_cmp(&errs[*a]).then(a.cmp(b));
-        let mut order: Vec<usize> = (0..errs.len()).collect();
-        if order.len() > ACTIVE_MAX {
-            order.select_nth_unstable_by(ACTIVE_MAX - 1, by_error);
-            order.truncate(ACTIVE_MAX);
+        if moved {
+            let by_error = |a: &usize, b: &usize| errs[*b].total_cmp(&errs[*a]).then(a.cmp(b));
+            order = (0..errs.len()).collect();
+            if order.len() > ACTIVE_MAX {
+                order.select_nth_unstable_by(ACTIVE_MAX - 1, by_error);
+                order.truncate(ACTIVE_MAX);
+            }
+            order.sort_unstable_by(by_error);
         }
-        order.sort_unstable_by(by_error);
         let band = e - 4.0 * rho.max(1e-9);
         let active: Vec<usize> = order
             .iter()
@@ -183,31 +195,35 @@ pub fn polish(
                 taus_at(&(best.translation - d)),
             ]
         });
-        let rows: Vec<([f64; 7], f64)> = active
-            .par_iter()
-            .with_min_len(POLISH_ROWS_PER_TASK)
-            .map(|&k| {
-                let motion = problem.correspondences[k].motion;
-                let turned_err = |r: &Matrix3<f64>| {
-                    let (b, c) = rays_k(k, r);
-                    correspondence_error_unproven(&b, &c, &tau0[motion])
-                };
-                let (b, c) = rays_k(k, &best.rotation);
-                let pair = RayPair::new(b, c);
-                let mut g = [0.0; 7];
-                for i in 0..3 {
-                    let plus = turned_err(&turned[i][0]);
-                    let minus = turned_err(&turned[i][1]);
-                    g[i] = (plus - minus) / (2.0 * h);
-                    let plus = pair.error_unproven(&shifted[i][0][motion]);
-                    let minus = pair.error_unproven(&shifted[i][1][motion]);
-                    // Unknown u = Δt / scale keeps the LP's unknowns of one size.
-                    g[3 + i] = (plus - minus) / (2.0 * ht) * scale;
-                }
-                g[6] = -1.0;
-                (g, -errs[k])
-            })
-            .collect();
+        if moved || active.len() > rows.len() {
+            rows = active
+                .par_iter()
+                .with_min_len(POLISH_ROWS_PER_TASK)
+                .map(|&k| {
+                    let motion = problem.correspondences[k].motion;
+                    let turned_err = |r: &Matrix3<f64>| {
+                        let (b, c) = rays_k(k, r);
+                        correspondence_error_unproven(&b, &c, &tau0[motion])
+                    };
+                    let (b, c) = rays_k(k, &best.rotation);
+                    let pair = RayPair::new(b, c);
+                    let mut g = [0.0; 7];
+                    for i in 0..3 {
+                        let plus = turned_err(&turned[i][0]);
+                        let minus = turned_err(&turned[i][1]);
+                        g[i] = (plus - minus) / (2.0 * h);
+                        let plus = pair.error_unproven(&shifted[i][0][motion]);
+                        let minus = pair.error_unproven(&shifted[i][1][motion]);
+                        // Unknown u = Δt / scale keeps the LP's unknowns of one size.
+                        g[3 + i] = (plus - minus) / (2.0 * ht) * scale;
+                    }
+                    g[6] = -1.0;
+                    (g, -errs[k])
+                })
+                .collect();
+        } else {
+            rows.truncate(active.len());
+        }
         let mut lo = [0.0; 7];
         let mut hi = [0.0; 7];
         for i in 0..3 {
@@ -235,9 +251,18 @@ pub fn polish(
         }
         let rot = so3::exp(&Vector3::new(x[0], x[1], x[2])) * best.rotation;
         let t = best.translation + Vector3::new(x[3], x[4], x[5]) * scale;
+        // A step that makes an active correspondence's error at least `e` is refused (`E` is
+        // at least that error) without the errors of the others.
+        moved = active.len() == errs.len() || largest_error_of(problem, &rot, &t, &active) < e;
+        if !moved {
+            rho *= 0.25;
+            rho_t *= 0.25;
+            continue;
+        }
         let new_errs = errors_parallel(problem, &rot, &t);
         let e_new = new_errs.iter().copied().fold(0.0, f64::max);
-        if e_new < e {
+        moved = e_new < e;
+        if moved {
             let ratio = (e - e_new) / (e - predicted).max(1e-300);
             best = Candidate {
                 rotation: rot,
