@@ -737,9 +737,9 @@ impl<'a> Search<'a> {
         }
     }
 
-    /// Tests `batch` at `eps` and, beside it, probes the candidates `pending` below `u` (the
-    /// `U` when they were chosen); offers those, then returns the batch's results. The probes
-    /// of one batch's candidates run during the next batch instead of between the two, where
+    /// Tests `batch` at `eps` (each cube by [`Search::test_node`]) and, beside it, probes the
+    /// candidates `pending` below `u` (the `U` when they were chosen); offers those, then
+    /// returns the batch's results. The probes of one batch's candidates run during the next batch instead of between the two, where
     /// they were a serial section (two probes per 256 cubes): every schedule probes the same
     /// candidates at the same `u`, so the answer still does not depend on the thread count.
     ///
@@ -950,9 +950,8 @@ impl<'a> Search<'a> {
         });
     }
 
-    /// Tests every cube of `batch` at threshold `eps`, and each cube kept at its staged level
-    /// ([`Search::bound_level`]) where that is due.
-    /// The tests of one cube of a batch at threshold `eps` (see [`Search::test_batch_probing`]):
+    /// The tests of one cube of a batch at threshold `eps` (see [`Search::test_batch_probing`]),
+    /// and of a kept cube at its staged level ([`Search::bound_level`]) where that is due:
     /// `siblings` holds the correspondences whose lenses proved the last pruned sibling
     /// infeasible ([`SIBLING_HINTS`]), and is updated where this cube's first-order test
     /// prunes it.

@@ -174,28 +174,28 @@ pub fn polish(
             .take_while(|&(i, k)| i < 24 || (errs[k] >= band && i < ACTIVE_MAX))
             .map(|(_, k)| k)
             .collect();
-        let h = 1e-7f64;
-        let ht = 1e-7 * scale;
-        // The rotations of the central differences, formed once for every correspondence.
-        let turned: [[Matrix3<f64>; 2]; 3] = std::array::from_fn(|i| {
-            let mut w = Vector3::zeros();
-            w[i] = h;
-            [so3::exp(&w) * best.rotation, so3::exp(&-w) * best.rotation]
-        });
-        // Each row on its own (in parallel on the search's pool: the polish is a serial
-        // section of the search, and the rows are most of its cost on small problems).
-        // The baselines of the differences, per motion: at `t` (for the turned rotations)
-        // and at `t ± ht e_i`; the rays at `R` are shared by the six translation differences.
-        let tau0 = taus_at(&best.translation);
-        let shifted: [[Vec<Vector3<f64>>; 2]; 3] = std::array::from_fn(|i| {
-            let mut d = Vector3::zeros();
-            d[i] = ht;
-            [
-                taus_at(&(best.translation + d)),
-                taus_at(&(best.translation - d)),
-            ]
-        });
         if moved || active.len() > rows.len() {
+            let h = 1e-7f64;
+            let ht = 1e-7 * scale;
+            // The rotations of the central differences, formed once for every correspondence.
+            let turned: [[Matrix3<f64>; 2]; 3] = std::array::from_fn(|i| {
+                let mut w = Vector3::zeros();
+                w[i] = h;
+                [so3::exp(&w) * best.rotation, so3::exp(&-w) * best.rotation]
+            });
+            // Each row on its own (in parallel on the search's pool: the polish is a serial
+            // section of the search, and the rows are most of its cost on small problems).
+            // The baselines of the differences, per motion: at `t` (for the turned rotations)
+            // and at `t ± ht e_i`; the rays at `R` are shared by the six translation differences.
+            let tau0 = taus_at(&best.translation);
+            let shifted: [[Vec<Vector3<f64>>; 2]; 3] = std::array::from_fn(|i| {
+                let mut d = Vector3::zeros();
+                d[i] = ht;
+                [
+                    taus_at(&(best.translation + d)),
+                    taus_at(&(best.translation - d)),
+                ]
+            });
             rows = active
                 .par_iter()
                 .with_min_len(POLISH_ROWS_PER_TASK)
@@ -253,8 +253,8 @@ pub fn polish(
         let t = best.translation + Vector3::new(x[3], x[4], x[5]) * scale;
         // A step that makes an active correspondence's error at least `e` is refused (`E` is
         // at least that error) without the errors of the others.
-        moved = active.len() == errs.len() || largest_error_of(problem, &rot, &t, &active) < e;
-        if !moved {
+        if active.len() < errs.len() && largest_error_of(problem, &rot, &t, &active) >= e {
+            moved = false;
             rho *= 0.25;
             rho_t *= 0.25;
             continue;
