@@ -219,3 +219,87 @@ def test_tracks_eye_to_hand():
         tvn.append(truth_errors(refine_tracks_view_noise(prob, r0.X).X, X))
     a, b = np.sqrt(np.mean(np.square(pair), axis=0)), np.sqrt(np.mean(np.square(tvn), axis=0))
     assert b[0] < 0.8 * a[0] and b[1] < a[1], (a, b)
+
+
+@pytest.mark.parametrize("cut", [False, True])
+def test_tracks_view_noise_jacobian_is_the_derivative(cut):
+    """The exact Jacobian of the tracks-view-noise residuals (X, each view's correction, each
+    point) agrees with central differences at a state away from zero (so the right Jacobians
+    of the rotation vectors matter), on dense tracks and on tracks cut by a fold."""
+    from bbhec.refine.tracksnoise import X_step, _Model, _triangulate
+
+    p = chain_problem(3, views=9, noise_px=0.5, robot_deg=0.1, robot_m=0.001)
+    mask = (p.pair_index % 3 != 1) if cut else None
+    m = _Model(p, mask)
+    rng = np.random.default_rng(5)
+    X0 = p.X_true
+    scale = float(np.max(np.linalg.norm(p.t_B, axis=1)))
+    px = np.concatenate([rng.normal(scale=0.05, size=3), rng.normal(scale=0.01 * scale, size=3)])
+    d = np.concatenate([rng.normal(scale=0.05, size=(m.V, 3)),
+                        rng.normal(scale=0.01 * scale, size=(m.V, 3))], axis=1)
+    pts = _triangulate(m.tr, m.W @ X0[None]) + rng.normal(scale=1e-3 * scale, size=(m.T, 3))
+    Jx, Jd, Jp = m.jacobians(X0, px, d, pts)
+    X = X_step(X0, px)
+    for J, k_max, shift in ((Jx, 6, "x"), (Jd, 6, "d"), (Jp, 3, "p")):
+        for k in range(k_max):
+            h = 1e-6 if (shift != "p" and k < 3) else 1e-6 * scale
+            if shift == "x":
+                e = np.zeros(6)
+                e[k] = h
+                f = (m.residuals(X_step(X0, px + e), d, pts)
+                     - m.residuals(X_step(X0, px - e), d, pts))
+            elif shift == "d":
+                D = np.zeros_like(d)
+                D[:, k] = h
+                f = m.residuals(X, d + D, pts) - m.residuals(X, d - D, pts)
+            else:
+                P = np.zeros_like(pts)
+                P[:, k] = h
+                f = m.residuals(X, d, pts + P) - m.residuals(X, d, pts - P)
+            numeric = f.reshape(-1) / (2 * h)
+            err = np.max(np.abs(J[:, k] - numeric))
+            assert err <= 1e-6 * np.max(np.abs(numeric)) + 1e-9, (shift, k, err)
+
+
+@pytest.mark.parametrize("cut", [False, True])
+@pytest.mark.parametrize("dense_b", [True, False])
+def test_tracks_view_noise_normal_equations_are_jtwj(cut, dense_b, monkeypatch):
+    """The blocks of the tracks-view-noise normal equations, formed by per-view and per-point
+    sums, equal JᵀWJ and JᵀWr of the full Jacobian (X, every view's correction, every point)
+    written out densely, with B dense or sparse; and the Schur product is B C⁻¹ Bᵀ."""
+    import bbhec.refine.tracksnoise as tn
+
+    monkeypatch.setattr(tn, "DENSE_B_MIN_FILL", 0.0 if dense_b else 2.0)
+    p = chain_problem(4, views=7, noise_px=0.5)
+    m = tn._Model(p, (p.pair_index % 3 != 1) if cut else None)
+    normal = tn._Normal(m.tr, m.V)
+    assert normal.dense_B == dense_b
+    rng = np.random.default_rng(2)
+    n, V, T = m.n, m.V, m.T
+    Jx, Jd, Jp = (rng.normal(size=(2 * n, k)) for k in (6, 6, 3))
+    w, r = rng.uniform(0.1, 2.0, size=2 * n), rng.normal(size=2 * n)
+    J = np.zeros((2 * n, 6 + 6 * V + 3 * T))
+    rows = np.arange(2 * n)
+    view, track = np.repeat(m.tr.view, 2), np.repeat(m.tr.track, 2)
+    J[:, :6] = Jx
+    for k in range(6):
+        J[rows, 6 + 6 * view + k] = Jd[:, k]
+    for k in range(3):
+        J[rows, 6 + 6 * V + 3 * track + k] = Jp[:, k]
+    H, g = J.T @ (w[:, None] * J), J.T @ (w * r)
+    A, C, B, gc, gp = normal.blocks(Jx, Jd, Jp, w, r)
+    c = 6 + 6 * V
+    Bd = B if dense_b else B.toarray()
+    np.testing.assert_allclose(A, H[:c, :c], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(Bd, H[:c, c:], rtol=0, atol=1e-9)
+    for t in range(T):
+        np.testing.assert_allclose(C[t], H[c + 3 * t:c + 3 * t + 3, c + 3 * t:c + 3 * t + 3],
+                                   rtol=0, atol=1e-9)
+    np.testing.assert_allclose(gc, g[:c], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(gp.reshape(-1), g[c:], rtol=0, atol=1e-9)
+    Ci = np.linalg.inv(C + np.eye(3)[None])
+    BCi, BCiBt = normal.schur_product(B, Ci)
+    Cbig = np.zeros((3 * T, 3 * T))
+    for t in range(T):
+        Cbig[3 * t:3 * t + 3, 3 * t:3 * t + 3] = Ci[t]
+    np.testing.assert_allclose(np.asarray(BCiBt), Bd @ Cbig @ Bd.T, rtol=1e-9, atol=1e-9)

@@ -19,10 +19,11 @@ instead of bending X (what the tracks model alone cannot do).
 
 Levenberg–Marquardt on the normal equations with the points eliminated (Schur complement: each
 point's 3x3 block is inverted, the reduced system over X and the corrections is dense, 6 + 6V
-unknowns); the Jacobian is a central difference by column groups (X's 6, every view's k-th
-correction at once, every point's k-th coordinate at once: 30 residual evaluations), since a
-residual depends on X, its own view's correction and its own point only.  The variance
-components use the camera block of the inverse, which is the inverse of the reduced system.
+unknowns); the Jacobian is exact (:meth:`_Model.jacobians`; a residual depends on X, its own
+view's correction and its own point only, so each block is formed per observation; it replaced
+central differences by column groups, 30 residual evaluations, which agree with it to 1e-9).
+The variance components use the camera block of the inverse, which is the inverse of the
+reduced system.
 """
 from __future__ import annotations
 
@@ -50,12 +51,65 @@ DENSE_B_MAX = 4_000_000
 DENSE_B_MIN_FILL = 0.5
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) cross-product matrices ``[v]×`` of (n, 3) vectors."""
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return K
+
+
+def _right_jacobian(w: np.ndarray) -> np.ndarray:
+    """SO(3)'s right Jacobians (n, 3, 3) of (n, 3) rotation vectors:
+    ``I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (the series near 0)."""
+    th2 = np.einsum("ni,ni->n", w, w)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / ths ** 3)
+    K = _skew(w)
+    return np.eye(3)[None] - a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
 class _Model:
     def __init__(self, problem, mask):
         self.tr = build_tracks(problem, mask)
         self.W = np.asarray(problem.solver_poses, dtype=float)
         self.e1, self.e2 = _tangent_basis(self.tr.ray)
         self.V, self.T, self.n = self.W.shape[0], self.tr.n_tracks, self.tr.view.size
+
+    def jacobians(self, X0, px, d, pts):
+        """The residuals' derivatives (module doc), exact: (2n, 6) by ``px`` (X's rotation
+        vector about the camera axes, then its translation), (2n, 6) by the row's own view's
+        correction (φ, β) and (2n, 3) by its own point; rows as :meth:`residuals` flattened.
+
+        With the camera pose ``W_v E(δ_v) X = [R_c, c]``, ``p = R_cᵀ (P − c)`` and
+        ``r = (e1, e2)ᵀ p/|p|``: ``dr = G dp`` with ``G = (e1, e2)ᵀ (I − p̂p̂ᵀ)/|p|``, and
+        ``dp/dP = R_cᵀ``, ``dp/dτ = −R_Xᵀ``, ``dp/dω = [p]× J_r(ω)``, ``dp/dβ = −R_Xᵀ R_Eᵀ``,
+        ``dp/dφ = R_Xᵀ [y]× J_r(φ)`` where ``y = R_Eᵀ (R_vᵀ (P − c_v) − β)`` and ``J_r`` is
+        SO(3)'s right Jacobian (``exp(θ + dθ) ≈ exp(θ) exp(J_r(θ) dθ)``)."""
+        tr = self.tr
+        R_X = X0[:3, :3] @ R_from_rotvecs(px[None, :3])[0]
+        t_X = X0[:3, 3] + px[3:6]
+        R_E = R_from_rotvecs(d[:, :3])[tr.view]                          # (n, 3, 3)
+        R_v, c_v = self.W[tr.view, :3, :3], self.W[tr.view, :3, 3]
+        q = np.einsum("nji,nj->ni", R_v, pts[tr.track] - c_v)
+        y = np.einsum("nji,nj->ni", R_E, q - d[tr.view, 3:])
+        p = (y - t_X) @ R_X                                                 # R_Xᵀ (y − t_X)
+        norm = np.sqrt(np.einsum("ni,ni->n", p, p))
+        u = p / norm[:, None]
+        Et = np.stack([self.e1, self.e2], axis=1)                          # (n, 2, 3)
+        G = (Et - np.einsum("nki,ni->nk", Et, u)[:, :, None] * u[:, None, :]) / norm[:, None, None]
+        GRt = G @ R_X.T                                                     # G R_Xᵀ
+        J_p = np.einsum("nki,nji->nkj", GRt, np.einsum("nij,njk->nik", R_v, R_E))  # G R_cᵀ
+        J_w = np.einsum("nki,nij->nkj", G, _skew(p)) @ _right_jacobian(px[None, :3])[0]
+        J_phi = np.einsum("nki,nij,njl->nkl", GRt, _skew(y),
+                          _right_jacobian(d[:, :3])[tr.view])
+        J_beta = -np.einsum("nki,nji->nkj", GRt, R_E)                      # −G R_Xᵀ R_Eᵀ
+        Jx = np.concatenate([J_w, -GRt], axis=2).reshape(-1, 6)
+        Jd = np.concatenate([J_phi, J_beta], axis=2).reshape(-1, 6)
+        return Jx, Jd, J_p.reshape(-1, 3)
 
     def residuals(self, X, d, pts):
         """(n, 2) tangent-plane residuals for corrections d (V, 6) and points (T, 3)."""
@@ -65,6 +119,110 @@ class _Model:
         E[:, :3, 3] = d[:, 3:]
         E[:, 3, 3] = 1.0
         return track_residuals(tr, self.e1, self.e2, self.W @ E @ X[None], pts)
+
+
+class _Normal:
+    """The normal equations of one set of tracks (:func:`_solve`): each residual row touches X,
+    its own view's correction and its own point only, so every block is a sum of per-row outer
+    products over a view's rows or a point's rows, formed as products with their indicator
+    matrices (built once here); the points are eliminated by their Schur complement."""
+
+    def __init__(self, tr, V: int):
+        from scipy import sparse
+
+        T, n = tr.n_tracks, tr.view.size
+        self.tr, self.V, self.T, self.n = tr, V, T, n
+        n_cam = self.n_cam = 6 + 6 * V
+        rows = np.arange(2 * n)
+        # B = JcᵀWJp is dense where every view sees every point (a board seen whole), and then
+        # kept dense while it is small (sparse products of that dense matrix were half of the
+        # refinement's time on kuka_1); sparse where the tracks are short (natural features, or
+        # a board's tracks cut by the held-out motions of a fold: 3.0 s sparse, 4.1 s dense).
+        # B's nonzeros: X's 6 rows in every point's 3 columns, and each observation's view's 6.
+        self.dense_B = (n_cam * 3 * T <= DENSE_B_MAX
+                        and 18 * (T + n) >= DENSE_B_MIN_FILL * n_cam * 3 * T)
+        self.by_view = sparse.csr_matrix((np.ones(2 * n), (np.repeat(tr.view, 2), rows)),
+                                         shape=(V, 2 * n))
+        self.by_track = sparse.csr_matrix((np.ones(2 * n), (np.repeat(tr.track, 2), rows)),
+                                          shape=(T, 2 * n))
+        # An observation is one view's sight of one point (else the sights of a point twice in
+        # one view are summed into B).
+        self.one_sight = np.unique(tr.view.astype(np.int64) * T + tr.track).size == n
+        if not self.dense_B:
+            # A sparse B's pattern, fixed: X's rows over every point, then each sight's view
+            # rows at its point's columns, in the order of the values of `blocks`; with one
+            # sight per view and point the CSR structure is formed once and each B only
+            # permutes its values.
+            self.b_rows = np.concatenate([
+                np.repeat(np.arange(6), 3 * T),
+                np.repeat(6 + 6 * tr.view[:, None] + np.arange(6)[None], 3)])
+            self.b_cols = np.concatenate([
+                np.tile(np.arange(3 * T), 6),
+                np.tile(3 * tr.track[:, None] + np.arange(3)[None], 6).ravel()])
+            if self.one_sight:
+                self.pattern = sparse.csr_matrix(
+                    (np.arange(1, self.b_rows.size + 1, dtype=float), (self.b_rows, self.b_cols)),
+                    shape=(n_cam, 3 * T))
+                self.pattern.sort_indices()
+                self.b_perm = self.pattern.data.astype(np.int64) - 1
+
+    @staticmethod
+    def _outer_sums(G, P, Q):
+        """``Σ_rows P_i Q_iᵀ`` grouped by the rows of the indicator matrix ``G``:
+        (groups, P's width, Q's width)."""
+        return (G @ (P[:, :, None] * Q[:, None, :]).reshape(P.shape[0], -1)).reshape(
+            G.shape[0], P.shape[1], Q.shape[1])
+
+    def blocks(self, Jx, Jd, Jp, w, r):
+        """The normal equations' blocks at weights ``w``: A = JcᵀWJc over X and the
+        corrections (dense, no prior), C (T, 3, 3) each point's JpᵀWJp, B = JcᵀWJp (dense or
+        sparse, ``dense_B``), and the gradients JcᵀWr, (T, 3) JpᵀWr (Jc: X's 6 columns and
+        each row's own view's 6; Jp: its own point's 3)."""
+        from scipy import sparse
+
+        tr, V, T, n, n_cam = self.tr, self.V, self.T, self.n, self.n_cam
+        sums = self._outer_sums
+        wJx, wJd, wJp = w[:, None] * Jx, w[:, None] * Jd, w[:, None] * Jp
+        A = np.zeros((n_cam, n_cam))
+        A[:6, :6] = Jx.T @ wJx
+        A[:6, 6:] = sums(self.by_view, wJx, Jd).transpose(1, 0, 2).reshape(6, 6 * V)
+        A[6:, :6] = A[:6, 6:].T
+        views = np.arange(1, V + 1)
+        A.reshape(1 + V, 6, 1 + V, 6)[views, :, views, :] = sums(self.by_view, wJd, Jd)
+        C = sums(self.by_track, Jp, wJp)
+        wr = w * r
+        gc = np.concatenate([Jx.T @ wr, (self.by_view @ (Jd * wr[:, None])).ravel()])
+        gp = self.by_track @ (wJp * r[:, None])
+        BX = sums(self.by_track, wJx, Jp).transpose(1, 0, 2)                   # (6, T, 3)
+        BD = (wJd[:, :, None] * Jp[:, None, :]).reshape(n, 2, 6, 3).sum(axis=1)  # per sight
+        if not self.dense_B:
+            values = np.concatenate([BX.ravel(), BD.ravel()])
+            if self.one_sight:
+                B = sparse.csr_matrix((values[self.b_perm], self.pattern.indices,
+                                            self.pattern.indptr), shape=(n_cam, 3 * T))
+            else:
+                B = sparse.csr_matrix((values, (self.b_rows, self.b_cols)),
+                                           shape=(n_cam, 3 * T))
+            return A, C, B, gc, gp
+        B = np.zeros((1 + V, 6, T, 3))
+        B[0] = BX
+        if self.one_sight:
+            B[1 + tr.view, :, tr.track, :] = BD
+        else:
+            np.add.at(B, (1 + tr.view, slice(None), tr.track), BD)
+        return A, C, B.reshape(n_cam, 3 * T), gc, gp
+
+    def schur_product(self, B, Ci):
+        """``(B · blockdiag(Ci), B · blockdiag(Ci) · Bᵀ)`` for the (T, 3, 3) inverse point
+        blocks ``Ci``: the first in B's kind, the second a dense array."""
+        from scipy import sparse
+
+        T, n_cam = self.T, self.n_cam
+        if self.dense_B:
+            BCi = np.matmul(B.reshape(n_cam, T, 1, 3), Ci[None]).reshape(n_cam, 3 * T)
+            return BCi, BCi @ B.T
+        BCi = B @ sparse.bsr_matrix((Ci, np.arange(T), np.arange(T + 1)), shape=(3 * T, 3 * T))
+        return BCi, (BCi @ B.T).toarray()
 
 
 def refine_tracks_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
@@ -80,11 +238,9 @@ def refine_tracks_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray]
 
 
 def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
-    from scipy import sparse
-
     start = time.perf_counter()
     m = _Model(problem, mask)
-    tr, V, T, n = m.tr, m.V, m.T, m.n
+    tr, V, T = m.tr, m.V, m.T
     scale = max(float(np.max(np.linalg.norm(problem.t_B, axis=1))), 1e-9)
     used = np.zeros(V, dtype=bool)
     used[tr.view] = True
@@ -95,72 +251,9 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     sig_r = max(1.4826 * float(np.median(np.abs(r))), 1e-12)
     sig_phi, sig_b = max(10 * sig_r, 1e-6), max(1e-2 * scale, 1e-12)
     n_cam = 6 + 6 * V
-    rows = np.arange(2 * n)
-    view_rows = np.repeat(tr.view, 2)
-    track_rows = np.repeat(tr.track, 2)
     iters = 0
     Sinv = np.full((n_cam, n_cam), np.nan)
-
-    def jacobians(px_, d_, pts_):
-        """Dense (2n, 6) for X, (2n, 6) for the row's own view, (2n, 3) for its own point."""
-        Jx, Jd, Jp = np.empty((2 * n, 6)), np.empty((2 * n, 6)), np.empty((2 * n, 3))
-        X = X_step(X0, px_)
-        for k in range(6):
-            h = 1e-6 if k < 3 else 1e-6 * scale
-            e = np.zeros(6)
-            e[k] = h
-            Jx[:, k] = (m.residuals(X_step(X0, px_ + e), d_, pts_)
-                        - m.residuals(X_step(X0, px_ - e), d_, pts_)).reshape(-1) / (2 * h)
-            D = np.zeros_like(d_)
-            D[:, k] = h
-            Jd[:, k] = (m.residuals(X, d_ + D, pts_)
-                        - m.residuals(X, d_ - D, pts_)).reshape(-1) / (2 * h)
-        for k in range(3):
-            h = 1e-6 * scale
-            Pp = np.zeros_like(pts_)
-            Pp[:, k] = h
-            Jp[:, k] = (m.residuals(X, d_, pts_ + Pp)
-                        - m.residuals(X, d_, pts_ - Pp)).reshape(-1) / (2 * h)
-        return Jx, Jd, Jp
-
-    cam_cols = np.concatenate([np.tile(np.arange(6), (2 * n, 1)),
-                               6 + 6 * view_rows[:, None] + np.arange(6)[None]], axis=1).ravel()
-    pt_cols = (3 * track_rows[:, None] + np.arange(3)[None]).ravel()
-
-    # B = JcᵀWJp is dense where every view sees every point (a board seen whole), and then kept
-    # dense while it is small (sparse products of that dense matrix were half of the
-    # refinement's time on kuka_1); sparse where the tracks are short (natural features, or
-    # a board's tracks cut by the held-out motions of a fold: 3.0 s sparse, 4.1 s dense).
-    # B's nonzeros: X's 6 rows in every point's 3 columns, and each observation's view's 6.
-    dense_B = (n_cam * 3 * T <= DENSE_B_MAX
-               and 18 * (T + n) >= DENSE_B_MIN_FILL * n_cam * 3 * T)
-
-    def schur_product(B, Ci):
-        """``(B · blockdiag(Ci), B · blockdiag(Ci) · Bᵀ)`` for the (T, 3, 3) inverse point
-        blocks ``Ci``: the first in B's kind, the second a dense array."""
-        if dense_B:
-            BCi = np.matmul(B.reshape(n_cam, T, 1, 3), Ci[None]).reshape(n_cam, 3 * T)
-            return BCi, BCi @ B.T
-        BCi = B @ sparse.bsr_matrix((Ci, np.arange(T), np.arange(T + 1)), shape=(3 * T, 3 * T))
-        return BCi, (BCi @ B.T).toarray()
-
-    def blocks(Jx, Jd, Jp, w, r):
-        """The normal equations' blocks at weights ``w``: A = JcᵀWJc over X and the
-        corrections (dense, no prior), C (T, 3, 3) each point's JpᵀWJp, B = JcᵀWJp (dense or
-        sparse, ``dense_B``), and the gradients JcᵀWr, (T, 3) JpᵀWr."""
-        Jc = sparse.csr_matrix((np.concatenate([Jx, Jd], axis=1).ravel(),
-                                (np.repeat(rows, 12), cam_cols)), shape=(2 * n, n_cam))
-        Jps = sparse.csr_matrix((Jp.ravel(), (np.repeat(rows, 3), pt_cols)),
-                                shape=(2 * n, 3 * T))
-        WJc = (sparse.diags(w) @ Jc).tocsr()
-        A = np.asarray((Jc.T @ WJc).todense())
-        wJp = w[:, None] * Jp
-        C = np.zeros((T, 3, 3))
-        np.add.at(C, track_rows, Jp[:, :, None] * wJp[:, None, :])
-        gp = np.zeros((T, 3))
-        np.add.at(gp, track_rows, wJp * r[:, None])
-        B = WJc.T @ Jps
-        return A, C, (B.toarray() if dense_B else B.tocsr()), Jc.T @ (w * r), gp
+    normal = _Normal(tr, V)
 
     unresolved: tuple = ()
     for rnd in range(vce_rounds):
@@ -179,7 +272,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
             px_, d_, pts_ = st
             r = m.residuals(X_step(X0, px_), d_, pts_).reshape(-1)
             w = _weights(r, LOSS, f_scale) / sig_r ** 2
-            A, C, B, gc, gp = blocks(*jacobians(px_, d_, pts_), w, r)
+            A, C, B, gc, gp = normal.blocks(*m.jacobians(X0, px_, d_, pts_), w, r)
             A += np.diag(prior)
             gc += prior * np.concatenate([np.zeros(6), d_.ravel()])
             Dc = np.maximum(np.diag(A), 1e-300)
@@ -189,7 +282,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                 Cl = C + lam * np.einsum("ti,ij->tij", Dp, np.eye(3))
                 try:
                     Ci = np.linalg.inv(Cl)
-                    BCi, BCiBt = schur_product(B, Ci)
+                    BCi, BCiBt = normal.schur_product(B, Ci)
                     S = A + lam * np.diag(Dc) - BCiBt
                     dc = np.linalg.solve(S, -(gc - BCi @ gp.reshape(-1)))
                 except np.linalg.LinAlgError:
@@ -207,10 +300,10 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)
         w = w0 / sig_r ** 2
-        A, C, B, _, _ = blocks(*jacobians(px, d, pts), w, r)
+        A, C, B, _, _ = normal.blocks(*m.jacobians(X0, px, d, pts), w, r)
         A += np.diag(prior)
         Ci = np.linalg.pinv(C, hermitian=True)
-        S = A - schur_product(B, Ci)[1]
+        S = A - normal.schur_product(B, Ci)[1]
         Sinv = np.linalg.pinv(S, hermitian=True)
         (sig_r, sig_phi, sig_b), done, unresolved = variance_components(
             r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
