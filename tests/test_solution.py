@@ -89,6 +89,24 @@ def test_summary_and_repr_name_the_quaternion_order(problem):
     assert "motion" in sol.summary(per_motion=True)
 
 
+def test_right_jacobians_and_skews():
+    """``exp([w + dw]×) = exp([w]×) exp([J_r(w) dw]×)`` to second order in ``dw``, for angles
+    from 1e-9 (the series) to near π; ``skews`` is the cross product."""
+    from bbhec.geometry import R_from_rotvecs, right_jacobians, skews
+
+    rng = np.random.default_rng(11)
+    for angle in (1e-9, 1e-5, 1e-3, 0.3, 2.0, 3.1):
+        w = rng.normal(size=(8, 3))
+        w *= angle / np.linalg.norm(w, axis=1, keepdims=True)
+        dw = 1e-6 * rng.normal(size=(8, 3))
+        J = right_jacobians(w)
+        lhs = R_from_rotvecs(w + dw)
+        rhs = R_from_rotvecs(w) @ R_from_rotvecs(np.einsum("nij,nj->ni", J, dw))
+        assert np.abs(lhs - rhs).max() < 1e-11, angle
+        v = rng.normal(size=(8, 3))
+        assert np.allclose(np.einsum("nij,nj->ni", skews(w), v), np.cross(w, v), atol=1e-15)
+
+
 def test_quaternion_and_rotvec_conversions():
     rng = np.random.default_rng(5)
     for _ in range(200):

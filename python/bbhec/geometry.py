@@ -12,6 +12,8 @@ import numpy as np
 
 __all__ = [
     "R_from_rotvecs",
+    "right_jacobians",
+    "skews",
     "sampson_distances",
     "inv_T",
     "make_T",
@@ -146,6 +148,28 @@ def R_from_rotvecs(w: np.ndarray) -> np.ndarray:
     R[:, 1, 2] -= aw[:, 0]
     R[:, 2, 1] += aw[:, 0]
     return R
+
+
+def skews(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``[v]×`` (..., 3, 3) of a stack (..., 3) of vectors."""
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return K
+
+
+def right_jacobians(w: np.ndarray) -> np.ndarray:
+    """SO(3)'s right Jacobians (n, 3, 3) of a stack (n, 3) of rotation vectors, the ``J_r`` of
+    ``exp([w + dw]×) ≈ exp([w]×) exp([J_r dw]×)`` (``R_from_rotvecs``' exponential):
+    ``I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²``, the series near 0."""
+    th2 = np.einsum("ni,ni->n", w, w)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
+    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / ths ** 3)
+    K = skews(w)
+    return np.eye(3)[None] - a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
 def quat_wxyz_from_R(R: np.ndarray) -> np.ndarray:

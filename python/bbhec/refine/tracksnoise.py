@@ -32,7 +32,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..geometry import R_from_rotvecs
+from ..geometry import R_from_rotvecs, right_jacobians, skews
 from .lm import levenberg_marquardt
 from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
@@ -49,27 +49,6 @@ LOSS_SCALE = 2.0
 #: least fill (its nonzeros over its size) to do so.
 DENSE_B_MAX = 4_000_000
 DENSE_B_MIN_FILL = 0.5
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) cross-product matrices ``[v]×`` of (n, 3) vectors."""
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return K
-
-
-def _right_jacobian(w: np.ndarray) -> np.ndarray:
-    """SO(3)'s right Jacobians (n, 3, 3) of (n, 3) rotation vectors:
-    ``I − (1 − cos θ)/θ² [w]× + (θ − sin θ)/θ³ [w]×²`` (the series near 0)."""
-    th2 = np.einsum("ni,ni->n", w, w)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths ** 2)
-    b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - np.sin(ths)) / ths ** 3)
-    K = _skew(w)
-    return np.eye(3)[None] - a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
 class _Model:
@@ -103,9 +82,9 @@ class _Model:
         G = (Et - np.einsum("nki,ni->nk", Et, u)[:, :, None] * u[:, None, :]) / norm[:, None, None]
         GRt = G @ R_X.T                                                     # G R_Xᵀ
         J_p = np.einsum("nki,nji->nkj", GRt, np.einsum("nij,njk->nik", R_v, R_E))  # G R_cᵀ
-        J_w = np.einsum("nki,nij->nkj", G, _skew(p)) @ _right_jacobian(px[None, :3])[0]
-        J_phi = np.einsum("nki,nij,njl->nkl", GRt, _skew(y),
-                          _right_jacobian(d[:, :3])[tr.view])
+        J_w = np.einsum("nki,nij->nkj", G, skews(p)) @ right_jacobians(px[None, :3])[0]
+        J_phi = np.einsum("nki,nij,njl->nkl", GRt, skews(y),
+                          right_jacobians(d[:, :3])[tr.view])
         J_beta = -np.einsum("nki,nji->nkj", GRt, R_E)                      # −G R_Xᵀ R_Eᵀ
         Jx = np.concatenate([J_w, -GRt], axis=2).reshape(-1, 6)
         Jd = np.concatenate([J_phi, J_beta], axis=2).reshape(-1, 6)
@@ -199,10 +178,9 @@ class _Normal:
             values = np.concatenate([BX.ravel(), BD.ravel()])
             if self.one_sight:
                 B = sparse.csr_matrix((values[self.b_perm], self.pattern.indices,
-                                            self.pattern.indptr), shape=(n_cam, 3 * T))
+                                       self.pattern.indptr), shape=(n_cam, 3 * T))
             else:
-                B = sparse.csr_matrix((values, (self.b_rows, self.b_cols)),
-                                           shape=(n_cam, 3 * T))
+                B = sparse.csr_matrix((values, (self.b_rows, self.b_cols)), shape=(n_cam, 3 * T))
             return A, C, B, gc, gp
         B = np.zeros((1 + V, 6, T, 3))
         B[0] = BX
@@ -250,10 +228,10 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     r = m.residuals(X0, d, pts).reshape(-1)
     sig_r = max(1.4826 * float(np.median(np.abs(r))), 1e-12)
     sig_phi, sig_b = max(10 * sig_r, 1e-6), max(1e-2 * scale, 1e-12)
-    n_cam = 6 + 6 * V
+    normal = _Normal(tr, V)
+    n_cam = normal.n_cam
     iters = 0
     Sinv = np.full((n_cam, n_cam), np.nan)
-    normal = _Normal(tr, V)
 
     unresolved: tuple = ()
     for rnd in range(vce_rounds):
