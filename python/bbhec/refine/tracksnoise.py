@@ -32,7 +32,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..geometry import R_from_rotvecs, right_jacobians, skews
+from ..geometry import R_from_rotvecs, right_jacobians
 from .lm import levenberg_marquardt
 from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
@@ -71,7 +71,8 @@ class _Model:
         tr = self.tr
         R_X = X0[:3, :3] @ R_from_rotvecs(px[None, :3])[0]
         t_X = X0[:3, 3] + px[3:6]
-        R_E = R_from_rotvecs(d[:, :3])[tr.view]                          # (n, 3, 3)
+        R_E_views = R_from_rotvecs(d[:, :3])
+        R_E = R_E_views[tr.view]                                            # (n, 3, 3)
         R_v, c_v = self.W[tr.view, :3, :3], self.W[tr.view, :3, 3]
         q = np.einsum("nji,nj->ni", R_v, pts[tr.track] - c_v)
         y = np.einsum("nji,nj->ni", R_E, q - d[tr.view, 3:])
@@ -81,9 +82,11 @@ class _Model:
         Et = np.stack([self.e1, self.e2], axis=1)                          # (n, 2, 3)
         G = (Et - np.einsum("nki,ni->nk", Et, u)[:, :, None] * u[:, None, :]) / norm[:, None, None]
         GRt = G @ R_X.T                                                     # G R_Xᵀ
-        J_p = np.einsum("nki,nji->nkj", GRt, np.einsum("nij,njk->nik", R_v, R_E))  # G R_cᵀ
-        J_w = np.einsum("nki,nij->nkj", G, skews(p)) @ right_jacobians(px[None, :3])[0]
-        J_phi = np.einsum("nki,nij,njl->nkl", GRt, skews(y),
+        # G R_cᵀ = G R_Xᵀ (R_v R_E)ᵀ, with R_v R_E formed per view; a row a of a matrix
+        # times [v]× is a × v.
+        J_p = np.einsum("nki,nji->nkj", GRt, (self.W[:, :3, :3] @ R_E_views)[tr.view])
+        J_w = np.cross(G, p[:, None, :]) @ right_jacobians(px[None, :3])[0]
+        J_phi = np.einsum("nki,nij->nkj", np.cross(GRt, y[:, None, :]),
                           right_jacobians(d[:, :3])[tr.view])
         J_beta = -np.einsum("nki,nji->nkj", GRt, R_E)                      # −G R_Xᵀ R_Eᵀ
         Jx = np.concatenate([J_w, -GRt], axis=2).reshape(-1, 6)
