@@ -43,7 +43,8 @@
 //!   depth 5 took 36 s in full tests; with the cascade 8 s. On problems of at least
 //!   `2 MID_FACTOR` times `second_order_prefilter` correspondences a middle tier of the
 //!   second-order test follows the prefilter, and the full test runs only on cubes whose
-//!   bound reaches `DEFER_STAGE` (see [`MID_FACTOR`]). On the small problems (at most
+//!   bound reaches `DEFER_STAGE` (see [`MID_FACTOR`]) and at the depths where it prunes most
+//!   of the cubes the middle tier keeps ([`FULL_PRUNE_RATE`]). On the small problems (at most
 //!   `second_order_prefilter` correspondences) a cube's hints are first tested alone over the
 //!   full problem ([`HINT_STAGE_MAX_CORRESPONDENCES`]), and the second-order test has a
 //!   prefilter of its own ([`SMALL_PREFILTER`]).
@@ -239,7 +240,8 @@ const DEFER_STAGE: f64 = SECOND_STAGE;
 /// `second_order_prefilter` correspondences, a cube the prefilter keeps is tested over that
 /// many (those nearest to cutting the full first-order test's witness) before the full test,
 /// and the full test runs only where the middle one keeps a cube whose bound already reaches
-/// `DEFER_STAGE` of the threshold (and in decision mode). A test's cost is mostly building
+/// `DEFER_STAGE` of the threshold (and in decision mode, and at the depths of
+/// [`FULL_PRUNE_RATE`]). A test's cost is mostly building
 /// the rows of every correspondence it uses (`perf` on kuka_1: 6.2 ms of rows per full test
 /// of 13,804, 0.9 ms for 2048), and before that stage the full test mostly repeats the
 /// middle one's verdict on the cubes that hold `L` down; after it (the deferred cubes, which
@@ -249,6 +251,31 @@ const MID_FACTOR: usize = 4;
 /// Most cutting-plane rounds of a staged test (one that needs more proves nothing: it only
 /// raises a bound).
 const BOUND_ROUNDS: usize = 8;
+/// The full second-order test after the middle tier ([`MID_FACTOR`]) also on the cubes whose
+/// bound is below `DEFER_STAGE`, at the depths where it pays: where, of the cubes of the
+/// depth that the middle tier kept and the full test then tested, at least this fraction
+/// were pruned by it. The tiers' correspondences are those nearest to cutting the cube's
+/// first-order witness, which suffice near a well-determined optimum; where the `L∞` optimum
+/// is flat in some direction of the rotation (a valley of near-optimal rotations), the proof
+/// that a cube of the valley is above the threshold needs rows of many more, and the middle
+/// tier keeps them level after level. Measured with the full test run as well on every cube
+/// the middle tier kept (`--tol 1e-2`): on RWHE-Calib's kuka_2 (board corners, 11,016
+/// correspondences, not shipped; `min_t E` within 0.001 % of `E` over 0.013 rad of one
+/// rotation axis) it would have pruned 72-99.8 % of them at depths 8-14 (2,383 of 2,385 at
+/// depth 11); on kuka_1 0-39 % (depths 6-11, 20-32 cubes each), koide_calib_a 13-34 %, and
+/// kuka_3 (2,464) 0-5 % below depth 5. A pruned cube saves its children's tests, each at
+/// least a middle tier's, so a rate above one half pays.
+const FULL_PRUNE_RATE: f64 = 0.5;
+/// The cubes of a depth that the full test samples (one in this many, by the cube's own
+/// hash) to measure the rate of [`FULL_PRUNE_RATE`], while the depth has fewer than
+/// [`FULL_SAMPLES_ENOUGH`] measured cubes or its rate is above it.
+const FULL_SAMPLE: u64 = 8;
+/// The measured cubes of a depth that decide its rate; with fewer, the depth takes the
+/// decision of the depth above (rates rise with depth inside a valley).
+const FULL_SAMPLES_MIN: u64 = 8;
+/// The measured cubes after which a depth whose rate is below [`FULL_PRUNE_RATE`] is no longer
+/// sampled.
+const FULL_SAMPLES_ENOUGH: u64 = 64;
 
 /// A candidate for `U` from a feasible cube: its centre rotation, the test's witness and the
 /// step of the polish.
@@ -358,6 +385,9 @@ struct Work {
     whole_s: f64,
     /// Wall seconds of the cube's whole test (its children's predicted cost, [`Node::cost`]).
     seconds: f64,
+    /// Where the full second-order test followed the middle tier by the rule of
+    /// [`FULL_PRUNE_RATE`] (not by the cube's bound): whether it pruned the cube.
+    after_mid: Option<bool>,
 }
 
 // Transient (one per cube of a batch): the size of the feasible variant does not matter.
@@ -408,6 +438,26 @@ fn sibling_hints(siblings: &mut Hints, certificate: &[u32]) {
     }
     let h = Hints::from_slice(&ks[..n]);
     *siblings = Hints::from_slice(&h.as_slice()[..h.as_slice().len().min(SIBLING_HINTS)]);
+}
+
+/// Per depth, from `after_mid` (per depth: the cubes that the middle tier kept and the full
+/// second-order test then tested, and how many it pruned): whether the full test follows the
+/// middle tier on every cube of the depth, and whether the depth is still sampled (see
+/// [`FULL_PRUNE_RATE`]). A depth of fewer than [`FULL_SAMPLES_MIN`] measured cubes takes the
+/// decision of the depth above; one whose rate is below the threshold after
+/// [`FULL_SAMPLES_ENOUGH`] is no longer sampled.
+fn full_depths(after_mid: &[[u64; 2]]) -> Vec<(bool, bool)> {
+    let mut out: Vec<(bool, bool)> = Vec::with_capacity(after_mid.len());
+    for &[n, pruned] in after_mid {
+        let rate_high = pruned as f64 >= FULL_PRUNE_RATE * n as f64;
+        let full = if n >= FULL_SAMPLES_MIN {
+            rate_high
+        } else {
+            out.last().is_some_and(|f| f.0)
+        };
+        out.push((full, n < FULL_SAMPLES_ENOUGH || rate_high));
+    }
+    out
 }
 
 /// `m[i]` = the least bound of `nodes[..=i]`.
@@ -585,6 +635,12 @@ struct Search<'a> {
     lower: f64,
     /// The thread-scaling model (`BBHEC_SCHEDULE`).
     schedule: Schedule,
+    /// Per depth: the cubes that the middle tier kept and the full second-order test then
+    /// tested by the rule of [`FULL_PRUNE_RATE`], and how many of them it pruned.
+    after_mid: Vec<[u64; 2]>,
+    /// Per depth, from the batches before this one: whether the full test follows the middle
+    /// tier on every cube (`FULL_PRUNE_RATE`), and whether the depth is still sampled.
+    full_depths: Vec<(bool, bool)>,
 }
 
 impl<'a> Search<'a> {
@@ -684,6 +740,8 @@ impl<'a> Search<'a> {
             last_progress: Instant::now(),
             lower: 0.0,
             schedule: Schedule::new(),
+            after_mid: Vec::new(),
+            full_depths: Vec::new(),
         }
     }
 
@@ -979,8 +1037,14 @@ impl<'a> Search<'a> {
         let only_subset = self.coarse_subset && node.cube.half_side > self.options.coarse_half_side;
         let second_order = node.cube.half_side <= self.second_half_side(long);
         // The full second-order test after the middle tier only where it pays: once the
-        // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), and in decision mode.
-        let full = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
+        // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), in decision mode, and at the
+        // depths where it prunes most of the cubes the middle tier keeps (`FULL_PRUNE_RATE`).
+        let by_bound = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
+        let adaptive =
+            !by_bound && second_order && self.second_mid.is_some() && self.full_after_mid(node);
+        let full = by_bound || adaptive;
+        // Whether the full test ran after the middle tier kept the cube, and pruned it.
+        let mut after_mid = None;
         let tested = with_scratch(|s| {
             let mut warm = node.warm;
             let mut subset = None;
@@ -1218,6 +1282,7 @@ impl<'a> Search<'a> {
                             full,
                             false,
                             &mut second,
+                            &mut after_mid,
                         );
                         second.tests += 1;
                         second.pruned += pruned as u64;
@@ -1235,6 +1300,7 @@ impl<'a> Search<'a> {
                         inherited.as_ref(),
                         full,
                         &mut second,
+                        &mut after_mid,
                     ),
                 };
                 times[1] += clock.elapsed().as_secs_f64() - before;
@@ -1286,7 +1352,7 @@ impl<'a> Search<'a> {
                 let before = clock.elapsed().as_secs_f64();
                 let mut c = SecondOrderCounts::default();
                 if self.second_order_infeasible(
-                    &rotation, delta, level, &tbox, &t, false, full, true, &mut c,
+                    &rotation, delta, level, &tbox, &t, false, full, true, &mut c, &mut None,
                 ) {
                     lb = level;
                 }
@@ -1309,6 +1375,7 @@ impl<'a> Search<'a> {
             times,
             whole_s: self.schedule.now() - cpu,
             seconds: clock.elapsed().as_secs_f64(),
+            after_mid: after_mid.filter(|_| adaptive),
         };
         (tested, work)
     }
@@ -1330,6 +1397,7 @@ impl<'a> Search<'a> {
         inherited: Option<&second_order::TranslationBox>,
         full: bool,
         counts: &mut SecondOrderCounts,
+        after_mid: &mut Option<bool>,
     ) -> Option<second_order::TranslationBox> {
         // On a large problem, the box of the test over the `second_order_prefilter`
         // correspondences nearest to cutting the witness (a subset: valid, weaker), chosen
@@ -1366,6 +1434,7 @@ impl<'a> Search<'a> {
                     full,
                     false,
                     counts,
+                    after_mid,
                 ));
         counts.tests += 1;
         counts.pruned += pruned as u64;
@@ -1438,6 +1507,7 @@ impl<'a> Search<'a> {
         full: bool,
         prefilter: bool,
         counts: &mut SecondOrderCounts,
+        after_mid: &mut Option<bool>,
     ) -> bool {
         let query = SecondQuery {
             rotation,
@@ -1460,6 +1530,9 @@ impl<'a> Search<'a> {
             if pruned || !full {
                 return pruned;
             }
+            let pruned = self.with_full_scratch(|s| tier(&self.second, s));
+            *after_mid = Some(pruned);
+            return pruned;
         }
         self.with_full_scratch(|s| tier(&self.second, s))
     }
@@ -1504,6 +1577,20 @@ impl<'a> Search<'a> {
         {
             self.with_full_scratch(|s| self.second.choose(rotation, first.lens_values(), s));
         }
+    }
+
+    /// Whether the full second-order test follows the middle tier on `node` by the rule of
+    /// [`FULL_PRUNE_RATE`]: at a depth decided for it, or a sampled cube of a depth still
+    /// sampled. A depth not measured yet takes the decision of the deepest one above it. The
+    /// decisions change between batches only, so the answer is the same for any number of
+    /// threads.
+    fn full_after_mid(&self, node: &Node) -> bool {
+        let d = node.depth as usize;
+        let (full, sampled) = match self.full_depths.get(d) {
+            Some(&f) => f,
+            None => (self.full_depths.last().is_some_and(|f| f.0), true),
+        };
+        full || (sampled && (node.lp_seed(self.options.seed) >> 20).is_multiple_of(FULL_SAMPLE))
     }
 
     /// The level at which a cube kept at threshold `eps` with bound `lb` gets the second-order
@@ -1600,11 +1687,12 @@ impl<'a> Search<'a> {
                 next.reverse();
                 if std::env::var_os("BBHEC_DEBUG").is_some() {
                     eprintln!(
-                        "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.4}",
+                        "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.4} full after mid {:?}",
                         next.len(),
                         self.best.error.to_degrees(),
                         self.stats.cubes_visited,
-                        self.elapsed()
+                        self.elapsed(),
+                        self.after_mid
                     );
                 }
                 std::mem::swap(&mut frontier, &mut next);
@@ -1662,6 +1750,14 @@ impl<'a> Search<'a> {
                 self.stats.second_order_s += work.times[1];
                 self.stats.staged_s += work.times[2];
                 let node = batch[i];
+                if let Some(pruned) = work.after_mid {
+                    let d = node.depth as usize;
+                    if self.after_mid.len() <= d {
+                        self.after_mid.resize(d + 1, [0, 0]);
+                    }
+                    self.after_mid[d][0] += 1;
+                    self.after_mid[d][1] += pruned as u64;
+                }
                 // (Truncated: only consecutive siblings are compared.)
                 let number = self.stats.cubes_visited as u32;
                 self.stats.max_depth = self.stats.max_depth.max(node.depth);
@@ -1728,6 +1824,7 @@ impl<'a> Search<'a> {
                     }
                 }
             }
+            self.full_depths = full_depths(&self.after_mid);
             // Candidates: the centres of the most deeply feasible cubes.
             // (Probed during the next batch, below the `U` of now.)
             feasible.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
@@ -1961,6 +2058,27 @@ mod tests {
         assert_eq!(one.lower_bound, two.lower_bound);
         assert_eq!(one.stats.cubes_visited, two.stats.cubes_visited);
         assert_eq!(one.rotation, two.rotation);
+    }
+
+    /// The rule of [`FULL_PRUNE_RATE`]: a depth is decided by its own rate once measured on
+    /// [`FULL_SAMPLES_MIN`] cubes, by the depth above before that (none above: not full), and
+    /// is sampled until [`FULL_SAMPLES_ENOUGH`] cubes show a low rate.
+    #[test]
+    fn full_test_depths_follow_the_measured_prune_rate() {
+        let d = full_depths(&[[0, 0], [10, 5], [3, 0], [10, 4], [64, 31], [70, 40], [2, 0]]);
+        assert_eq!(
+            d,
+            vec![
+                (false, true),  // nothing measured, none above
+                (true, true),   // 5 of 10: at the rate
+                (true, true),   // too few: the depth above's
+                (false, true),  // 4 of 10: below
+                (false, false), // 31 of 64: below, enough measured
+                (true, true),   // 40 of 70
+                (true, true),   // too few: the depth above's
+            ]
+        );
+        assert!(full_depths(&[]).is_empty());
     }
 
     /// The memory budget of [`crate::Options::max_open_cubes`] assumes 240 bytes per open cube
