@@ -53,7 +53,7 @@ pub struct Options {
     /// ([`crate::second_order`]), which prunes where the first-order one cannot; `0` turns it
     /// off (the plain search of ALGORITHM.md §3–§4). Default `0.03`. On problems of at most
     /// `second_order_prefilter` correspondences a quarter of it is used (two levels finer,
-    /// where the test pays there; see `SMALL_SECOND_ORDER_DIVISOR` in `search/bnb.rs`).
+    /// where the test pays there; see `SMALL_SECOND_ORDER_DIVISOR` in `search/cube_test.rs`).
     pub second_order_half_side: f64,
     /// Where the second-order test keeps a cube, test it again with the products `ω_i t_j` as
     /// shared LP unknowns (sixteen instead of seven; [`crate::second_order`]): fewer cubes, more
@@ -69,7 +69,7 @@ pub struct Options {
     /// this many (those nearest to cutting the witness, a valid weaker test, and its
     /// translation box), and the full test only where that keeps the cube; on problems of at
     /// least 8 times as many, a middle tier over 4 times as many comes between (see
-    /// `MID_FACTOR` in `bnb.rs`). Default `256` (measured on kuka_1 at `--tol 1e-3`, 1 thread,
+    /// `MID_FACTOR` in `search/cube_test.rs`). Default `256` (measured on kuka_1 at `--tol 1e-3`, 1 thread,
     /// with the middle tier: `L ≥ 0.9 E` after 11.3-12.3 s with 256, 15.7 s with 512, 16.1 s
     /// with 128; before the middle tier 19.1 s with 1024, 22.2 s with 2048).
     pub second_order_prefilter: usize,

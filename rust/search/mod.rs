@@ -1,6 +1,9 @@
 //! The branch-and-bound search (ALGORITHM.md §4–§5): the search, its upper bounds and its seed.
 
 pub mod bnb;
+mod coarse;
+mod cube_test;
+mod node;
 pub(crate) mod pool;
 pub(crate) mod schedule;
 pub mod seed;
