@@ -15,6 +15,8 @@ pub(super) struct Pending {
     pub(super) step: f64,
 }
 
+/// An open cube of the search and what its ancestors' tests hand down to it (240 bytes, the
+/// record that [`crate::Options::max_open_cubes`] budgets).
 #[derive(Clone, Copy, Debug)]
 pub(super) struct Node {
     pub(super) cube: Cube,
