@@ -138,8 +138,12 @@ pub(super) const BOUND_ROUNDS: usize = 8;
 /// correspondences, not shipped; `min_t E` within 0.001 % of `E` over 0.013 rad of one
 /// rotation axis) it would have pruned 72-99.8 % of them at depths 8-14 (2,383 of 2,385 at
 /// depth 11); on kuka_1 0-39 % (depths 6-11, 20-32 cubes each), koide_calib_a 13-34 %, and
-/// kuka_3 (2,464) 0-5 % below depth 5. A pruned cube saves its children's tests, each at
-/// least a middle tier's, so a rate above one half pays.
+/// kuka_3 (2,464) 0-5 % below depth 5. A pruned cube saves the tests of its 8 children and
+/// of their descendants, which inside a valley go on for several levels, and a full test costs
+/// a few such tests (on kuka_1 6.2 ms of rows, against the cascade's ~1 ms per cube), so a
+/// rate above one half pays. The value is round, not tuned: any between 0.4 and 0.7 separates
+/// the sets above (kuka_1's depth 5, 28 of 35, is decided full as well, at no measured cost:
+/// 2.0-2.3 s against 2.1 s).
 pub(super) const FULL_PRUNE_RATE: f64 = 0.5;
 /// The cubes of a depth that the full test samples (one in this many, by the cube's own
 /// hash) to measure the rate of [`FULL_PRUNE_RATE`], while the depth has fewer than
