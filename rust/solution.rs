@@ -76,6 +76,12 @@ pub struct Stats {
     pub second_order_pruned: u64,
     /// LPs of the second-order tests and their translation boxes.
     pub second_order_lps: u64,
+    /// Cubes on which the full second-order test followed its middle tier (problems of at
+    /// least 8 times `second_order_prefilter` correspondences) by the measured prune rate of
+    /// their depth, not by their bound (`FULL_PRUNE_RATE` in `search/cube_test.rs`).
+    pub full_after_mid_tests: u64,
+    /// Of those, the cubes it pruned (counted in `second_order_pruned` too).
+    pub full_after_mid_pruned: u64,
     /// Cubes tested at each depth (index = level; the initial cubes are level 0).
     pub cubes_per_depth: Vec<u64>,
     /// Time in the first-order (pruning) tests, seconds summed over the threads.

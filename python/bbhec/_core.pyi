@@ -68,7 +68,9 @@ def solve(
     "node_limit" | "cancelled" | "resolution_limit"), errors (N,) rad, support (K,) int64, max_translation
     (resolved t_max), stats {cubes_visited, cubes_pruned, lps, cut_rounds, max_depth,
     min_size_cubes, ub_updates, staged_tests, second_order_tests, second_order_pruned,
-    second_order_lps, depth_first_batches, cubes_per_depth (list, cubes tested per level),
+    second_order_lps, full_after_mid_tests, full_after_mid_pruned (cubes where the full
+    second-order test followed its middle tier by its depth's measured prune rate, and those it
+    pruned), depth_first_batches, cubes_per_depth (list, cubes tested per level),
     first_order_s, second_order_s, staged_s (seconds in each test, summed over the threads),
     wall_time_s, threads}, options (every option used, resolved).
     Raises ValueError with a message naming the array and the fault on bad input

@@ -714,6 +714,8 @@ impl<'a> Search<'a> {
                     }
                     self.after_mid[d][0] += 1;
                     self.after_mid[d][1] += pruned as u64;
+                    self.stats.full_after_mid_tests += 1;
+                    self.stats.full_after_mid_pruned += pruned as u64;
                 }
                 // (Truncated: only consecutive siblings are compared.)
                 let number = self.stats.cubes_visited as u32;
@@ -939,5 +941,18 @@ mod tests {
         assert_eq!(one.lower_bound, two.lower_bound);
         assert_eq!(one.stats.cubes_visited, two.stats.cubes_visited);
         assert_eq!(one.rotation, two.rotation);
+        // The full second-order test after the middle tier by the measured prune rate
+        // (`FULL_PRUNE_RATE`): it ran here, and on the same cubes with one and two threads.
+        assert!(one.stats.full_after_mid_tests > 0);
+        assert!(one.stats.full_after_mid_pruned <= one.stats.full_after_mid_tests);
+        assert_eq!(
+            one.stats.full_after_mid_tests,
+            two.stats.full_after_mid_tests
+        );
+        assert_eq!(
+            one.stats.full_after_mid_pruned,
+            two.stats.full_after_mid_pruned
+        );
+        assert_eq!(plain.stats.full_after_mid_tests, 0);
     }
 }
