@@ -124,7 +124,7 @@ const POLISH_ITERATIONS: usize = 60;
 /// bound of every cube is due again at its next level, so it is lost for these cubes only.
 /// The count is taken at the batch's start, so the schedule is the same for any number of
 /// threads.
-pub(super) const STAGED_AFTER_CUBES: u64 = 8192;
+const STAGED_AFTER_CUBES: u64 = 8192;
 /// Batches that start after this many cubes have been visited give the second-order test on
 /// small problems to cubes of up to [`LONG_SECOND_ORDER_FACTOR`](super::cube_test::LONG_SECOND_ORDER_FACTOR) x `second_order_half_side`
 /// (0.06 rad by default: depth 4 instead of 7). A search that long is in a cluster that the

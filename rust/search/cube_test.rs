@@ -14,7 +14,7 @@ use std::cell::RefCell;
 use std::time::Instant;
 
 /// Bisection steps per cube when bounding the cubes left by a limit or at the minimum size.
-pub(super) const BOUND_STEPS: usize = 12;
+const BOUND_STEPS: usize = 12;
 /// The staged level of a kept cube: `threshold − BOUND_STAGE · δ` (`δ` its uncertainty angle).
 /// Its test at `α = level + δ` is infeasible iff `min_t E(R_c, t) > threshold − (BOUND_STAGE − 1)δ`
 /// (the cone test is exact at the centre rotation), which holds for every cube once `U` is within
@@ -23,13 +23,13 @@ pub(super) const BOUND_STEPS: usize = 12;
 /// fails, the centre with the test's witness beats the threshold: a candidate for `U`.
 /// (Measured on the README sample and koide_calib_a: 1.25 raises `L` further than 1.5 and 2 at
 /// the same cost, and no staged test failed once `U` was the seed's.)
-pub(super) const BOUND_STAGE: f64 = 1.25;
+const BOUND_STAGE: f64 = 1.25;
 /// A kept cube is tested at its staged level when its bound lags the threshold by more than
 /// `BOUND_LAG` times the distance of that level. Every level halves `δ`, so 1.5 tests the kept
 /// cubes of every level (3 would test every other level: measured on the README sample at
 /// rel_tol 0.1, +1.8% instructions for every other level, +2.8% for every level, which doubles
 /// how often `L` rises).
-pub(super) const BOUND_LAG: f64 = 1.5;
+const BOUND_LAG: f64 = 1.5;
 /// On problems of at most `second_order_prefilter` correspondences (no prefilter: each
 /// second-order test builds the rows of every correspondence, after the full first-order
 /// test), the second-order test starts at cubes of `second_order_half_side` divided by this,
@@ -102,10 +102,10 @@ pub(super) const SMALL_PREFILTER_MIN_FACTOR: usize = 4;
 /// The first level of the second-order staged test, a fraction of the threshold
 /// ([`Search::second_order_level`]). Above 0.9 by more than the default tolerance, so that
 /// the bound it proves, `0.92 (1 − rel_tol) U`, is at least `0.9 E` (0.9 gave 0.8991 E).
-pub(super) const SECOND_STAGE: f64 = 0.92;
+const SECOND_STAGE: f64 = 0.92;
 /// No second-order staged test where the bound is within this fraction of the threshold (the
 /// search's own pruning closes that gap).
-pub(super) const SECOND_STAGE_GAP: f64 = 0.02;
+const SECOND_STAGE_GAP: f64 = 0.02;
 /// Best-first on the proven bound, in two buckets: a kept cube whose bound is at least this
 /// fraction of the threshold has its children deferred until every other open cube is done
 /// (the level of the second-order staged test, so that the bound of every cube that passed
@@ -148,13 +148,13 @@ pub(super) const FULL_PRUNE_RATE: f64 = 0.5;
 /// The cubes of a depth that the full test samples (one in this many, by the cube's own
 /// hash) to measure the rate of [`FULL_PRUNE_RATE`], while the depth has fewer than
 /// [`FULL_SAMPLES_ENOUGH`] measured cubes or its rate is above it.
-pub(super) const FULL_SAMPLE: u64 = 8;
+const FULL_SAMPLE: u64 = 8;
 /// The measured cubes of a depth that decide its rate; with fewer, the depth takes the
 /// decision of the depth above (rates rise with depth inside a valley).
-pub(super) const FULL_SAMPLES_MIN: u64 = 8;
+const FULL_SAMPLES_MIN: u64 = 8;
 /// The measured cubes after which a depth whose rate is below [`FULL_PRUNE_RATE`] is no longer
 /// sampled.
-pub(super) const FULL_SAMPLES_ENOUGH: u64 = 64;
+const FULL_SAMPLES_ENOUGH: u64 = 64;
 
 /// What the tests of one cube counted and how long they took (thread-seconds: the first-order
 /// test, the second-order test, the staged test).
@@ -208,7 +208,7 @@ pub(super) fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
 
 /// `siblings` after a cube pruned by the lenses of `certificate`: those first, then the
 /// earlier ones, at most [`SIBLING_HINTS`].
-pub(super) fn sibling_hints(siblings: &mut Hints, certificate: &[u32]) {
+fn sibling_hints(siblings: &mut Hints, certificate: &[u32]) {
     let mut ks = [0u32; 2 * SIBLING_HINTS];
     let mut n = 0;
     for &k in certificate.iter().chain(siblings.as_slice()) {
