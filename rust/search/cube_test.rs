@@ -202,6 +202,7 @@ thread_local! {
         RefCell::new(second_order::Scratch::default());
 }
 
+#[inline]
 pub(super) fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     SCRATCH.with(|s| f(&mut s.borrow_mut()))
 }

@@ -54,6 +54,7 @@ impl PackedBox {
         hi: [f32::NAN; 3],
     };
 
+    #[inline]
     pub(super) fn pack(b: Option<&second_order::TranslationBox>) -> PackedBox {
         let Some(b) = b else {
             return PackedBox::NONE;
@@ -80,6 +81,7 @@ impl PackedBox {
         }
     }
 
+    #[inline]
     pub(super) fn unpack(&self) -> Option<second_order::TranslationBox> {
         (!self.lo[0].is_nan()).then(|| second_order::TranslationBox {
             lo: self.lo.map(f64::from),
@@ -90,6 +92,7 @@ impl PackedBox {
 
 impl Node {
     /// A seed for the LP's random order that depends on the cube alone (not on the schedule).
+    #[inline]
     pub(super) fn lp_seed(&self, seed: u64) -> u64 {
         let mut h = seed ^ 0xD6E8_FEB8_6659_FD93;
         for v in self
