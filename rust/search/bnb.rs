@@ -714,8 +714,6 @@ impl<'a> Search<'a> {
                     }
                     self.after_mid[d][0] += 1;
                     self.after_mid[d][1] += pruned as u64;
-                    self.stats.full_after_mid_tests += 1;
-                    self.stats.full_after_mid_pruned += pruned as u64;
                 }
                 // (Truncated: only consecutive siblings are compared.)
                 let number = self.stats.cubes_visited as u32;
@@ -881,6 +879,8 @@ impl<'a> Search<'a> {
         self.stats.second_order_tests = self.second_counts.tests;
         self.stats.second_order_pruned = self.second_counts.pruned;
         self.stats.second_order_lps = self.second_counts.lps;
+        self.stats.full_after_mid_tests = self.after_mid.iter().map(|d| d[0]).sum();
+        self.stats.full_after_mid_pruned = self.after_mid.iter().map(|d| d[1]).sum();
         self.stats.wall_time_s = self.elapsed();
         self.schedule.print();
         let lower = lower.min(e);
