@@ -325,8 +325,10 @@ impl<'a> Search<'a> {
         // cube's bound reaches `DEFER_STAGE` (see `MID_FACTOR`), in decision mode, and at the
         // depths where it prunes most of the cubes the middle tier keeps (`FULL_PRUNE_RATE`).
         let by_bound = self.options.target_error.is_some() || node.lb >= DEFER_STAGE * eps;
-        let adaptive =
-            !by_bound && second_order && self.second_mid.is_some() && self.full_after_mid(node);
+        let adaptive = !by_bound
+            && second_order
+            && self.second_mid.is_some()
+            && self.full_after_mid(node, lp_seed);
         let full = by_bound || adaptive;
         // Whether the full test ran after the middle tier kept the cube, and pruned it.
         let mut after_mid = None;
@@ -864,18 +866,18 @@ impl<'a> Search<'a> {
         }
     }
 
-    /// Whether the full second-order test follows the middle tier on `node` by the rule of
-    /// [`FULL_PRUNE_RATE`]: at a depth decided for it, or a sampled cube of a depth still
-    /// sampled. A depth not measured yet takes the decision of the deepest one above it. The
+    /// Whether the full second-order test follows the middle tier on `node` (whose
+    /// [`Node::lp_seed`] is `hash`) by the rule of [`FULL_PRUNE_RATE`]: at a depth decided for
+    /// it, or a sampled cube of a depth still sampled. A depth not measured yet takes the decision of the deepest one above it. The
     /// decisions change between batches only, so the answer is the same for any number of
     /// threads.
-    fn full_after_mid(&self, node: &Node) -> bool {
+    fn full_after_mid(&self, node: &Node, hash: u64) -> bool {
         let d = node.depth as usize;
         let (full, sampled) = match self.full_depths.get(d) {
             Some(&f) => f,
             None => (self.full_depths.last().is_some_and(|f| f.0), true),
         };
-        full || (sampled && (node.lp_seed(self.options.seed) >> 20).is_multiple_of(FULL_SAMPLE))
+        full || (sampled && (hash >> 20).is_multiple_of(FULL_SAMPLE))
     }
 
     /// The level at which a cube kept at threshold `eps` with bound `lb` gets the second-order
