@@ -236,6 +236,14 @@ fn solution_dict<'py>(py: Python<'py>, s: &Solution, o: &Options) -> PyResult<Bo
     st.set_item("second_order_lps", s.stats.second_order_lps)?;
     st.set_item("full_after_mid_tests", s.stats.full_after_mid_tests)?;
     st.set_item("full_after_mid_pruned", s.stats.full_after_mid_pruned)?;
+    st.set_item(
+        "second_order_sibling_tests",
+        s.stats.second_order_sibling_tests,
+    )?;
+    st.set_item(
+        "second_order_sibling_pruned",
+        s.stats.second_order_sibling_pruned,
+    )?;
     st.set_item("depth_first_batches", s.stats.depth_first_batches)?;
     st.set_item("cubes_per_depth", s.stats.cubes_per_depth.clone())?;
     st.set_item("first_order_s", s.stats.first_order_s)?;

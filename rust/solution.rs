@@ -82,6 +82,13 @@ pub struct Stats {
     pub full_after_mid_tests: u64,
     /// Of those, the cubes it pruned (counted in `second_order_pruned` too).
     pub full_after_mid_pruned: u64,
+    /// Second-order tests over the correspondences whose rows proved the last pruned sibling
+    /// infeasible, run before the other tiers of each second-order test, the staged ones too
+    /// (`SecondSiblings` in `search/cube_test.rs`).
+    pub second_order_sibling_tests: u64,
+    /// Of those, the tests that proved their cube infeasible (at the threshold: counted in
+    /// `second_order_pruned` too; at a staged level: raised its bound).
+    pub second_order_sibling_pruned: u64,
     /// Cubes tested at each depth (index = level; the initial cubes are level 0).
     pub cubes_per_depth: Vec<u64>,
     /// Time in the first-order (pruning) tests, seconds summed over the threads.

@@ -70,6 +70,8 @@ def solve(
     min_size_cubes, ub_updates, staged_tests, second_order_tests, second_order_pruned,
     second_order_lps, full_after_mid_tests, full_after_mid_pruned (cubes where the full
     second-order test followed its middle tier by its depth's measured prune rate, and those it
+    pruned), second_order_sibling_tests, second_order_sibling_pruned (second-order tests over
+    the correspondences that proved the last pruned sibling infeasible, and the cubes they
     pruned), depth_first_batches, cubes_per_depth (list, cubes tested per level),
     first_order_s, second_order_s, staged_s (seconds in each test, summed over the threads),
     wall_time_s, threads}, options (every option used, resolved).

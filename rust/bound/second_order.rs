@@ -486,6 +486,18 @@ pub struct Scratch {
     box_seed: Vec<u32>,
 }
 
+impl Scratch {
+    /// The correspondences (problem numbering, ascending, distinct) of the corner rows of the
+    /// last LP of the last test ([`SecondOrder::test_lifted`]): after a test that proved its
+    /// cube infeasible, those whose rows proved it (none where its box was empty).
+    pub fn lp_correspondences(&self, out: &mut Vec<u32>) {
+        out.clear();
+        out.extend(self.row_src.iter().map(|&(k, _)| self.corrs[k].k));
+        out.sort_unstable();
+        out.dedup();
+    }
+}
+
 /// The rays of one test: the tests' instance ([`SecondOrder::id`]), centre rotation, lens
 /// angle, witness and subset size, bit for bit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -912,6 +924,8 @@ impl<'a> SecondOrder<'a> {
             ..
         } = *q;
         s.tight = None;
+        // (No LP yet: `Scratch::lp_correspondences` names none, not a test before.)
+        s.row_src.clear();
         if tbox.lo.iter().zip(&tbox.hi).any(|(l, h)| l > h) {
             return true; // an empty (valid) box: no translation at all
         }

@@ -88,8 +88,9 @@
 
 use super::coarse::{coarse_sizes, Coarse, CoarseSubset};
 use super::cube_test::{
-    cube_lower_bound, full_depths, with_scratch, Tested, Work, BOUND_ROUNDS, DEFER_STAGE,
-    HINT_STAGE_MAX_CORRESPONDENCES, MID_FACTOR, SMALL_PREFILTER, SMALL_PREFILTER_MIN_FACTOR,
+    cube_lower_bound, full_depths, with_scratch, SecondSiblings, Tested, Work, BOUND_ROUNDS,
+    DEFER_STAGE, HINT_STAGE_MAX_CORRESPONDENCES, MID_FACTOR, SMALL_PREFILTER,
+    SMALL_PREFILTER_MIN_FACTOR,
 };
 use super::node::{prefix_min, Node, PackedBox, Pending};
 use crate::error::errors_parallel;
@@ -413,10 +414,23 @@ impl<'a> Search<'a> {
                     Done::Probe(cand, counts, this.schedule.now() - cpu)
                 } else {
                     let mut siblings = Hints::default();
+                    let mut second = SecondSiblings::default();
                     Done::Family(
                         families[i - np]
                             .iter()
-                            .map(|node| this.test_node(node, eps, staged_due, long, &mut siblings))
+                            .map(|node| {
+                                let (tested, mut work) = this.test_node(
+                                    node,
+                                    eps,
+                                    staged_due,
+                                    long,
+                                    &mut siblings,
+                                    &mut second,
+                                );
+                                work.sibling = [second.tests, second.pruned];
+                                (second.tests, second.pruned) = (0, 0);
+                                (tested, work)
+                            })
                             .collect(),
                     )
                 }
@@ -706,6 +720,8 @@ impl<'a> Search<'a> {
                 self.stats.first_order_s += work.times[0];
                 self.stats.second_order_s += work.times[1];
                 self.stats.staged_s += work.times[2];
+                self.stats.second_order_sibling_tests += work.sibling[0];
+                self.stats.second_order_sibling_pruned += work.sibling[1];
                 let node = batch[i];
                 if let Some(pruned) = work.after_mid {
                     let d = node.depth as usize;
@@ -954,5 +970,19 @@ mod tests {
             two.stats.full_after_mid_pruned
         );
         assert_eq!(plain.stats.full_after_mid_tests, 0);
+        // The second-order sibling tier (`SecondSiblings`): it ran and pruned, alike on one
+        // and two threads.
+        assert!(one.stats.second_order_sibling_pruned > 0);
+        assert!(one.stats.second_order_sibling_pruned <= one.stats.second_order_sibling_tests);
+        assert_eq!(
+            (
+                one.stats.second_order_sibling_tests,
+                one.stats.second_order_sibling_pruned
+            ),
+            (
+                two.stats.second_order_sibling_tests,
+                two.stats.second_order_sibling_pruned
+            )
+        );
     }
 }

@@ -170,6 +170,36 @@ pub(super) struct Work {
     /// Where the full second-order test followed the middle tier by the rule of
     /// [`FULL_PRUNE_RATE`] (not by the cube's bound): whether it pruned the cube.
     pub(super) after_mid: Option<bool>,
+    /// The second-order tests of the cube's sibling tier ([`SecondSiblings`]) and those that
+    /// pruned (set by the search after the test).
+    pub(super) sibling: [u64; 2],
+}
+
+/// The second-order test's sibling tier: the correspondences of the corner rows of the LP
+/// that proved the last pruned sibling infeasible at the second order (a cube of the same
+/// family, tested before by the same task), over which each second-order test of a cube (the
+/// staged ones too) runs first, before its prefilter, middle and full tiers. Where the optimum
+/// is flat (a valley of near-optimal rotations, see [`FULL_PRUNE_RATE`]) neighbouring cubes
+/// are pruned by rows of the same few correspondences, which the tiers chosen from the
+/// first-order witness miss: on RWHE-Calib's kuka_2 (11,016 correspondences, not shipped) the
+/// hints held 28 correspondences on average, a test over them cost ~20 µs against 3.5-4.4 ms
+/// for the full test at depths 9-10, and it pruned 23 % of the cubes it was tried on. Any
+/// subset of the correspondences is valid (a weaker relaxation), so it prunes only what a
+/// valid test proves; the schedule depends on the batch alone (one family per task, in
+/// order), so the answer is the same for any number of threads. Measured, 2 threads: kuka_2
+/// at `--tol 1e-3` 30.0 / 33.9 s -> 22.6 / 23.4 s (424,239 -> 422,655 cubes), at `--tol 1e-2`
+/// 15.2 / 16.0 s -> 12.3 / 14.1 s (alternated runs). Callgrind, 1 thread, `--tol 1e-2`:
+/// CS_synthetic_1 17.29 -> 13.38 G instructions (14,164 -> 13,948 cubes), koide_calib_a 19.55
+/// -> 16.39 G, kuka_1 44.44 -> 43.64 G, CS_synthetic_2 / 3 2.00 / 2.64 -> 1.96 / 2.57 G, the
+/// README sample 6.40 -> 6.29 G; golden 16 / 17 / 9 (`--tol 0.1`) 0.218 / 0.232 / 0.328 ->
+/// 0.215 / 0.228 / 0.327 G. Same `E` and `L` on all of them.
+#[derive(Default)]
+pub(super) struct SecondSiblings {
+    /// The correspondences (problem numbering, ascending) of the last certificate.
+    hints: Vec<u32>,
+    /// Tests of the sibling tier and those that pruned (for the stats).
+    pub(super) tests: u64,
+    pub(super) pruned: u64,
 }
 
 // Transient (one per cube of a batch): the size of the feasible variant does not matter.
@@ -199,6 +229,9 @@ thread_local! {
         RefCell::new(second_order::Scratch::default());
     /// The middle tier's buffers ([`MID_FACTOR`]).
     static SECOND_MID: RefCell<second_order::Scratch> =
+        RefCell::new(second_order::Scratch::default());
+    /// The sibling tier's buffers ([`SecondSiblings`]).
+    static SECOND_SIBLING: RefCell<second_order::Scratch> =
         RefCell::new(second_order::Scratch::default());
 }
 
@@ -305,6 +338,7 @@ impl<'a> Search<'a> {
         staged_due: bool,
         long: bool,
         siblings: &mut Hints,
+        second_siblings: &mut SecondSiblings,
     ) -> (Tested, Work) {
         let seed = self.options.seed;
         let inherited = node.tbox.unpack();
@@ -570,6 +604,7 @@ impl<'a> Search<'a> {
                             false,
                             &mut second,
                             &mut after_mid,
+                            second_siblings,
                         );
                         second.tests += 1;
                         second.pruned += pruned as u64;
@@ -588,6 +623,7 @@ impl<'a> Search<'a> {
                         full,
                         &mut second,
                         &mut after_mid,
+                        second_siblings,
                     ),
                 };
                 times[1] += clock.elapsed().as_secs_f64() - before;
@@ -639,7 +675,17 @@ impl<'a> Search<'a> {
                 let before = clock.elapsed().as_secs_f64();
                 let mut c = SecondOrderCounts::default();
                 if self.second_order_infeasible(
-                    &rotation, delta, level, &tbox, &t, false, full, true, &mut c, &mut None,
+                    &rotation,
+                    delta,
+                    level,
+                    &tbox,
+                    &t,
+                    false,
+                    full,
+                    true,
+                    &mut c,
+                    &mut None,
+                    second_siblings,
                 ) {
                     lb = level;
                 }
@@ -663,6 +709,7 @@ impl<'a> Search<'a> {
             whole_s: self.schedule.now() - cpu,
             seconds: clock.elapsed().as_secs_f64(),
             after_mid: after_mid.filter(|_| adaptive),
+            sibling: [0, 0],
         };
         (tested, work)
     }
@@ -685,6 +732,7 @@ impl<'a> Search<'a> {
         full: bool,
         counts: &mut SecondOrderCounts,
         after_mid: &mut Option<bool>,
+        siblings: &mut SecondSiblings,
     ) -> Option<second_order::TranslationBox> {
         // On a large problem, the box of the test over the `second_order_prefilter`
         // correspondences nearest to cutting the witness (a subset: valid, weaker), chosen
@@ -722,6 +770,7 @@ impl<'a> Search<'a> {
                     false,
                     counts,
                     after_mid,
+                    siblings,
                 ));
         counts.tests += 1;
         counts.pruned += pruned as u64;
@@ -795,6 +844,7 @@ impl<'a> Search<'a> {
         prefilter: bool,
         counts: &mut SecondOrderCounts,
         after_mid: &mut Option<bool>,
+        siblings: &mut SecondSiblings,
     ) -> bool {
         let query = SecondQuery {
             rotation,
@@ -805,8 +855,32 @@ impl<'a> Search<'a> {
             lifted,
             tighten: false,
         };
-        let mut tier =
-            |test: &SecondOrder, s: &mut second_order::Scratch| test.test_lifted(&query, s, counts);
+        // The sibling tier first, then each tier that prunes hands its certificate's
+        // correspondences to the next sibling (see `SecondSiblings`).
+        if !siblings.hints.is_empty() {
+            let pruned = SECOND_SIBLING.with(|s| {
+                let s = &mut s.borrow_mut();
+                let hints = siblings.hints.iter().map(|&k| (0.0, k as usize));
+                self.second.choose(rotation, hints, s);
+                let pruned = self.second.test_lifted(&query, s, counts);
+                if pruned {
+                    s.lp_correspondences(&mut siblings.hints);
+                }
+                pruned
+            });
+            siblings.tests += 1;
+            siblings.pruned += pruned as u64;
+            if pruned {
+                return true;
+            }
+        }
+        let mut tier = |test: &SecondOrder, s: &mut second_order::Scratch| {
+            let pruned = test.test_lifted(&query, s, counts);
+            if pruned {
+                s.lp_correspondences(&mut siblings.hints);
+            }
+            pruned
+        };
         if let (true, Some(pre)) = (prefilter, &self.second_pre) {
             if SECOND.with(|s| tier(pre, &mut s.borrow_mut())) {
                 return true;
