@@ -178,21 +178,23 @@ pub(super) struct Work {
 /// The second-order test's sibling tier: the correspondences of the corner rows of the LP
 /// that proved the last pruned sibling infeasible at the second order (a cube of the same
 /// family, tested before by the same task), over which each second-order test of a cube (the
-/// staged ones too) runs first, before its prefilter, middle and full tiers. Where the optimum
-/// is flat (a valley of near-optimal rotations, see [`FULL_PRUNE_RATE`]) neighbouring cubes
-/// are pruned by rows of the same few correspondences, which the tiers chosen from the
-/// first-order witness miss: on RWHE-Calib's kuka_2 (11,016 correspondences, not shipped) the
-/// hints held 28 correspondences on average, a test over them cost ~20 µs against 3.5-4.4 ms
-/// for the full test at depths 9-10, and it pruned 23 % of the cubes it was tried on. Any
-/// subset of the correspondences is valid (a weaker relaxation), so it prunes only what a
-/// valid test proves; the schedule depends on the batch alone (one family per task, in
-/// order), so the answer is the same for any number of threads. Measured, 2 threads: kuka_2
-/// at `--tol 1e-3` 30.0 / 33.9 s -> 22.6 / 23.4 s (424,239 -> 422,655 cubes), at `--tol 1e-2`
-/// 15.2 / 16.0 s -> 12.3 / 14.1 s (alternated runs). Callgrind, 1 thread, `--tol 1e-2`:
-/// CS_synthetic_1 17.29 -> 13.38 G instructions (14,164 -> 13,948 cubes), koide_calib_a 19.55
-/// -> 16.39 G, kuka_1 44.44 -> 43.64 G, CS_synthetic_2 / 3 2.00 / 2.64 -> 1.96 / 2.57 G, the
-/// README sample 6.40 -> 6.29 G; golden 16 / 17 / 9 (`--tol 0.1`) 0.218 / 0.232 / 0.328 ->
-/// 0.215 / 0.228 / 0.327 G. Same `E` and `L` on all of them.
+/// staged ones too) runs first: on problems of more than `second_order_prefilter`
+/// correspondences in the prefilter step's translation box, before the prefilter's own test
+/// (whose certificates it hands on as well as those of the later tiers); on small problems
+/// before the full test, after their prefilter ([`SMALL_PREFILTER`]). Where the optimum is
+/// flat (a valley of near-optimal rotations, see [`FULL_PRUNE_RATE`]) neighbouring cubes are
+/// pruned by rows of the same few correspondences, which the tiers chosen from the first-order
+/// witness miss: on RWHE-Calib's kuka_2 (11,016 correspondences, not shipped) the hints held 28
+/// correspondences on average, a test over them cost ~20 µs against 3.5-4.4 ms for the full
+/// test at depths 9-10. Any subset of the correspondences is valid (a weaker relaxation), so it
+/// prunes only what a valid test proves; the schedule depends on the batch alone (one family
+/// per task, in order), so the answer is the same for any number of threads. Measured, 2
+/// threads, alternated runs: kuka_2 at `--tol 1e-3` certified in 30.4 / 30.8 s -> 15.5 / 17.3
+/// s (424,239 -> 423,311 cubes), `L = 0.92 E` at 11.1 / 11.7 s -> 9.4 / 10.7 s. Callgrind, 1
+/// thread, `--tol 1e-2`: CS_synthetic_1 / 2 / 3 17.29 / 2.00 / 2.64 -> 11.11 / 1.85 / 2.49 G
+/// instructions (14,164 -> 13,780 cubes), koide_calib_a 19.55 -> 13.71 G, kuka_1 44.44 -> 39.77
+/// G, the README sample 6.40 -> 6.31 G; golden 16 / 17 / 9 (`--tol 0.1`) 0.218 / 0.232 / 0.328
+/// -> 0.216 / 0.229 / 0.328 G. Same `E` and `L` on all of them.
 #[derive(Default)]
 pub(super) struct SecondSiblings {
     /// The correspondences (problem numbering, ascending) of the last certificate.
@@ -518,6 +520,7 @@ impl<'a> Search<'a> {
                     seed.as_slice(),
                     inherited.as_ref(),
                     &mut second,
+                    second_siblings,
                 );
                 early_box = Some(tbox);
                 times[1] = clock.elapsed().as_secs_f64() - times[0];
@@ -746,7 +749,7 @@ impl<'a> Search<'a> {
             .filter(|_| self.second_pre.is_some())
             .map(|fs| fs.lens_values());
         let (mut tbox, pre_pruned) = self.prefilter_step(
-            test, rotation, delta, eps, t, scored, seed, inherited, counts,
+            test, rotation, delta, eps, t, scored, seed, inherited, counts, siblings,
         );
         // The small problems' full test in its own box (see `SMALL_PREFILTER`).
         if !pre_pruned && self.small_pre {
@@ -795,6 +798,7 @@ impl<'a> Search<'a> {
         seed: &[u32],
         inherited: Option<&second_order::TranslationBox>,
         counts: &mut SecondOrderCounts,
+        siblings: &mut SecondSiblings,
     ) -> (second_order::TranslationBox, bool) {
         SECOND.with(|s| {
             let s = &mut s.borrow_mut();
@@ -815,7 +819,23 @@ impl<'a> Search<'a> {
                 lifted: self.options.second_order_lifted,
                 tighten: self.options.second_order_tighten,
             };
+            // The sibling tier in this box first, and this step's certificate for the next
+            // sibling (see `SecondSiblings`); not on small problems, whose prefilter
+            // (`SMALL_PREFILTER`) is hardly larger than the hints and whose certificates make
+            // worse hints than those of their full test (callgrind, golden 16 / 17: +1.4 / +3.1 %
+            // instructions with both).
+            let hand_on = !self.small_problem;
+            let sibling = SecondQuery {
+                tighten: false,
+                ..query
+            };
+            if hand_on && self.sibling_tier(&sibling, siblings, counts) {
+                return (tbox, true);
+            }
             let pruned = test.test_lifted(&query, s, counts);
+            if pruned && hand_on {
+                s.lp_correspondences(&mut siblings.hints);
+            }
             // The tightened box where the test kept the cube: the later tiers' box and the
             // children's.
             if let (false, Some(b)) = (pruned, s.tight) {
@@ -823,6 +843,33 @@ impl<'a> Search<'a> {
             }
             (tbox, pruned)
         })
+    }
+
+    /// The sibling tier ([`SecondSiblings`]): whether the second-order test of `query` over
+    /// the correspondences of `siblings` (where it holds any) proves the cube infeasible; its
+    /// certificate's correspondences replace them where it does.
+    fn sibling_tier(
+        &self,
+        query: &SecondQuery,
+        siblings: &mut SecondSiblings,
+        counts: &mut SecondOrderCounts,
+    ) -> bool {
+        if siblings.hints.is_empty() {
+            return false;
+        }
+        let pruned = SECOND_SIBLING.with(|s| {
+            let s = &mut s.borrow_mut();
+            let hints = siblings.hints.iter().map(|&k| (0.0, k as usize));
+            self.second.choose(query.rotation, hints, s);
+            let pruned = self.second.test_lifted(query, s, counts);
+            if pruned {
+                s.lp_correspondences(&mut siblings.hints);
+            }
+            pruned
+        });
+        siblings.tests += 1;
+        siblings.pruned += pruned as u64;
+        pruned
     }
 
     /// Whether the second-order test at `eps` in the valid translation box `tbox` proves the
@@ -855,24 +902,11 @@ impl<'a> Search<'a> {
             lifted,
             tighten: false,
         };
-        // The sibling tier first, then each tier that prunes hands its certificate's
+        // The sibling tier first (unless the prefilter step before ran it: see
+        // `prefilter_step`), then each tier that prunes hands its certificate's
         // correspondences to the next sibling (see `SecondSiblings`).
-        if !siblings.hints.is_empty() {
-            let pruned = SECOND_SIBLING.with(|s| {
-                let s = &mut s.borrow_mut();
-                let hints = siblings.hints.iter().map(|&k| (0.0, k as usize));
-                self.second.choose(rotation, hints, s);
-                let pruned = self.second.test_lifted(&query, s, counts);
-                if pruned {
-                    s.lp_correspondences(&mut siblings.hints);
-                }
-                pruned
-            });
-            siblings.tests += 1;
-            siblings.pruned += pruned as u64;
-            if pruned {
-                return true;
-            }
+        if (prefilter || self.small_problem) && self.sibling_tier(&query, siblings, counts) {
+            return true;
         }
         let mut tier = |test: &SecondOrder, s: &mut second_order::Scratch| {
             let pruned = test.test_lifted(&query, s, counts);
