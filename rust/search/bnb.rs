@@ -212,6 +212,14 @@ pub(super) struct Search<'a> {
     /// Per depth: the cubes that the middle tier kept and the full second-order test then
     /// tested by the rule of [`FULL_PRUNE_RATE`](super::cube_test::FULL_PRUNE_RATE), and how many of them it pruned.
     pub(super) after_mid: Vec<[u64; 2]>,
+    /// The second-order certificate that the last family of the last batch handed on (the one
+    /// of the highest index that had one; see `SecondSiblings`): every family of the next batch
+    /// starts from it, so that the first sibling of a family has hints too, and the schedule
+    /// still depends on the batches alone. Callgrind, 1 thread, `--tol 1e-2`: kuka_1 39.77 ->
+    /// 37.33 G instructions, koide_calib_a 13.71 -> 13.48 G, CS_synthetic_1 11.11 -> 10.36 G,
+    /// RWHE-Calib's kuka_2 203.8 -> 198.9 G; not on small problems (the README sample 6.31 ->
+    /// 6.40 G, golden 16 / 9 +0.5 / +0.3 %).
+    pub(super) batch_hints: Vec<u32>,
     /// Per depth, from the batches before this one: whether the full test follows the middle
     /// tier on every cube (`FULL_PRUNE_RATE`), and whether the depth is still sampled.
     pub(super) full_depths: Vec<(bool, bool)>,
@@ -315,6 +323,7 @@ impl<'a> Search<'a> {
             lower: 0.0,
             schedule: Schedule::new(),
             after_mid: Vec::new(),
+            batch_hints: Vec::new(),
             full_depths: Vec::new(),
         }
     }
@@ -402,7 +411,7 @@ impl<'a> Search<'a> {
             )
             .collect();
         enum Done {
-            Family(Vec<(Tested, Work)>),
+            Family(Vec<(Tested, Work)>, Vec<u32>),
             Probe(Option<Candidate>, TestCounts, f64),
         }
         let done = {
@@ -414,25 +423,33 @@ impl<'a> Search<'a> {
                     Done::Probe(cand, counts, this.schedule.now() - cpu)
                 } else {
                     let mut siblings = Hints::default();
-                    let mut second = SecondSiblings::default();
-                    Done::Family(
-                        families[i - np]
-                            .iter()
-                            .map(|node| {
-                                let (tested, mut work) = this.test_node(
-                                    node,
-                                    eps,
-                                    staged_due,
-                                    long,
-                                    &mut siblings,
-                                    &mut second,
-                                );
-                                work.sibling = [second.tests, second.pruned];
-                                (second.tests, second.pruned) = (0, 0);
-                                (tested, work)
-                            })
-                            .collect(),
-                    )
+                    // (Each family starts from the last certificate of the batch before,
+                    // except on small problems: see `Search::batch_hints`.)
+                    let mut second = SecondSiblings {
+                        hints: if this.small_problem {
+                            Vec::new()
+                        } else {
+                            this.batch_hints.clone()
+                        },
+                        ..Default::default()
+                    };
+                    let r = families[i - np]
+                        .iter()
+                        .map(|node| {
+                            let (tested, mut work) = this.test_node(
+                                node,
+                                eps,
+                                staged_due,
+                                long,
+                                &mut siblings,
+                                &mut second,
+                            );
+                            work.sibling = [second.tests, second.pruned];
+                            (second.tests, second.pruned) = (0, 0);
+                            (tested, work)
+                        })
+                        .collect();
+                    Done::Family(r, second.hints)
                 }
             })
         };
@@ -441,7 +458,12 @@ impl<'a> Search<'a> {
         for d in done {
             match d {
                 Done::Probe(cand, counts, s) => probed.push((cand, counts, s)),
-                Done::Family(r) => results.extend(r),
+                Done::Family(r, h) => {
+                    results.extend(r);
+                    if !h.is_empty() {
+                        self.batch_hints = h;
+                    }
+                }
             }
         }
         if self.schedule.on {

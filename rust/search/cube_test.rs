@@ -198,7 +198,7 @@ pub(super) struct Work {
 #[derive(Default)]
 pub(super) struct SecondSiblings {
     /// The correspondences (problem numbering, ascending) of the last certificate.
-    hints: Vec<u32>,
+    pub(super) hints: Vec<u32>,
     /// Tests of the sibling tier and those that pruned (for the stats).
     pub(super) tests: u64,
     pub(super) pruned: u64,
