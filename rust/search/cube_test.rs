@@ -103,6 +103,22 @@ pub(super) const SMALL_PREFILTER_MIN_FACTOR: usize = 4;
 /// ([`Search::second_order_level`]). Above 0.9 by more than the default tolerance, so that
 /// the bound it proves, `0.92 (1 − rel_tol) U`, is at least `0.9 E` (0.9 gave 0.8991 E).
 const SECOND_STAGE: f64 = 0.92;
+/// Whether a cube of uncertainty angle `delta` kept at threshold `eps` gets the second-order
+/// staged test: only where the remainder of its chart, `delta²/2` (module comment of
+/// [`crate::second_order`]: every row of the relaxation is loosened by at least that), is at
+/// most the room between the first staged level and the threshold, `(1 − SECOND_STAGE) eps`.
+/// A kept cube's least error is near the threshold or below it, so with a larger remainder the
+/// test almost never proves the level: on RWHE-Calib's kuka_2 (not shipped) depths 5-7 ran
+/// 2,585 such tests for 18 proofs (1.7 thread-seconds), depth 8 69 for 19, depths 9-10 all
+/// of theirs. Measured without them: the same cubes, `E` and `L` on the golden cases, the
+/// README sample, CS_synthetic_1..3, koide_calib_a and kuka_1; callgrind, 1 thread, `--tol
+/// 1e-2`: the sample 6.30 -> 5.85 G instructions, koide_calib_a 13.48 -> 12.97 G, kuka_1 37.33
+/// -> 36.37 G, golden 16 / 17 / 9 and CS_synthetic_1..3 within 0.5 %; kuka_2, 2 threads,
+/// alternated runs: `L = 0.92 E` at 14.5 / 13.7 s -> 12.7 / 12.2 s and certified at `--tol
+/// 1e-3` in 21.6 / 21.0 s -> 19.1 / 18.1 s (a loaded machine; 424,015 cubes instead of 423,991).
+fn second_stage_can_prove(eps: f64, delta: f64) -> bool {
+    0.5 * delta * delta <= (1.0 - SECOND_STAGE) * eps
+}
 /// No second-order staged test where the bound is within this fraction of the threshold (the
 /// search's own pruning closes that gap).
 const SECOND_STAGE_GAP: f64 = 0.02;
@@ -668,9 +684,9 @@ impl<'a> Search<'a> {
             // (its slack is second order in the cube's size): a kept cube it applies
             // to is also tested at its second-order stage.
             let level2 = match (self.options.target_error, kept_box) {
-                (None, Some(tbox)) if staged_due => {
-                    Self::second_order_level(eps, lb).map(|l| (l, tbox))
-                }
+                (None, Some(tbox)) if staged_due => Self::second_order_level(eps, lb)
+                    .filter(|_| second_stage_can_prove(eps, delta))
+                    .map(|l| (l, tbox)),
                 _ => None,
             };
             if let Some((level, tbox)) = level2 {
