@@ -425,28 +425,15 @@ impl<'a> Search<'a> {
                     let mut siblings = Hints::default();
                     // (Each family starts from the last certificate of the batch before,
                     // except on small problems: see `Search::batch_hints`.)
-                    let mut second = SecondSiblings {
-                        hints: if this.small_problem {
-                            Vec::new()
-                        } else {
-                            this.batch_hints.clone()
-                        },
-                        ..Default::default()
-                    };
+                    let mut second = SecondSiblings::new(if this.small_problem {
+                        Vec::new()
+                    } else {
+                        this.batch_hints.clone()
+                    });
                     let r = families[i - np]
                         .iter()
                         .map(|node| {
-                            let (tested, mut work) = this.test_node(
-                                node,
-                                eps,
-                                staged_due,
-                                long,
-                                &mut siblings,
-                                &mut second,
-                            );
-                            work.sibling = [second.tests, second.pruned];
-                            (second.tests, second.pruned) = (0, 0);
-                            (tested, work)
+                            this.test_node(node, eps, staged_due, long, &mut siblings, &mut second)
                         })
                         .collect();
                     Done::Family(r, second.hints)

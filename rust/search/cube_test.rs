@@ -187,7 +187,7 @@ pub(super) struct Work {
     /// [`FULL_PRUNE_RATE`] (not by the cube's bound): whether it pruned the cube.
     pub(super) after_mid: Option<bool>,
     /// The second-order tests of the cube's sibling tier ([`SecondSiblings`]) and those that
-    /// pruned (set by the search after the test).
+    /// proved their level.
     pub(super) sibling: [u64; 2],
 }
 
@@ -215,9 +215,19 @@ pub(super) struct Work {
 pub(super) struct SecondSiblings {
     /// The correspondences (problem numbering, ascending) of the last certificate.
     pub(super) hints: Vec<u32>,
-    /// Tests of the sibling tier and those that pruned (for the stats).
-    pub(super) tests: u64,
-    pub(super) pruned: u64,
+    /// Tests of the sibling tier and those that proved their level, since the family's start.
+    tests: u64,
+    pruned: u64,
+}
+
+impl SecondSiblings {
+    /// A family's start: the certificate `hints` handed on from before it (or none).
+    pub(super) fn new(hints: Vec<u32>) -> SecondSiblings {
+        SecondSiblings {
+            hints,
+            ..Default::default()
+        }
+    }
 }
 
 // Transient (one per cube of a batch): the size of the feasible variant does not matter.
@@ -359,6 +369,7 @@ impl<'a> Search<'a> {
         second_siblings: &mut SecondSiblings,
     ) -> (Tested, Work) {
         let seed = self.options.seed;
+        let sibling_before = [second_siblings.tests, second_siblings.pruned];
         let inherited = node.tbox.unpack();
         let mut counts = TestCounts::default();
         let mut second = SecondOrderCounts::default();
@@ -728,7 +739,10 @@ impl<'a> Search<'a> {
             whole_s: self.schedule.now() - cpu,
             seconds: clock.elapsed().as_secs_f64(),
             after_mid: after_mid.filter(|_| adaptive),
-            sibling: [0, 0],
+            sibling: [
+                second_siblings.tests - sibling_before[0],
+                second_siblings.pruned - sibling_before[1],
+            ],
         };
         (tested, work)
     }
