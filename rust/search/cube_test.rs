@@ -903,11 +903,14 @@ impl<'a> Search<'a> {
     }
 
     /// Whether the second-order test at `eps` in the valid translation box `tbox` proves the
-    /// cube infeasible: on a large problem first (where `prefilter`) the test over the
-    /// `second_order_prefilter` correspondences nearest to cutting the witness `t` (a subset:
-    /// valid, weaker), then the middle tier's ([`MID_FACTOR`]), the full test only where those
-    /// keep the cube, and where there is a middle tier only where `full` (any valid box is
-    /// valid for each: all hold every feasible `t`).  Each tier uses its own buffers.
+    /// cube infeasible: first the sibling tier over `siblings` ([`SecondSiblings`]; where
+    /// `prefilter`, or on a small problem: elsewhere the prefilter step ran it), on a large
+    /// problem then (where `prefilter`) the test over the `second_order_prefilter`
+    /// correspondences nearest to cutting the witness `t` (a subset: valid, weaker), then the
+    /// middle tier's ([`MID_FACTOR`]), the full test only where those keep the cube, and where
+    /// there is a middle tier only where `full` (any valid box is valid for each: all hold every
+    /// feasible `t`). Each tier uses its own buffers; the certificate of the one that prunes
+    /// goes to `siblings`.
     #[allow(clippy::too_many_arguments)]
     fn second_order_infeasible(
         &self,
