@@ -26,6 +26,7 @@ use crate::bound::MotionRows;
 use crate::lens::{Lens, LensAngle};
 use crate::lp::{self, LpRow, Workspace};
 use crate::problem::Problem;
+use crate::so3::normalize_near_unit;
 use nalgebra::{Matrix3, Vector3};
 
 /// The answer of a feasibility test.
@@ -320,8 +321,9 @@ impl<'a> Tester<'a> {
             s.built[k] = s.epoch;
             let c = &problem.correspondences[k];
             let p = rotation * c.ray_i;
-            // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data).
-            let q = (s.rb_r[c.motion] * c.ray_j).normalize();
+            // Normalised: robot rotations are orthonormal only to rounding (~1e-9 in real data)
+            // (`normalize_near_unit`: without the square root and division of `normalize`).
+            let q = normalize_near_unit(&(s.rb_r[c.motion] * c.ray_j));
             if let Some(lens) = Lens::with_angle(&p, &q, angle) {
                 s.lenses.push((k as u32, c.motion as u32, lens));
                 s.values.push(f64::INFINITY);

@@ -102,8 +102,72 @@ impl Lens {
     }
 
     /// [`Lens::new`] with the trigonometry of `θ` computed once for many lenses.
+    ///
+    /// One division and one square root per non-empty lens (the search builds a lens for
+    /// every correspondence of most cubes, and these two are its most expensive operations):
+    /// the emptiness test compares squares instead of `|p × q|` itself, and the corners'
+    /// coefficients share the reciprocal of `|p − q|² |p × q|²` (see the comments).
     #[inline]
     pub fn with_angle(p: &Vector3<f64>, q: &Vector3<f64>, angle: &LensAngle) -> Option<Lens> {
+        if angle.theta >= std::f64::consts::FRAC_PI_2 {
+            return None;
+        }
+        let (sin_theta, cos_theta) = (angle.sin_theta, angle.cos_theta);
+        let cross = p.cross(q);
+        let cross2 = cross.norm_squared();
+        // γ > 2θ iff sin(γ − 2θ) = |p × q| cos 2θ − (p · q) sin 2θ > 0, since γ − 2θ ∈ (−π, π]
+        // (γ ∈ [0, π], 2θ ∈ [0, π)); the one exception, γ − 2θ = π, is θ = 0 with p = −q.
+        // As precise as comparing atan2(|p × q|, p · q) with 2θ (comparing cos γ with cos 2θ
+        // alone loses precision near γ = π), without the atan2, and on squares without the
+        // square root: with c = cos 2θ and a = (p · q) sin 2θ, `|p × q| c > a` holds iff
+        // a < 0 ≤ c, or c ≥ 0 and |p × q|² c² > a², or c < 0, a < 0 and a² > |p × q|² c²
+        // (false for NaN, as the product form).
+        let dot = p.dot(q);
+        let (c, a) = (angle.cos_two_theta, dot * angle.sin_two_theta);
+        let (lhs2, a2) = (cross2 * c * c, a * a);
+        let nonempty = if c >= 0.0 {
+            a < 0.0 || lhs2 > a2
+        } else {
+            a < 0.0 && a2 > lhs2
+        };
+        if !(nonempty || (angle.theta == 0.0 && dot < 0.0)) {
+            return None;
+        }
+        let corners = if cross2 > 1e-24 {
+            // Corners y e2 ± z e3 with e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2),
+            // e3 = p × q/|p × q|, y = −sin θ / sin(γ/2), z = sqrt(1 − y²); written as
+            // cy (p − q) ± cz (p × q) with cy = y/|p − q| = −2 sin θ/|p − q|² and
+            // cz = z/|p × q|, cz² = (1 − 4 sin²θ/|p − q|²)/|p × q|², both from
+            // r = 1/(|p − q|² |p × q|²): cy = −2 sin θ |p × q|² r, cz² = (|p − q|² − 4 sin²θ) r.
+            let diff = p - q;
+            let d2 = diff.norm_squared();
+            let r = 1.0 / (d2 * cross2);
+            let cy = -2.0 * sin_theta * cross2 * r;
+            let cz = ((d2 - 4.0 * sin_theta * sin_theta) * r).max(0.0).sqrt();
+            let (a, b) = (diff * cy, cross * cz);
+            Some([a + b, a - b])
+        } else {
+            None
+        };
+        Some(Lens {
+            c1: -p,
+            c2: *q,
+            sin_theta,
+            cos_theta,
+            corners,
+            axes_dot: -dot,
+        })
+    }
+
+    /// The construction of [`Lens::with_angle`] as first written (two square roots and two
+    /// divisions), kept to check the faster one against and to time them side by side
+    /// (`examples/bench_lens.rs`).
+    #[doc(hidden)]
+    pub fn with_angle_direct(
+        p: &Vector3<f64>,
+        q: &Vector3<f64>,
+        angle: &LensAngle,
+    ) -> Option<Lens> {
         if angle.theta >= std::f64::consts::FRAC_PI_2 {
             return None;
         }
@@ -327,6 +391,7 @@ impl Lens {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::so3::exp;
     use crate::testutil::Rng;
 
     /// Largest `n · tau` over random lens points near `around` (and anywhere).
@@ -525,5 +590,85 @@ mod tests {
                 "trial {trial}: γ = {gamma}, θ = {theta}"
             );
         }
+    }
+
+    /// The construction of `with_angle` (squares, one division, one square root) against the
+    /// direct one (`with_angle_direct`), on random rays and angles and on the hard cases:
+    /// `γ` at `2θ` (the emptiness boundary), tiny `γ`, `γ` near `π`, `θ = 0`.
+    #[test]
+    fn with_angle_agrees_with_the_direct_construction() {
+        let mut rng = Rng::new(11);
+        let (mut checked, mut boundary) = (0, 0);
+        for k in 0..200000 {
+            let p = rng.unit_vector();
+            let (q, theta) = match k % 5 {
+                0 => (rng.unit_vector(), rng.uniform(0.0, 1.5)),
+                1 => {
+                    // γ within 1e-9 relative of 2θ.
+                    let theta = rng.uniform(1e-6, 1.2);
+                    let g = 2.0 * theta * (1.0 + rng.uniform(-1e-9, 1e-9));
+                    let axis = p.cross(&rng.unit_vector()).normalize();
+                    (exp(&(axis * g)) * p, theta)
+                }
+                2 => {
+                    let g = 10f64.powf(rng.uniform(-9.0, -2.0));
+                    let axis = p.cross(&rng.unit_vector()).normalize();
+                    (exp(&(axis * g)) * p, g * rng.uniform(0.0, 0.6))
+                }
+                3 => {
+                    let g = std::f64::consts::PI - 10f64.powf(rng.uniform(-9.0, -1.0));
+                    let axis = p.cross(&rng.unit_vector()).normalize();
+                    (exp(&(axis * g)) * p, rng.uniform(0.0, 1.5))
+                }
+                _ => (rng.unit_vector(), 0.0),
+            };
+            let angle = LensAngle::new(theta);
+            let (a, b) = (
+                Lens::with_angle(&p, &q, &angle),
+                Lens::with_angle_direct(&p, &q, &angle),
+            );
+            match (a, b) {
+                (Some(a), Some(b)) => {
+                    checked += 1;
+                    match (a.corners, b.corners) {
+                        (Some(ka), Some(kb)) => {
+                            // Where the corners are well conditioned (the lens not thin) they
+                            // agree to rounding; near γ = 2θ both lose digits to cancellation.
+                            let gap = angle_between(&p, &q) - 2.0 * theta;
+                            let tol = 1e-14 + 1e-15 / gap.abs().max(1e-300).sqrt();
+                            for i in 0..2 {
+                                assert!(
+                                    (ka[i] - kb[i]).norm() <= tol,
+                                    "{k}: {:e} > {tol:e}",
+                                    (ka[i] - kb[i]).norm()
+                                );
+                                // Each corner is as far inside both caps as the direct one
+                                // (to 2e-15, well within CAP_TOL).
+                                let dev = |n: &Vector3<f64>| {
+                                    (n.dot(&a.c1) - a.sin_theta).min(n.dot(&a.c2) - a.sin_theta)
+                                };
+                                assert!(
+                                    dev(&ka[i]) >= dev(&kb[i]).min(0.0) * (1.0 + 1e-5) - 2e-15,
+                                    "{k}: corner {i} {:e} outside, direct {:e}",
+                                    dev(&ka[i]),
+                                    dev(&kb[i])
+                                );
+                            }
+                        }
+                        (None, None) => {}
+                        _ => panic!("{k}: corners on one side only"),
+                    }
+                }
+                (None, None) => {}
+                _ => {
+                    // Only at the boundary, to rounding.
+                    let gap = angle_between(&p, &q) - 2.0 * theta;
+                    assert!(gap.abs() < 1e-12, "{k}: verdicts differ {gap:e}");
+                    boundary += 1;
+                }
+            }
+        }
+        assert!(checked > 100000, "{checked}");
+        assert!(boundary < 1000, "{boundary}");
     }
 }

@@ -52,6 +52,22 @@ pub fn angle(m: &Matrix3<f64>) -> f64 {
     s.atan2(c)
 }
 
+/// `v/|v|` for a `v` of norm near 1 (a unit ray times a robot rotation, which is orthonormal
+/// only to rounding: ~1e-9 in real data, [`crate::Problem::new`] admits up to 1e-6), without a
+/// square root or a division: with `x = |v|² − 1`, `1/|v| = (1 + x)^(−1/2) = 1 − x/2 + 3x²/8 −
+/// 5x³/16 + …`, whose first three terms are exact to rounding for `|x| ≤ 1e-6` (the rest is at
+/// most `x³/3 ≤ 4e-19`; every robot rotation admitted gives such `x`, `|x| ≤ ‖R_BᵀR_B − I‖`);
+/// farther from unit the exact quotient.
+#[inline]
+pub fn normalize_near_unit(v: &Vector3<f64>) -> Vector3<f64> {
+    let x = v.norm_squared() - 1.0;
+    if x.abs() <= 1e-6 {
+        v * (1.0 + x * (-0.5 + 0.375 * x))
+    } else {
+        v / v.norm()
+    }
+}
+
 /// The skew-symmetric matrix `[v]×` with `[v]× w = v × w`.
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
@@ -196,5 +212,23 @@ mod tests {
         }
         let kids = cubes[0].children();
         assert!(kids.iter().all(|k| k.half_side == cubes[0].half_side / 2.0));
+    }
+
+    /// `normalize_near_unit` against `normalize` on rays rotated by rotations perturbed as
+    /// far as `Problem::new` admits, and on vectors far from unit (the exact branch).
+    #[test]
+    fn near_unit_normalisation_agrees_with_normalize() {
+        let mut rng = Rng::new(4);
+        for k in 0..20000 {
+            let rot = exp(&(rng.unit_vector() * rng.uniform(0.0, PI)));
+            let scale = [1e-12, 1e-9, 1e-7, 4e-7][k % 4];
+            let noise = Matrix3::from_fn(|_, _| rng.uniform(-1.0, 1.0)) * scale;
+            let v = (rot + noise) * rng.unit_vector();
+            let (a, b) = (normalize_near_unit(&v), v.normalize());
+            assert!((a - b).norm() <= 4e-16, "{k}: {:e}", (a - b).norm());
+            assert!((a.norm() - 1.0).abs() <= 4e-16);
+            let far = v * rng.uniform(0.1, 10.0);
+            assert!((normalize_near_unit(&far) - far.normalize()).norm() <= 4e-16);
+        }
     }
 }

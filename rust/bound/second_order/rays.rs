@@ -5,6 +5,7 @@
 
 use super::{Corr, RaysKey, Row, Scratch, SecondOrder};
 use crate::lens::{Lens, LensAngle};
+use crate::so3::normalize_near_unit;
 use nalgebra::{Matrix3, Vector3};
 
 impl<'a> SecondOrder<'a> {
@@ -51,7 +52,7 @@ impl<'a> SecondOrder<'a> {
                 let c = &self.problem.correspondences[k];
                 s.corrs.push(Corr {
                     p: rotation * c.ray_i,
-                    q: (s.rb_r[c.motion] * c.ray_j).normalize(),
+                    q: normalize_near_unit(&(s.rb_r[c.motion] * c.ray_j)),
                     motion: c.motion,
                     k: k as u32,
                     corners: [Row::default(); 2],
@@ -69,7 +70,7 @@ impl<'a> SecondOrder<'a> {
             let c = &self.problem.correspondences[k];
             Corr {
                 p: rotation * c.ray_i,
-                q: (rb_r[c.motion] * c.ray_j).normalize(),
+                q: normalize_near_unit(&(rb_r[c.motion] * c.ray_j)),
                 motion: c.motion,
                 k: k as u32,
                 corners: [Row::default(); 2],
@@ -95,7 +96,7 @@ impl<'a> SecondOrder<'a> {
                 .enumerate()
                 .map(|(k, c)| {
                     let p = rotation * c.ray_i;
-                    let q = (rb_r[c.motion] * c.ray_j).normalize();
+                    let q = normalize_near_unit(&(rb_r[c.motion] * c.ray_j));
                     let v = Lens::with_angle(&p, &q, &angle)
                         .map_or(f64::NEG_INFINITY, |l| l.support_value(&taus[c.motion]));
                     (v, k)
