@@ -42,6 +42,28 @@ def test_usage_errors_exit_2(cli, tmp_path):
     assert code == 2
 
 
+def test_unrecognized_arguments_show_the_commands_usage(cli):
+    # A stray argument is reported with the usage of the command typed, not the top level's.
+    code, _, err = cli("solve", "--corr", "a.npz", "b.npz")
+    assert code == 2 and "usage: bbhec solve" in err
+    assert err.strip().splitlines()[-1] == "bbhec: error: unrecognized arguments: b.npz"
+    code, _, err = cli("evaluate", "--corr", "a.npz", "--X", "x.json", "--frobnicate")
+    assert code == 2 and "usage: bbhec evaluate" in err and "--frobnicate" in err
+
+
+def test_inspect_takes_corr_as_the_other_commands_do(cli, tmp_path):
+    corr = write(tmp_path / "c.npz", make_arrays(seed=1, motions=3, points=4))
+    other = write(tmp_path / "d.npz", make_arrays(seed=2, motions=3, points=4))
+    code, out_pos, _ = cli("inspect", "--no-uncertainty", corr)
+    assert code == 0 and "views" in out_pos
+    code, out_opt, _ = cli("inspect", "--no-uncertainty", "--corr", corr)
+    assert code == 0 and out_opt == out_pos
+    code, _, err = cli("inspect", "--no-uncertainty")
+    assert code == 2 and "bbhec inspect CORR.npz" in err
+    code, _, err = cli("inspect", "--no-uncertainty", corr, "--corr", other)
+    assert code == 2 and "two files" in err
+
+
 @pytest.mark.parametrize("flag,value,name", [
     ("--tol", "-1", "rel_tol"), ("--abs-tol", "-0.1", "abs_tol"), ("--threads", "-2", "threads"),
     ("--time-limit", "0", "time_limit_s"), ("--node-limit", "0", "node_limit"),

@@ -76,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
         mod.add_parser(sub)
         for new in set(sub.choices) - before:
             sub.choices[new].set_defaults(_run=mod.run)
+    parser.set_defaults(_subparsers=sub.choices)
     return parser
 
 
@@ -90,7 +91,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the CLI; returns the exit code (the ``bbhec`` script exits with it)."""
     parser = build_parser()
     try:
-        args = parser.parse_args(None if argv is None else list(argv))
+        args, extra = parser.parse_known_args(None if argv is None else list(argv))
+        if extra:
+            # Reported by the subcommand's own parser, so the usage line printed is that of
+            # the command the user typed (argparse would print the top-level one).
+            sub = getattr(args, "_subparsers", {}).get(getattr(args, "command", None), parser)
+            sub.error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:  # --help, --version, usage errors
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     verbose = bool(getattr(args, "verbose", False))

@@ -22,7 +22,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
     p = subparsers.add_parser("inspect", help=HELP, description=HELP + ". Exit code 0 when the "
                               "file is valid (warnings or not), 3 when it is not.")
-    p.add_argument("corr", metavar="CORR.npz", help="the file to describe")
+    p.add_argument("corr", metavar="CORR.npz", nargs="?", default=None,
+                   help="the file to describe (or --corr CORR.npz, as in the other commands)")
+    p.add_argument("--corr", dest="corr_option", metavar="CORR.npz", default=None,
+                   help=argparse.SUPPRESS)
     p.add_argument("--conventions", action="store_true",
                    help="also score the four pose readings (poses as given or inverted x "
                         "eye-in-hand / eye-to-hand) by a quick seeded solve of each distinct "
@@ -137,11 +140,25 @@ def print_uncertainty(problem, seconds: float, threads: int) -> None:
         print("  " + line)
 
 
+def _corr_path(args) -> str:
+    """The file to describe: the positional CORR.npz or ``--corr`` (one of them)."""
+    from ..errors import UsageError
+
+    given = [c for c in (args.corr, getattr(args, "corr_option", None)) if c is not None]
+    if not given:
+        raise UsageError("inspect: give the file to describe (bbhec inspect CORR.npz)")
+    if len(given) == 2 and given[0] != given[1]:
+        raise UsageError(f"inspect: two files given ({given[0]} and --corr {given[1]}); "
+                         "it describes one")
+    return given[0]
+
+
 def run(args) -> int:
     from ..errors import InputError
     from ..io import load_corr
 
-    problem = load_corr(args.corr, check_observability=False)
+    corr = _corr_path(args)
+    problem = load_corr(corr, check_observability=False)
     rows, warnings, reason, key = analyse(problem)
     unit = problem.units or "robot units"
     counts = problem.corr_counts
