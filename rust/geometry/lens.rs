@@ -112,7 +112,7 @@ impl Lens {
         if angle.theta >= std::f64::consts::FRAC_PI_2 {
             return None;
         }
-        let (sin_theta, cos_theta) = (angle.sin_theta, angle.cos_theta);
+        let sin_theta = angle.sin_theta;
         let cross = p.cross(q);
         let cross2 = cross.norm_squared();
         // γ > 2θ iff sin(γ − 2θ) = |p × q| cos 2θ − (p · q) sin 2θ > 0, since γ − 2θ ∈ (−π, π]
@@ -149,19 +149,12 @@ impl Lens {
         } else {
             None
         };
-        Some(Lens {
-            c1: -p,
-            c2: *q,
-            sin_theta,
-            cos_theta,
-            corners,
-            axes_dot: -dot,
-        })
+        Some(Lens::assemble(p, q, angle, dot, corners))
     }
 
-    /// The construction of [`Lens::with_angle`] as first written (two square roots and two
-    /// divisions), kept to check the faster one against and to time them side by side
-    /// (`examples/bench_lens.rs`).
+    /// The construction of [`Lens::with_angle`] as first written (`|p × q|` itself, two square
+    /// roots and two divisions), kept to check the faster one against and to time them side by
+    /// side (`examples/bench_lens.rs`); same conventions and comments as there.
     #[doc(hidden)]
     pub fn with_angle_direct(
         p: &Vector3<f64>,
@@ -171,40 +164,39 @@ impl Lens {
         if angle.theta >= std::f64::consts::FRAC_PI_2 {
             return None;
         }
-        let (sin_theta, cos_theta) = (angle.sin_theta, angle.cos_theta);
-        let cross = p.cross(q);
+        let (cross, dot) = (p.cross(q), p.dot(q));
         let cross_norm = cross.norm();
-        // γ > 2θ iff sin(γ − 2θ) = sin γ cos 2θ − cos γ sin 2θ > 0, since γ − 2θ ∈ (−π, π]
-        // (γ ∈ [0, π], 2θ ∈ [0, π)); the one exception, γ − 2θ = π, is θ = 0 with p = −q.
-        // As precise as comparing atan2(|p × q|, p · q) with 2θ (comparing cos γ with cos 2θ
-        // alone loses precision near γ = π), without the atan2.
-        let dot = p.dot(q);
         let sin_diff = cross_norm * angle.cos_two_theta - dot * angle.sin_two_theta;
         if !(sin_diff > 0.0 || (angle.theta == 0.0 && dot < 0.0)) {
             return None;
         }
-        let corners = if cross_norm > 1e-12 {
-            // Corners y e2 ± z e3 with e2 = (p − q)/|p − q|, |p − q| = 2 sin(γ/2),
-            // e3 = p × q/|p × q|, y = −sin θ / sin(γ/2), z = sqrt(1 − y²); written as
-            // cy (p − q) ± cz (p × q) with cy = y/|p − q| = −2 sin θ/|p − q|², cz = z/|p × q|.
+        let corners = (cross_norm > 1e-12).then(|| {
             let diff = p - q;
             let d2 = diff.norm_squared();
-            let cy = -2.0 * sin_theta / d2;
-            let z = (1.0 - cy * cy * d2).max(0.0).sqrt();
-            let cz = z / cross_norm;
-            let (a, b) = (diff * cy, cross * cz);
-            Some([a + b, a - b])
-        } else {
-            None
-        };
-        Some(Lens {
+            let cy = -2.0 * angle.sin_theta / d2;
+            let cz = (1.0 - cy * cy * d2).max(0.0).sqrt() / cross_norm;
+            [diff * cy + cross * cz, diff * cy - cross * cz]
+        });
+        Some(Lens::assemble(p, q, angle, dot, corners))
+    }
+
+    /// The lens of rays `p`, `q` at `angle` with `dot = p · q` and its corners.
+    #[inline(always)]
+    fn assemble(
+        p: &Vector3<f64>,
+        q: &Vector3<f64>,
+        angle: &LensAngle,
+        dot: f64,
+        corners: Option<[Vector3<f64>; 2]>,
+    ) -> Lens {
+        Lens {
             c1: -p,
             c2: *q,
-            sin_theta,
-            cos_theta,
+            sin_theta: angle.sin_theta,
+            cos_theta: angle.cos_theta,
             corners,
             axes_dot: -dot,
-        })
+        }
     }
 
     /// Whether the unit vector `n` lies in the lens (up to a rounding tolerance).
