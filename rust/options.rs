@@ -20,7 +20,9 @@ pub struct Options {
     /// lower bound is certified for `|t|_∞ ≤ t_max` only. Default `None`: 10 × the largest robot
     /// translation `|t_B|` of any motion.
     pub max_translation: Option<f64>,
-    /// Wall-clock limit of the search, seconds. Default `None` (no limit).
+    /// Wall-clock limit of the search, seconds. Default `None` (no limit). When it stops the
+    /// search, the cubes left open below the bound are bounded one by one for at most a tenth
+    /// of it more (at most 5 s) before the answer returns.
     pub time_limit_s: Option<f64>,
     /// Limit on the number of cubes visited. Default `None` (no limit).
     pub node_limit: Option<u64>,

@@ -77,7 +77,9 @@ class Options:
     #: Bound t_max on |t|_∞ of the hand-eye translation, robot units; the certificate holds
     #: for |t|_∞ <= t_max.  Default None: 10 x the largest robot translation of any motion.
     max_translation: Optional[float] = None
-    #: Wall-clock limit in seconds; None (default) = no limit (status "time_limit" when hit).
+    #: Wall-clock limit of the presolve, outlier rounds and search, seconds; None (default) = no
+    #: limit (status "time_limit" when hit).  At the stop the cubes left open are bounded one by
+    #: one for at most a tenth of it more (at most 5 s), and the refinement runs after it.
     time_limit_s: Optional[float] = None
     #: Limit on the number of cubes visited; None (default) = no limit (status "node_limit").
     node_limit: Optional[int] = None

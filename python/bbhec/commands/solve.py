@@ -39,7 +39,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--abs-tol", type=float, metavar="DEG", default=None,
                    help="absolute optimality tolerance in degrees (default 1e-9 rad = 5.7e-8 deg)")
     p.add_argument("--threads", type=int, metavar="N", default=None, help="worker threads (default 0 = all cores)")
-    p.add_argument("--time-limit", type=float, metavar="S", default=None, help="wall-clock limit in seconds")
+    p.add_argument("--time-limit", type=float, metavar="S", default=None,
+                   help="wall-clock limit of the presolve and the search, seconds (status "
+                        "time_limit when hit; the bound of the cubes left open then takes at "
+                        "most a tenth of it more, at most 5 s, and the refinement runs after it)")
     p.add_argument("--node-limit", type=int, metavar="N", default=None, help="limit on cubes visited")
     p.add_argument("--max-translation", type=float, metavar="T", default=None,
                    help="bound on |t|_inf of the hand-eye translation, robot units "
