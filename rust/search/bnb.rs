@@ -931,6 +931,46 @@ mod tests {
     use crate::error::max_error;
     use crate::testutil::{synth, Synth};
 
+    /// A small problem (the hint stage, at most `HINT_STAGE_MAX_CORRESPONDENCES`) with a coarse
+    /// subset below its size (`coarse_max_correspondences` set low: both the hint stage and the
+    /// subsets' prefilter run) certifies the plain search's optimum; the prefilter's scores
+    /// were once renumbered twice there (an index out of bounds).
+    #[test]
+    fn hint_stage_with_a_coarse_subset_keeps_the_certificate() {
+        let (problem, _, _) = synth(&Synth {
+            seed: 5,
+            motions: 4,
+            points: 45,
+            noise_px: 1.0,
+            ..Default::default()
+        });
+        let n = problem.correspondences.len();
+        assert!(
+            n > 64 && n <= crate::search::cube_test::HINT_STAGE_MAX_CORRESPONDENCES,
+            "{n}"
+        );
+        let plain = solve(
+            &problem,
+            &Options {
+                rel_tol: 1e-2,
+                threads: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let low = Options {
+            rel_tol: 1e-2,
+            threads: 1,
+            coarse_max_correspondences: 64,
+            coarse_first_correspondences: 16,
+            second_order_prefilter: 24,
+            ..Default::default()
+        };
+        let s = solve(&problem, &low).unwrap();
+        assert_eq!(s.status, Status::Optimal);
+        assert!(s.lower_bound <= plain.error + 1e-12 && plain.lower_bound <= s.error + 1e-12);
+    }
+
     /// A search with the coarse subset test and the second-order prefilter certifies the same
     /// optimum (within the tolerances) as one without, and gives the same answer with one and
     /// two threads.

@@ -536,7 +536,11 @@ impl<'a> Search<'a> {
                 &self.second_pre,
                 warm,
             ) {
-                let scored = s.lens_values().map(|(v, k)| (v, c.full_of[k] as usize));
+                // (After the hint stage the subset's lenses are the full tester's, numbered
+                // in the full problem already.)
+                let scored = s
+                    .lens_values()
+                    .map(|(v, k)| (v, if hint_rows { k } else { c.full_of[k] as usize }));
                 let (tbox, pruned) = self.prefilter_step(
                     pre,
                     &rotation,
