@@ -94,7 +94,14 @@ pub struct Options {
     /// Most correspondences of the coarse test (see `coarse_half_side`); a problem with no more
     /// than this many is tested in full at every level. On larger problems every cube gets
     /// the subset's test first, and the full test only where the subset keeps it (and it is
-    /// of at most `coarse_half_side`). Default `2048`.
+    /// of at most `coarse_half_side`). Default `256` (was 2048, before the siblings' hints and
+    /// the second-order tiers: then a 2048 subset kept 90 % of the cubes it tested, at about 16
+    /// times the cost of 128; measured at 256 against 2048, 1 thread, `--tol 1e-2`, alternated
+    /// runs: kuka_1 1.52x faster (202,492 cubes against 174,335; 1.47x at `1e-3`),
+    /// koide_calib_a 1.31x, CS_synthetic_2 / 3 1.14x / 1.26x, CS_synthetic_1 0.98x; the
+    /// unshared kuka_3 / koide calib_b 1.41x / 1.76x, kuka_2 at `1e-3` (2 threads) 1.17x, its
+    /// `L ≥ 0.9 E` after 6.1 s instead of 8.8 s; instructions kuka_1 37.9 -> 22.2 G, 512: 26.1 G,
+    /// 128 (one tier): 18.8 G but the README sample (180) then 53,773 cubes against 46,798).
     pub coarse_max_correspondences: usize,
     /// Most correspondences (a count) of a smaller subset (every k-th) tested first on
     /// problems of more than this many: before the coarse subset on problems of more than
@@ -142,7 +149,7 @@ impl Default for Options {
             second_order_prefilter: 256,
             second_order_tighten: true,
             coarse_half_side: 0.03,
-            coarse_max_correspondences: 2048,
+            coarse_max_correspondences: 256,
             coarse_first_correspondences: 128,
             max_open_cubes: 1 << 20,
             progress: None,

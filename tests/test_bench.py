@@ -141,3 +141,22 @@ def test_rust_only_bench_reports_every_file(core):
     assert 0 < a["lower_bound_rad"] <= a["error_rad"]
     assert a["lower_over_error"] == pytest.approx(a["lower_bound_rad"] / a["error_rad"])
     assert a["lower_over_error"] >= 1 - 0.1 - 1e-9
+
+
+def test_rust_only_bench_takes_several_files_after_one_corr(core, tmp_path):
+    """`--corr A B` and `--corr A --corr B` name the same files (README: `--corr FILES`)."""
+    from pathlib import Path
+
+    from bbhec.cli import main
+
+    sample = str(Path(__file__).resolve().parents[1] / "data" / "sample.npz")
+    other = tmp_path / "copy.npz"
+    other.write_bytes(Path(sample).read_bytes())
+    runs = []
+    for args in (["--corr", sample, str(other)], ["--corr", sample, "--corr", str(other)]):
+        out = io.StringIO()
+        with redirect_stdout(out):
+            code = main(["bench", "--rust-only", *args, "--tol", "0.3", "--json", "--no-warmup"])
+        assert code == 0
+        runs.append([r["N"] for r in json.loads(out.getvalue())["problems"]])
+    assert runs == [[180, 180], [180, 180]]

@@ -154,7 +154,7 @@ def test_options_check():
 #: default that Options documents for it (None there).
 TUNING = {
     "max_cut_rounds": (0, 50), "second_order_max_correspondences": (0, 16384),
-    "second_order_prefilter": (0, 256), "coarse_max_correspondences": (-1, 2048),
+    "second_order_prefilter": (0, 256), "coarse_max_correspondences": (-1, 256),
     "coarse_first_correspondences": (0, 128),
     "max_open_cubes": (0, 1 << 20), "second_order_half_side": (-0.01, 0.03),
     "coarse_half_side": (float("nan"), 0.03), "second_order_lifted": ("yes", False),

@@ -43,7 +43,7 @@ def solve(
       to cutting the cube's first-order witness), second_order_prefilter (256: on larger
       problems a second-order test first runs over this many, the full one only where that
       keeps the cube), second_order_tighten (True: tighten the translation box of a kept
-      cube whose box is wide over the test's own rows, for it and its children), coarse_half_side (0.03) and coarse_max_correspondences (2048): cubes of
+      cube whose box is wide over the test's own rows, for it and its children), coarse_half_side (0.03) and coarse_max_correspondences (256): cubes of
       more than that half-side get the first-order test over every k-th correspondence, at
       most that many (a valid, weaker test; large problems only; every cube gets it first, the
       full test only where it keeps the cube), coarse_first_correspondences (128: a smaller

@@ -126,7 +126,7 @@ class Options:
     coarse_half_side: Optional[float] = None
     #: Most correspondences (a count >= 1) of that coarse test; problems with no more are
     #: tested in full at every level; on larger ones every cube gets it first, the full test
-    #: only where it keeps the cube.  None (default): the core's, 2048.
+    #: only where it keeps the cube.  None (default): the core's, 256.
     coarse_max_correspondences: Optional[int] = None
     #: Most correspondences (a count >= 1) of a smaller subset tested first on problems of
     #: more than this many: before the coarse one on problems of more than

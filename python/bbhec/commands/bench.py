@@ -52,8 +52,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     src.add_argument("--points", type=int, default=30, help="correspondences per motion (default 30)")
     src.add_argument("--noise-px", type=float, default=1.0, help="pixel noise at focal 800 (default 1)")
     src.add_argument("--outliers", type=float, default=0.0, help="outlier fraction (default 0)")
-    src.add_argument("--corr", action="append", metavar="CORR.npz", default=[],
-                     help="a corr.npz file (repeatable); both solvers get _core.seed_rotation as prior")
+    src.add_argument("--corr", action="extend", nargs="+", metavar="CORR.npz", default=[],
+                     help="corr.npz files (--corr A B or --corr A --corr B); both solvers get "
+                          "_core.seed_rotation as prior")
     p.add_argument("--tol", type=float, default=golden.REL_TOL, metavar="REL",
                    help=f"relative tolerance of both solvers (default {golden.REL_TOL:g})")
     p.add_argument("--abs-tol", type=float, default=math.degrees(golden.ABS_TOL), metavar="DEG",
