@@ -274,3 +274,18 @@ def test_second_order_tighten_flag_both_ways():
                         (["--no-second-order-tighten"], False)):
         args = parser.parse_args(["solve", "--corr", "x.npz", *extra])
         assert options_from_args(args).second_order_tighten is want, extra
+
+
+def test_presolve_is_off_unless_asked():
+    """The presolve on a subsample is off by default (the search finds the optimum as fast
+    from its own seed); `--presolve` turns it on."""
+    import argparse
+
+    from bbhec import Options
+    from bbhec.commands.solve import add_parser, options_from_args
+    assert Options().presolve is False
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers(dest="cmd"))
+    for extra, want in (([], False), (["--presolve"], True)):
+        args = parser.parse_args(["solve", "--corr", "x.npz", *extra])
+        assert options_from_args(args).presolve is want, extra

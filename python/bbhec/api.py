@@ -149,8 +149,14 @@ class Options:
     #: ``Solution.linf``).  Default True.
     refine: bool = True
     #: Large problems (more than 1500 correspondences) are first solved on a subsample and
-    #: refined, to seed the full search (``api._presolve``).  Default True.
-    presolve: bool = True
+    #: refined, to seed the full search (``api._presolve``).  Default False: the search now
+    #: finds the optimum from its own seed as fast, and the presolve only added its time
+    #: (measured, 2 cores, presolve on -> off, same X to the bit: kuka_1 3.3 -> 1.6 s without
+    #: refinement, kuka_1 less every fifth motion 2.6 -> 1.5 s, koide_calib_a 1.9 -> 0.7 s, the
+    #: unshared kuka_2 search 10.6 s either way after a 4.6 s presolve, natural features of
+    #: koide's calib_b 7.3 -> 5.5 s; it was made for a search that stayed at its seed's error
+    #: for 40 s on the second of these).
+    presolve: bool = False
     #: The refinement's noise model.  ``"auto"`` (default): the plain fit or the view-noise
     #: model, whichever predicts held-out motions better in a 5-fold cross-validation over the
     #: motions, where the observations form tracks the tracks-view-noise model in place of the

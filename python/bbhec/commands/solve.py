@@ -55,6 +55,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "outliers are removed in rounds, each proven to remove one, and the "
                         "certificate is over the rest; 'none' = pure L-inf over everything "
                         "(default: the file's inlier_threshold_deg if it has one, else none)")
+    p.add_argument("--presolve", action="store_true",
+                   help="on more than 1500 correspondences, first solve a subsample and seed the "
+                        "search from its refined answer (off by default: the search finds the "
+                        "optimum as fast from its own seed)")
     p.add_argument("--no-refine", action="store_true",
                    help="report the certified L-inf optimum itself instead of its robust "
                         "least-squares refinement")
@@ -164,6 +168,8 @@ def options_from_args(args) -> "Options":
             except ValueError:
                 raise UsageError(f"--inlier-threshold: expected an angle in degrees or 'none', "
                                  f"got {thr!r}") from None
+    if getattr(args, "presolve", False):
+        o.presolve = True
     if getattr(args, "no_refine", False):
         o.refine = False
     if getattr(args, "refine_loss", None) is not None:
