@@ -92,9 +92,10 @@ pub struct Options {
     /// much about; finer cubes get the full test. Default `0.03`.
     pub coarse_half_side: f64,
     /// Most correspondences of the coarse test (see `coarse_half_side`); a problem with no more
-    /// than this many is tested in full at every level. On larger problems every cube gets
-    /// the subset's test first, and the full test only where the subset keeps it (and it is
-    /// of at most `coarse_half_side`). Default `256` (was 2048, before the siblings' hints and
+    /// than 3 times this many is tested in full at every level (`COARSE_REGIME_FACTOR` in
+    /// `rust/search/coarse.rs`: the subset at most a third of the problem). On larger problems
+    /// every cube gets the subset's test first, and the full test only where the subset keeps
+    /// it (and it is of at most `coarse_half_side`). Default `256` (was 2048, before the siblings' hints and
     /// the second-order tiers: then a 2048 subset kept 90 % of the cubes it tested, at about 16
     /// times the cost of 128; measured at 256 against 2048, 1 thread, `--tol 1e-2`, alternated
     /// runs: kuka_1 1.52x faster (202,492 cubes against 174,335; 1.47x at `1e-3`),

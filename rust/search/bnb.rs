@@ -299,7 +299,7 @@ impl<'a> Search<'a> {
             options,
             tester,
             coarse,
-            coarse_subset: n > options.coarse_max_correspondences,
+            coarse_subset: super::coarse::coarse_regime(options, n),
             bound_tester,
             second,
             second_pre,

@@ -16,11 +16,28 @@ pub(super) fn coarse_sizes(options: &Options, n: usize) -> Vec<usize> {
     if first < keep && first < n {
         sizes.push(first);
     }
-    if keep < n {
+    if coarse_regime(options, n) {
         sizes.push(keep);
     }
     sizes
 }
+
+/// Whether a problem of `n` correspondences gets the coarse subset (and coarse cubes the
+/// subsets' tests alone): where `n` exceeds [`COARSE_REGIME_FACTOR`] times
+/// `coarse_max_correspondences`, so that the subset is at most a third of the problem.
+pub(super) fn coarse_regime(options: &Options, n: usize) -> bool {
+    n > options
+        .coarse_max_correspondences
+        .saturating_mul(COARSE_REGIME_FACTOR)
+}
+
+/// See [`coarse_regime`]. Measured with the subset of 256 (`--tol 1e-2`, 1 thread, medians of
+/// three): three synthetic problems of 350 correspondences (7 motions of 50 points, 0.5 px)
+/// took 0.99 / 0.55 / 0.48 s with a factor of 1 (the subset was half of them; one of them
+/// 61,387 cubes), 0.73 / 0.55 / 0.48 s with 3 (45,031 cubes, as with the subset of 2048);
+/// CS_synthetic_2 (972) keeps the coarse subset with 3 (0.16-0.20 s) and lost it with 4
+/// (0.25 s); CS_synthetic_1 (756) is the same either way.
+pub(super) const COARSE_REGIME_FACTOR: usize = 3;
 
 /// The correspondences of the coarse first-order test (option `coarse_half_side`): every
 /// `k`-th, at most `coarse_max_correspondences`, as a problem of their own.
