@@ -946,7 +946,7 @@ mod tests {
         });
         let n = problem.correspondences.len();
         assert!(
-            n > 64 && n <= crate::search::cube_test::HINT_STAGE_MAX_CORRESPONDENCES,
+            n > 3 * 32 && n <= crate::search::cube_test::HINT_STAGE_MAX_CORRESPONDENCES,
             "{n}"
         );
         let plain = solve(
@@ -961,7 +961,7 @@ mod tests {
         let low = Options {
             rel_tol: 1e-2,
             threads: 1,
-            coarse_max_correspondences: 64,
+            coarse_max_correspondences: 32,
             coarse_first_correspondences: 16,
             second_order_prefilter: 24,
             ..Default::default()
