@@ -131,9 +131,11 @@ impl Chord {
 }
 
 /// The two corners of the lens `Λ(p, q, θ)` of the chord of `p`, `q` from `sin θ` alone (unit
-/// up to rounding; the formulas of [`crate::lens::Lens::with_angle`] without its trigonometry), or `None`
-/// where the lens has no corners (`2 sin θ ≥ |p − q|`, i.e. `γ ≤ 2θ`, or `p`, `q`
-/// (anti)parallel).
+/// up to rounding; the formulas of [`crate::lens::Lens::with_angle_direct`] without its
+/// trigonometry, `|p × q|` kept in the chord: the one-reciprocal form of
+/// [`crate::lens::Lens::with_angle`] measured no faster here, where three angles share each
+/// chord), or `None` where the lens has no corners (`2 sin θ ≥ |p − q|`, i.e. `γ ≤ 2θ`, or
+/// `p`, `q` (anti)parallel).
 #[inline]
 pub(super) fn lens_corners(chord: &Chord, sin_theta: f64) -> Option<[Vector3<f64>; 2]> {
     let Chord {
