@@ -565,7 +565,8 @@ def solve(
                 progress({"message": "choosing the noise model (cross-validation over the "
                                      "views)"})
                 refinement.model_choice = choose_model(problem, refinement.X, inliers,
-                                                       loss=loss, threads=opts.threads)
+                                                       loss=loss, threads=opts.threads,
+                                                       base=refinement)
             model = refinement.model_choice.chosen
             if model != name:
                 full_fit = None

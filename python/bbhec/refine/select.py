@@ -105,10 +105,13 @@ class ModelChoice:
 
 def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds: int = 5,
                  loss_scale: float = 2.0, score_loss: str = "cauchy",
-                 threads: int = 0) -> ModelChoice:
+                 threads: int = 0, base=None) -> ModelChoice:
     """Cross-validate the plain and the view-noise refinement over view folds (module doc);
     ``threads`` folds at a time, at most :data:`FOLD_THREADS` (0: that many, or the cores if
-    fewer), one on small problems. The answer does not depend on it."""
+    fewer), one on small problems. The answer does not depend on it.
+
+    ``base``: the plain refinement on ``mask`` whose X is ``X0``, where the caller has it
+    (else it is fitted here from ``X0``)."""
     mask = np.asarray(mask, dtype=bool)
     motions = np.unique(problem.pair_index[mask])
     if motions.size < MIN_MOTIONS:
@@ -118,8 +121,9 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     views = np.unique(pairs[motions])
     K = int(min(folds, views.size))
     eiv_name, eiv_fit = robot_noise_candidate(problem, mask)
-    base = refine(problem, X0, mask, loss=loss)
-    f_scale = max(base.f_scale_rad, 1e-12)
+    if base is None:
+        base = refine(problem, X0, mask, loss=loss)
+    f_scale = max(loss_scale * base.sigma_rad, 1e-12)   # the plain fit's residual sigma
 
     def score(X, test):
         res = residuals_for(problem, X, test)
