@@ -24,20 +24,6 @@ view's correction and its own point only, so each block is formed per observatio
 central differences by column groups, 30 residual evaluations, which agree with it to 1e-9).
 The variance components use the camera block of the inverse, which is the inverse of the
 reduced system.
-
-Convergence.  Two directions are fixed by the prior alone: X against one correction common to
-every view (``E_v X = E_v' X'`` leaves every camera pose as it is), and the world frame against
-the points and the corrections.  Their curvature is orders of magnitude below the diagonal that
-Marquardt's damping scales by, so each damped step covers only a fraction of the way along them.
-With the damping restarted at 1e-3 in every round and the rounds stopped by a 2 % test of the
-scales, kuka_1's X stopped 0.09° / 0.45 mm from the fixed point (5 times its reported
-1-sigma) and the folds of :mod:`bbhec.refine.select` up to 0.12° / 1.7 mm: the answer depended
-on the path.  Now the damping starts at ``LAMBDA_START`` and carries from round to round,
-a round's steps stop when the cost falls by less than ``REL_TOL`` (relative), and the scales
-are extrapolated (:mod:`bbhec.refine.vce`) and settle at ``SETTLED`` (all three in
-:mod:`bbhec.refine.viewnoise`, whose pairwise model shares them): kuka_1's X and every
-fold's within 0.001° / 0.01 mm of the fixed point (the rounds run to a 1e-5 test), in fewer
-iterations than before (124 against 149 for the fit and its 5 folds).
 """
 from __future__ import annotations
 
@@ -52,9 +38,7 @@ from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
 from .tracks import X_step, _tangent_basis, _triangulate, build_tracks, track_residuals
 from .uncertainty import _weights
-from .vce import ScaleExtrapolation
-from .viewnoise import (LAMBDA_START, REL_TOL, SIGMA_ROT_FLOOR,
-                        variance_components)
+from .viewnoise import variance_components
 
 __all__ = ["refine_tracks_view_noise"]
 
@@ -253,9 +237,6 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     Sinv = np.full((n_cam, n_cam), np.nan)
 
     unresolved: tuple = ()
-    # The prior groups' scales are extrapolated (σ_r settles in a round or two).
-    ext = ScaleExtrapolation((1e-12, SIGMA_ROT_FLOOR, 1e-12 * scale), extrapolated=(1, 2))
-    lam = LAMBDA_START
     for rnd in range(vce_rounds):
         f_scale = LOSS_SCALE * sig_r
         prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
@@ -293,10 +274,9 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                 return (px_ + dc[:6], d_n, pts_ + dp), bool(np.linalg.norm(dc[:3]) < 1e-12)
             return solve
 
-        # The damping carries over from round to round (module doc).
-        out = levenberg_marquardt((px, d, pts), cost, linearise, lam=lam, rel_tol=REL_TOL,
+        out = levenberg_marquardt((px, d, pts), cost, linearise,
                                   max_iter=lm_iterations if rnd == 0 else 3)
-        (px, d, pts), iters, lam = out.state, iters + out.iterations, out.lam
+        (px, d, pts), iters = out.state, iters + out.iterations
         # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
         r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)
@@ -310,7 +290,6 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
             r, w0, np.diag(Sinv), prior, n_cam + 3 * T, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
-        sig_r, sig_phi, sig_b = ext.next((sig_r, sig_phi, sig_b))
     return PoseNoiseRefinement(X=X_step(X0, px), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start,

@@ -35,7 +35,6 @@ from .lsq import _rho, _robust_sigma
 from .posenoise import PoseNoiseRefinement
 from .residuals import residuals_for
 from .uncertainty import _weights
-from .vce import ScaleExtrapolation
 
 __all__ = ["refine_view_noise", "variance_components"]
 
@@ -126,25 +125,18 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
 #: freedom) is not resolved by the data: its sigma goes to its floor at once (those parts of the
 #: robot poses are taken as exact) instead of shrinking by a constant factor per round.
 UNRESOLVED_REDUNDANCY = 0.5
-#: The scales have settled when none changes by more than this (relative) in a round (after
-#: the extrapolation of :mod:`bbhec.refine.vce`; 2 % without it stopped kuka_1's tracks fit
-#: with σ_φ 3 % short of its fixed point and X 0.0095° from it).
-SETTLED = 0.005
-#: Levenberg–Marquardt's first damping, carried from round to round, and the relative
-#: decrease of the cost below which a round's steps stop
-#: (:mod:`bbhec.refine.tracksnoise`, "Convergence").
-LAMBDA_START = 1e-7
-REL_TOL = 1e-10
+#: The scales have settled when none changes by more than this (relative) in a round.
+SETTLED = 0.02
 #: The floor of the robot rotation sigma (radians; the translation's is 1e-12 x the scale).
 SIGMA_ROT_FLOOR = 1e-9
 
 
 def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prior: np.ndarray,
                         n_par: int, d: np.ndarray, used: np.ndarray, sigmas: tuple,
-                        scale: float, settled: Optional[float] = None) -> tuple[tuple, bool, tuple]:
+                        scale: float) -> tuple[tuple, bool, tuple]:
     """One update of (σ_r, σ_φ, σ_β) (Förstner's variance components), whether it settled
-    (every scale within ``settled``, relative, default :data:`SETTLED`, or at its floor) and
-    which robot groups the data do not resolve (``"rotation"``, ``"translation"``).
+    (every scale within 2 %, or at its floor) and which robot groups the data do not resolve
+    (``"rotation"``, ``"translation"``).
 
     ``r``, ``w``: the image residuals and their robust weights ρ'; ``post_var``: the diagonal of
     H⁻¹ over the unknowns whose first 6 are X's and the next 6V the corrections (then any
@@ -162,7 +154,6 @@ def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prio
     less than half a degree of freedom of it, so they cannot tell its scale from 0), and counts
     as settled once a round has run with it there (the other scales move when it drops)."""
     sig_r, sig_phi, sig_b = sigmas
-    tol = SETTLED if settled is None else settled
     V = d.shape[0]
     k = prior.size
     hat = n_par - float(np.sum(post_var[:k] * prior))      # tr(H⁻¹ JᵀWJ)
@@ -170,19 +161,19 @@ def variance_components(r: np.ndarray, w: np.ndarray, post_var: np.ndarray, prio
     post = post_var[6:6 + 6 * V].reshape(V, 6)[used]
     m = int(used.sum())
     floors = (SIGMA_ROT_FLOOR, 1e-12 * scale)
-    new, flags, unresolved = [], [], []
+    new, settled, unresolved = [], [], []
     for name, cols, sig, floor in (("rotation", slice(0, 3), sig_phi, floors[0]),
                                    ("translation", slice(3, 6), sig_b, floors[1])):
         red = 3 * m - float(np.sum(post[:, cols])) / sig ** 2
         if red < UNRESOLVED_REDUNDANCY:
             new.append(floor)
-            flags.append(sig <= 1.02 * floor)     # settled once a round ran at the floor
+            settled.append(sig <= 1.02 * floor)   # settled once a round ran at the floor
             unresolved.append(name)
             continue
         s = max(math.sqrt(float(np.sum(d[used, cols] ** 2)) / max(red, 1.0)), floor)
         new.append(s)
-        flags.append(abs(s / sig - 1) < tol)
-    done = abs(new_r / sig_r - 1) < tol and all(flags)
+        settled.append(abs(s / sig - 1) < SETTLED)
+    done = abs(new_r / sig_r - 1) < SETTLED and all(settled)
     return (max(new_r, 1e-12), new[0], new[1]), done, tuple(unresolved)
 
 
@@ -218,10 +209,6 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
     iters = 0
     unresolved: tuple = ()
     H = np.eye(n_par)
-    # As in the tracks model (its module doc, "Convergence"): the damping carries from round
-    # to round and the prior groups' scales are extrapolated.
-    ext = ScaleExtrapolation((1e-12, SIGMA_ROT_FLOOR, 1e-12 * scale), extrapolated=(1, 2))
-    lam = LAMBDA_START
     for rnd in range(em_rounds):
         f_scale = 2.0 * sig_r
         prior = np.concatenate([np.zeros(6), np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)])
@@ -254,9 +241,9 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
             return solve
 
         # Warm-started after the first round: a few steps follow the new scales.
-        out = levenberg_marquardt((px, d), cost, linearise, lam=lam, rel_tol=REL_TOL,
+        out = levenberg_marquardt((px, d), cost, linearise,
                                   max_iter=lm_iterations if rnd == 0 else 3)
-        (px, d), iters, lam = out.state, iters + out.iterations, out.lam
+        (px, d), iters = out.state, iters + out.iterations
         # Re-estimate the three scales (image residuals, then the two prior groups below).
         r = model.residuals(px, d)
         w = _weights(r, loss, f_scale)
@@ -267,7 +254,6 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
             r, w, np.diag(Hinv), prior, n_par, d, used, (sig_r, sig_phi, sig_b), scale)
         if done:
             break
-        sig_r, sig_phi, sig_b = ext.next((sig_r, sig_phi, sig_b))
     R, t = res.transform(px)
     return PoseNoiseRefinement(X=make_T(R, t), sigma_r_rad=sig_r, sigma_rot_rad=sig_phi,
                                sigma_trans=sig_b, corrections=d, iterations=iters,
