@@ -261,18 +261,26 @@ def test_tracks_view_noise_jacobian_is_the_derivative(cut):
             assert err <= 1e-6 * np.max(np.abs(numeric)) + 1e-9, (shift, k, err)
 
 
-@pytest.mark.parametrize("cut", [False, True])
+@pytest.mark.parametrize("cut", [False, True, "twice"])
 @pytest.mark.parametrize("dense_b", [True, False])
 def test_tracks_view_noise_normal_equations_are_jtwj(cut, dense_b, monkeypatch):
     """The blocks of the tracks-view-noise normal equations, formed by per-view and per-point
     sums, equal JᵀWJ and JᵀWr of the full Jacobian (X, every view's correction, every point)
-    written out densely, with B dense or sparse; and the Schur product is B C⁻¹ Bᵀ."""
+    written out densely, with B dense or sparse; and the Schur product, B C⁻¹ and Bᵀ included,
+    is B C⁻¹ Bᵀ. ``"twice"``: cut tracks merged in pairs, so that some points are seen twice in
+    one view (B's sparse pattern then sums their blocks)."""
+    import dataclasses
+
     import bbhec.refine.tracksnoise as tn
 
     monkeypatch.setattr(tn, "DENSE_B_MIN_FILL", 0.0 if dense_b else 2.0)
     p = chain_problem(4, views=7, noise_px=0.5)
     m = tn._Model(p, (p.pair_index % 3 != 1) if cut else None)
+    if cut == "twice":
+        m.tr = dataclasses.replace(m.tr, track=m.tr.track // 2, n_tracks=(m.T + 1) // 2)
+        m.T = m.tr.n_tracks
     normal = tn._Normal(m.tr, m.V)
+    assert normal.one_sight == (cut != "twice")
     assert normal.dense_B == dense_b
     rng = np.random.default_rng(2)
     n, V, T = m.n, m.V, m.T
@@ -303,3 +311,6 @@ def test_tracks_view_noise_normal_equations_are_jtwj(cut, dense_b, monkeypatch):
     for t in range(T):
         Cbig[3 * t:3 * t + 3, 3 * t:3 * t + 3] = Ci[t]
     np.testing.assert_allclose(np.asarray(BCiBt), Bd @ Cbig @ Bd.T, rtol=1e-9, atol=1e-9)
+    y, dc = rng.normal(size=3 * T), rng.normal(size=c)
+    np.testing.assert_allclose(BCi @ y, Bd @ Cbig @ y, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(B.T @ dc, Bd.T @ dc, rtol=1e-9, atol=1e-9)
