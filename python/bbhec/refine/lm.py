@@ -20,7 +20,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-__all__ = ["LMResult", "levenberg_marquardt", "TRIES"]
+__all__ = ["LMResult", "levenberg_marquardt", "StateMemo", "TRIES"]
 
 #: Dampings tried per iteration before giving up.
 TRIES = 8
@@ -90,3 +90,19 @@ def levenberg_marquardt(state: Any, cost: Callable[[Any], float],
             break
     return LMResult(state=state, cost=c, iterations=it, evaluations=evaluations, reason=reason,
                     lam=lam)
+
+
+class StateMemo:
+    """``f(state)`` for a state (a tuple of arrays), kept for the last state seen.  The
+    robot-noise models' variance components and their next round's first linearisation are at
+    one state, and the Jacobian depends on the state only (the weights, which change with the
+    scales, are applied after it).  A state is the same when it holds the same array objects
+    (the models never change them in place)."""
+
+    def __init__(self, f):
+        self.f, self.state, self.value = f, None, None
+
+    def __call__(self, state):
+        if self.state is None or any(a is not b for a, b in zip(state, self.state)):
+            self.state, self.value = tuple(state), self.f(state)
+        return self.value

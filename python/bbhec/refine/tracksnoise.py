@@ -33,7 +33,7 @@ from typing import Optional
 import numpy as np
 
 from ..geometry import R_from_rotvecs, right_jacobians
-from .lm import levenberg_marquardt
+from .lm import StateMemo, levenberg_marquardt
 from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
 from .tracks import X_step, _tangent_basis, _triangulate, build_tracks, track_residuals
@@ -49,6 +49,9 @@ LOSS_SCALE = 2.0
 #: least fill (its nonzeros over its size) to do so.
 DENSE_B_MAX = 4_000_000
 DENSE_B_MIN_FILL = 0.5
+#: A round's steps stop once one lowers the cost by less than this (relative): the steps
+#: after it moved X by under 1e-8° (kuka_1) and the last of them tried every damping in vain.
+REL_TOL = 1e-10
 
 
 class _Model:
@@ -237,6 +240,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     Sinv = np.full((n_cam, n_cam), np.nan)
 
     unresolved: tuple = ()
+    jacobians = StateMemo(lambda st: m.jacobians(X0, *st))
     for rnd in range(vce_rounds):
         f_scale = LOSS_SCALE * sig_r
         prior_d = np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)
@@ -253,7 +257,7 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
             px_, d_, pts_ = st
             r = m.residuals(X_step(X0, px_), d_, pts_).reshape(-1)
             w = _weights(r, LOSS, f_scale) / sig_r ** 2
-            A, C, B, gc, gp = normal.blocks(*m.jacobians(X0, px_, d_, pts_), w, r)
+            A, C, B, gc, gp = normal.blocks(*jacobians(st), w, r)
             A += np.diag(prior)
             gc += prior * np.concatenate([np.zeros(6), d_.ravel()])
             Dc = np.maximum(np.diag(A), 1e-300)
@@ -274,14 +278,14 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                 return (px_ + dc[:6], d_n, pts_ + dp), bool(np.linalg.norm(dc[:3]) < 1e-12)
             return solve
 
-        out = levenberg_marquardt((px, d, pts), cost, linearise,
+        out = levenberg_marquardt((px, d, pts), cost, linearise, rel_tol=REL_TOL,
                                   max_iter=lm_iterations if rnd == 0 else 3)
         (px, d, pts), iters = out.state, iters + out.iterations
         # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
         r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)
         w = w0 / sig_r ** 2
-        A, C, B, _, _ = normal.blocks(*m.jacobians(X0, px, d, pts), w, r)
+        A, C, B, _, _ = normal.blocks(*jacobians((px, d, pts)), w, r)
         A += np.diag(prior)
         Ci = np.linalg.pinv(C, hermitian=True)
         S = A - normal.schur_product(B, Ci)[1]

@@ -30,7 +30,7 @@ from typing import Optional
 import numpy as np
 
 from ..geometry import R_from_rotvecs, make_T
-from .lm import levenberg_marquardt
+from .lm import StateMemo, levenberg_marquardt
 from .lsq import _rho, _robust_sigma
 from .posenoise import PoseNoiseRefinement
 from .residuals import residuals_for
@@ -127,6 +127,9 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
 UNRESOLVED_REDUNDANCY = 0.5
 #: The scales have settled when none changes by more than this (relative) in a round.
 SETTLED = 0.02
+#: A round's steps stop once one lowers the cost by less than this (relative; as
+#: :data:`bbhec.refine.tracksnoise.REL_TOL`).
+REL_TOL = 1e-10
 #: The floor of the robot rotation sigma (radians; the translation's is 1e-12 x the scale).
 SIGMA_ROT_FLOOR = 1e-9
 
@@ -209,6 +212,7 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
     iters = 0
     unresolved: tuple = ()
     H = np.eye(n_par)
+    jacobian = StateMemo(lambda st: model.jacobian(*st, scale))
     for rnd in range(em_rounds):
         f_scale = 2.0 * sig_r
         prior = np.concatenate([np.zeros(6), np.tile([1 / sig_phi ** 2] * 3 + [1 / sig_b ** 2] * 3, V)])
@@ -225,7 +229,7 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
             px_, d_ = st
             r = model.residuals(px_, d_)
             w = _weights(r, loss, f_scale) / sig_r ** 2
-            J = model.jacobian(px_, d_, scale)
+            J = jacobian(st)
             H = _normal(J, w) + np.diag(prior)
             g = J.T @ (w * r) + prior * np.concatenate([px_ * 0, d_.ravel()])
             Dg = np.maximum(np.diag(H), 1e-300)
@@ -241,13 +245,13 @@ def _refine_view_noise(problem, X0, mask, loss, em_rounds, lm_iterations) -> Pos
             return solve
 
         # Warm-started after the first round: a few steps follow the new scales.
-        out = levenberg_marquardt((px, d), cost, linearise,
+        out = levenberg_marquardt((px, d), cost, linearise, rel_tol=REL_TOL,
                                   max_iter=lm_iterations if rnd == 0 else 3)
         (px, d), iters = out.state, iters + out.iterations
         # Re-estimate the three scales (image residuals, then the two prior groups below).
         r = model.residuals(px, d)
         w = _weights(r, loss, f_scale)
-        J = model.jacobian(px, d, scale)
+        J = jacobian((px, d))
         H = _normal(J, w / sig_r ** 2) + np.diag(prior)
         Hinv = np.linalg.pinv(H, hermitian=True)
         (sig_r, sig_phi, sig_b), done, unresolved = variance_components(
