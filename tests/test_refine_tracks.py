@@ -314,3 +314,46 @@ def test_tracks_view_noise_normal_equations_are_jtwj(cut, dense_b, monkeypatch):
     y, dc = rng.normal(size=3 * T), rng.normal(size=c)
     np.testing.assert_allclose(BCi @ y, Bd @ Cbig @ y, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(B.T @ dc, Bd.T @ dc, rtol=1e-9, atol=1e-9)
+
+
+def test_state_memo_recomputes_only_for_other_arrays():
+    from bbhec.refine.lm import StateMemo
+
+    calls = []
+    memo = StateMemo(lambda st: calls.append(st) or float(np.sum(st[0]) + np.sum(st[1])))
+    a, b = np.ones(3), np.zeros(2)
+    assert memo((a, b)) == 3.0 and memo((a, b)) == 3.0 and len(calls) == 1
+    assert memo((a.copy(), b)) == 3.0 and len(calls) == 2       # equal values, other array
+    assert memo((a, b + 1)) == 5.0 and len(calls) == 3
+
+
+def test_tracks_view_noise_rounds_reuse_the_jacobian(monkeypatch):
+    """The variance components and the next round's first step are at one state, and share
+    one Jacobian: fewer are formed than with every one formed afresh, and X is the same."""
+    import bbhec.refine.tracksnoise as tn
+
+    p = chain_problem(5, views=10, robot_deg=0.05, robot_m=0.0005)
+    r0 = refine(p, p.X_true, loss="cauchy")
+    calls = {"n": 0}
+    real = tn._Model.jacobians
+
+    def counted(self, *a):
+        calls["n"] += 1
+        return real(self, *a)
+
+    monkeypatch.setattr(tn._Model, "jacobians", counted)
+    fit = tn.refine_tracks_view_noise(p, r0.X)
+    reused = calls["n"]
+
+    class NoMemo:
+        def __init__(self, f):
+            self.f = f
+
+        def __call__(self, state):
+            return self.f(state)
+
+    monkeypatch.setattr(tn, "StateMemo", NoMemo)
+    calls["n"] = 0
+    fresh = tn.refine_tracks_view_noise(p, r0.X)
+    assert reused < calls["n"], (reused, calls["n"])
+    assert np.array_equal(fit.X, fresh.X)

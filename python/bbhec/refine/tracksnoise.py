@@ -38,7 +38,7 @@ from .lsq import _rho
 from .posenoise import PoseNoiseRefinement
 from .tracks import X_step, _tangent_basis, _triangulate, build_tracks, track_residuals
 from .uncertainty import _weights
-from .viewnoise import variance_components
+from .viewnoise import REL_TOL, variance_components
 
 __all__ = ["refine_tracks_view_noise"]
 
@@ -49,9 +49,6 @@ LOSS_SCALE = 2.0
 #: least fill (its nonzeros over its size) to do so.
 DENSE_B_MAX = 4_000_000
 DENSE_B_MIN_FILL = 0.5
-#: A round's steps stop once one lowers the cost by less than this (relative): the steps
-#: after it moved X by under 1e-8° (kuka_1) and the last of them tried every damping in vain.
-REL_TOL = 1e-10
 
 
 class _Model:

@@ -127,8 +127,9 @@ def _normal(J, w: np.ndarray) -> np.ndarray:
 UNRESOLVED_REDUNDANCY = 0.5
 #: The scales have settled when none changes by more than this (relative) in a round.
 SETTLED = 0.02
-#: A round's steps stop once one lowers the cost by less than this (relative; as
-#: :data:`bbhec.refine.tracksnoise.REL_TOL`).
+#: A round's steps stop once one lowers the cost by less than this (relative; here and in
+#: :mod:`bbhec.refine.tracksnoise`): the steps after it moved X by under 1e-8° on kuka_1, and
+#: the last of them tried every damping in vain.
 REL_TOL = 1e-10
 #: The floor of the robot rotation sigma (radians; the translation's is 1e-12 x the scale).
 SIGMA_ROT_FLOOR = 1e-9
