@@ -105,8 +105,8 @@ pub struct Options {
     /// 128 (one tier): 18.8 G but the README sample (180) then 53,773 cubes against 46,798).
     pub coarse_max_correspondences: usize,
     /// Most correspondences (a count) of a smaller subset (every k-th) tested first on
-    /// problems of more than this many: before the coarse subset on problems of more than
-    /// `coarse_max_correspondences`, before the full test on the others (which are still
+    /// problems of more than this many: before the coarse subset on problems of more than 3
+    /// times `coarse_max_correspondences` (`coarse_regime`), before the full test on the others (which are still
     /// tested in full at every level: a subset that is infeasible only prunes sooner). Most
     /// cubes are pruned by a few lenses, found as well among fewer; `≥
     /// coarse_max_correspondences` turns it off. Default `128` (measured on kuka_1, 1 thread: the 106k cubes of depth 4

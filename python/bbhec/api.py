@@ -124,12 +124,12 @@ class Options:
     #: subset of at most ``coarse_max_correspondences`` correspondences on large problems.
     #: None (default): the core's, 0.03 rad.
     coarse_half_side: Optional[float] = None
-    #: Most correspondences (a count >= 1) of that coarse test; problems with no more are
-    #: tested in full at every level; on larger ones every cube gets it first, the full test
-    #: only where it keeps the cube.  None (default): the core's, 256.
+    #: Most correspondences (a count >= 1) of that coarse test; problems of no more than 3
+    #: times this many are tested in full at every level; on larger ones every cube gets it
+    #: first, the full test only where it keeps the cube.  None (default): the core's, 256.
     coarse_max_correspondences: Optional[int] = None
     #: Most correspondences (a count >= 1) of a smaller subset tested first on problems of
-    #: more than this many: before the coarse one on problems of more than
+    #: more than this many: before the coarse one on problems of more than 3 times
     #: ``coarse_max_correspondences``, before the full test on the others (at least
     #: ``coarse_max_correspondences``: off).  None
     #: (default): the core's, 128.

@@ -132,7 +132,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="cubes larger than this get the first-order test over a subset of the "
                         "correspondences on large problems (default 1.72 deg = 0.03 rad)")
     g.add_argument("--coarse-max-corr", type=int, metavar="N", default=None,
-                   help="most correspondences of that coarse test (default 256)")
+                   help="most correspondences of that coarse test, on problems of more than 3 "
+                        "times as many (default 256)")
     g.add_argument("--coarse-first-corr", type=int, metavar="N", default=None,
                    help="most correspondences of a smaller subset tested first, before the "
                         "coarse or the full test, on problems of more (default 128)")
