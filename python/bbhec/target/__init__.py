@@ -203,13 +203,7 @@ class TargetSolution:
         j = self.jackknife
         base = ("board bundle adjustment: Gauss-Newton covariance at the estimated noise "
                 "(pixels, robot poses, intrinsics), marginalised over Z and the pose errors")
-        if j is None:
-            return base
-        if j.skipped is not None:
-            return f"{base} (block jackknife skipped: {j.skipped})"
-        return (f"{base}; rotation variance x {j.k_rotation:.3g} and translation variance x "
-                f"{j.k_translation:.3g} from a block jackknife over {len(j.blocks)} runs of "
-                "consecutive views (never below the model's)")
+        return base if j is None else j.describe(base)
 
     def scale_warning(self, units: Optional[str] = None) -> Optional[str]:
         """A line where the board's given size disagrees with the robot's translations
