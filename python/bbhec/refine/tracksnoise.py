@@ -207,18 +207,28 @@ class _Normal:
 
 
 def refine_tracks_view_noise(problem, X0: np.ndarray, mask: Optional[np.ndarray] = None, *,
-                             vce_rounds: int = 15, lm_iterations: int = 10
-                             ) -> PoseNoiseRefinement:
+                             vce_rounds: int = 15, lm_iterations: int = 10,
+                             sigmas: Optional[tuple] = None) -> PoseNoiseRefinement:
     """Refine X from ``X0`` over the tracks of the correspondences in ``mask`` with a pose
     correction per view (module doc); ``corrections`` are (V, 6), ``per`` is "view, over
-    tracks"."""
+    tracks".
+
+    ``sigmas``: ``(σ_r [rad], σ_φ [rad], σ_β [robot units])`` held fixed (no variance
+    components: one Levenberg–Marquardt run of ``lm_iterations``, and no covariance, which
+    ``covariance_X`` then leaves None), e.g. an earlier fit's, for the refits of
+    :mod:`bbhec.refine.jackknife`."""
     from threadpoolctl import threadpool_limits
 
+    if sigmas is not None:
+        sigmas = tuple(float(v) for v in sigmas)
+        if len(sigmas) != 3 or not all(np.isfinite(v) and v > 0 for v in sigmas):
+            raise ValueError(f"sigmas must be three positive numbers, got {sigmas!r}")
     with threadpool_limits(limits=1, user_api="blas"):
-        return _solve(problem, np.asarray(X0, dtype=float), mask, vce_rounds, lm_iterations)
+        return _solve(problem, np.asarray(X0, dtype=float), mask,
+                      1 if sigmas is not None else vce_rounds, lm_iterations, sigmas)
 
 
-def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
+def _solve(problem, X0, mask, vce_rounds, lm_iterations, held=None) -> PoseNoiseRefinement:
     start = time.perf_counter()
     m = _Model(problem, mask)
     tr, V, T = m.tr, m.V, m.T
@@ -231,6 +241,8 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
     r = m.residuals(X0, d, pts).reshape(-1)
     sig_r = max(1.4826 * float(np.median(np.abs(r))), 1e-12)
     sig_phi, sig_b = max(10 * sig_r, 1e-6), max(1e-2 * scale, 1e-12)
+    if held is not None:
+        sig_r, sig_phi, sig_b = held
     normal = _Normal(tr, V)
     n_cam = normal.n_cam
     iters = 0
@@ -278,6 +290,8 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
         out = levenberg_marquardt((px, d, pts), cost, linearise, rel_tol=REL_TOL,
                                   max_iter=lm_iterations if rnd == 0 else 3)
         (px, d, pts), iters = out.state, iters + out.iterations
+        if held is not None:
+            break
         # Variance components (the camera block of H⁻¹ is the reduced system's inverse).
         r = m.residuals(X_step(X0, px), d, pts).reshape(-1)
         w0 = _weights(r, LOSS, f_scale)
@@ -295,5 +309,6 @@ def _solve(problem, X0, mask, vce_rounds, lm_iterations) -> PoseNoiseRefinement:
                                sigma_trans=sig_b, corrections=d, iterations=iters,
                                wall_time_s=time.perf_counter() - start,
                                n_used=int(problem.n_corr if mask is None else np.sum(mask)),
-                               per="view, over tracks", covariance_X=Sinv[:6, :6].copy(),
+                               per="view, over tracks",
+                               covariance_X=None if held is not None else Sinv[:6, :6].copy(),
                                unresolved=unresolved)
