@@ -167,8 +167,10 @@ def test_tracks_with_view_noise_reports_its_own_calibrated_uncertainty():
     rms, rms_p = np.sqrt(np.mean(np.square(z), axis=0)), np.sqrt(np.mean(np.square(zp), axis=0))
     assert np.all((rms > 0.4) & (rms < 1.8)), rms
     assert np.all(rms_p < 0.5 * rms), (rms, rms_p)
+    # (The jackknife that then sizes the stated 1-sigma: tests/test_refine_jackknife.py.)
     sol = bbhec.solve(chain_problem(6, views=10, robot_deg=0.05, robot_m=0.0005),
-                      bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off"))
+                      bbhec.Options(rel_tol=0.3, time_limit_s=5, board="off",
+                                    refine_jackknife_blocks=0))
     assert sol.refinement.model_choice.chosen == "tracks-view-noise"
     d = sol.to_dict()["uncertainty"]
     assert d["method"] == MODEL_COVARIANCE_METHOD

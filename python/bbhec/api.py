@@ -30,7 +30,8 @@ POSE_NOISE_MIN_MOTIONS = 4
 REFINE_MODELS = ("auto", "tracks-view-noise", "tracks", "view-noise", "pose-noise", "plain")
 
 #: Options handled in Python (outlier rounds and refinement), not passed to the core.
-PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model", "presolve",
+PYTHON_ONLY = ("inlier_threshold_deg", "refine", "refine_loss", "refine_model",
+               "refine_jackknife_blocks", "presolve",
                "board", "board_robot_noise", "board_intrinsics", "board_robot_rotation",
                "board_jackknife_blocks", "board_scale")
 #: The search's tuning options (None: the core's default), by kind: counts (integers >= 1),
@@ -173,6 +174,10 @@ class Options:
     #: The refinement's robust loss (scipy names: linear, huber, soft_l1, cauchy, arctan).
     #: Default None: "huber" after outlier removal, "cauchy" when no threshold removed anything.
     refine_loss: Optional[str] = None
+    #: The tracks-view-noise refinement: blocks of consecutive views of the jackknife that
+    #: sizes the stated 1-sigma where neighbouring views share the robot's errors (default 6;
+    #: :mod:`bbhec.refine.jackknife`); 0: the model's covariance alone.
+    refine_jackknife_blocks: int = 6
     #: With board keys in the input (``board_points``, ``board_uv``): ``"auto"`` (default) also
     #: runs the target-based solve (:mod:`bbhec.target`: PnP, a convex relaxation, bundle
     #: adjustment) and reports its X as ``X``, the certified 2D-2D optimum in ``linf``;
@@ -306,9 +311,10 @@ class Options:
 
         if self.board_scale not in SCALE_MODES:
             raise bad("board_scale", f"must be one of {', '.join(SCALE_MODES)}")
-        if isinstance(self.board_jackknife_blocks, bool) or \
-                not isinstance(self.board_jackknife_blocks, int) or self.board_jackknife_blocks < 0:
-            raise bad("board_jackknife_blocks", "must be an integer >= 0 (0: no jackknife)")
+        for name in ("board_jackknife_blocks", "refine_jackknife_blocks"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise bad(name, "must be an integer >= 0 (0: no jackknife)")
         return self
 
     def threshold_rad(self, problem: Problem) -> Optional[float]:
@@ -587,6 +593,16 @@ def solve(
                 full_fit = fit(problem, refinement.X, inliers)
             refinement.pose_noise = full_fit
             refinement.X = refinement.pose_noise.X
+            if model == "tracks-view-noise" and opts.refine_jackknife_blocks > 0:
+                from .refine.jackknife import tracks_jackknife
+                from .refine.select import FOLD_THREADS, FOLD_THREADS_MIN_CORRESPONDENCES
+
+                progress({"message": "sizing the 1-sigma by a block jackknife over the views"})
+                workers = 1 if int(inliers.sum()) < FOLD_THREADS_MIN_CORRESPONDENCES else \
+                    min(opts.threads or (os.cpu_count() or 1), FOLD_THREADS)
+                refinement.jackknife = tracks_jackknife(
+                    problem, full_fit, inliers, n_blocks=opts.refine_jackknife_blocks,
+                    workers=workers)
         from .geometry import transform_difference
         from .refine.lsq import implausible
 
@@ -612,14 +628,22 @@ def solve(
                               units=problem.units, method=board.uncertainty_method)
         unc.n_used, unc.n_motions = board.bundle.n_points, len(board.bundle.views)
     else:
-        cov = None
+        cov, method = None, None
         if refinement is not None and refinement.rejected:
             pass                                          # the L∞ X: the plain model's
         elif refinement is not None and refinement.pose_noise is not None:
             cov = refinement.pose_noise.covariance_X      # the model's own, where it has one
+            jk = refinement.jackknife
+            if cov is not None and jk is not None:        # sized by its block jackknife
+                from .jackknife import inflate
+                from .refine.uncertainty import MODEL_COVARIANCE_METHOD
+
+                cov = inflate(cov, jk.k_rotation, jk.k_translation)
+                method = jk.describe(MODEL_COVARIANCE_METHOD)
         elif refinement is not None and getattr(refinement, "tracks", None) is not None:
             cov = refinement.tracks.covariance_X
-        unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale, covariance=cov)
+        unc = uncertainty(problem, X, inliers, loss=loss, f_scale=f_scale, covariance=cov,
+                          method=method)
     keep_linf = refinement is not None or removal is not None or board is not None
     sol = _solution(problem, raw, prior_label, X=X, errors=errors, inliers=inliers,
                     threshold=thr, removal=removal, linf=linf if keep_linf else None,

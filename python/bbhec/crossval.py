@@ -842,9 +842,9 @@ def crossval(
     else:
         opts = _as_options(options)
     opts.check()
-    # A fold's solve is scored by its X alone: the jackknife that sizes a stated 1-sigma would
-    # only cost the fold its time (6 more bundle adjustments each).
-    opts = replace(opts, board_jackknife_blocks=0)
+    # A fold's solve is scored by its X alone: the jackknifes that size a stated 1-sigma would
+    # only cost the fold its time (6 more bundle adjustments or tracks refits each).
+    opts = replace(opts, board_jackknife_blocks=0, refine_jackknife_blocks=0)
     if opencv_poses not in OPENCV_POSES:
         raise InputError(f"opencv_poses must be one of {', '.join(OPENCV_POSES)}, got "
                          f"{opencv_poses!r}", key="opencv_poses")

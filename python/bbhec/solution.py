@@ -407,6 +407,14 @@ class Solution:
                              + " and ".join(g for g in ("rotation", "translation") if g in un)
                              + " error from 0: taken as exact)")
                 lines.append(line)
+            jk = getattr(r, "jackknife", None)
+            if jk is not None and jk.skipped is not None:
+                lines.append(f"    1-sigma: the model's (block jackknife skipped: {jk.skipped})")
+            elif jk is not None:
+                lines.append(f"    1-sigma sized by a block jackknife over {len(jk.blocks)} runs of "
+                             f"consecutive views (neighbouring views share the robot's errors): "
+                             f"the model's variance x {jk.k_rotation:.3g} in rotation, "
+                             f"x {jk.k_translation:.3g} in translation")
         lines.append(f"  max angular error:        {self.error_deg:.6g} deg{over}")
         if self.linf is not None:
             lines.append(f"  L∞ optimum:               {math.degrees(self.linf.error_rad):.6g} deg "

@@ -77,6 +77,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "corrects each view's robot pose under a prior whose scales are estimated "
                         "from the data, 'pose-noise' each motion's instead, 'plain' takes the "
                         "robot poses as exact")
+    p.add_argument("--refine-jackknife-blocks", type=int, default=None, metavar="N",
+                   help="tracks-view-noise refinement: blocks of consecutive views of the "
+                        "jackknife that sizes the stated 1-sigma where neighbouring views share "
+                        "the robot's errors (default 6; 0: the model's covariance alone)")
     p.add_argument("--board", default=None, choices=BOARD_MODES,
                    help="with board keys in the input: 'auto' (default) also runs the "
                         "target-based solve (PnP, convex relaxation, bundle adjustment) and "
@@ -177,6 +181,8 @@ def options_from_args(args) -> "Options":
         o.refine_loss = args.refine_loss
     if getattr(args, "refine_model", None) is not None:
         o.refine_model = args.refine_model
+    if getattr(args, "refine_jackknife_blocks", None) is not None:
+        o.refine_jackknife_blocks = args.refine_jackknife_blocks
     if getattr(args, "board", None) is not None:
         o.board = args.board
     if getattr(args, "board_intrinsics", None) is not None:
@@ -212,7 +218,8 @@ def options_from_args(args) -> "Options":
             "rel_tol": "--tol", "abs_tol": "--abs-tol", "threads": "--threads",
             "time_limit_s": "--time-limit", "node_limit": "--node-limit",
             "max_translation": "--max-translation", "seed": "--seed",
-            "inlier_threshold_deg": "--inlier-threshold", "refine_loss": "--refine-loss"}
+            "inlier_threshold_deg": "--inlier-threshold", "refine_loss": "--refine-loss",
+            "refine_jackknife_blocks": "--refine-jackknife-blocks"}
     try:
         o.check()
     except InputError as exc:

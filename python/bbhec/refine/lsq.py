@@ -68,6 +68,9 @@ class Refinement:
     #: The second stage over tracks (:class:`bbhec.refine.tracks.TracksRefinement`), when it
     #: ran; X is then its X.
     tracks: Any = None
+    #: The block jackknife that sized the stated 1-sigma of the tracks-view-noise X
+    #: (:class:`bbhec.jackknife.JackknifeResult`, :mod:`bbhec.refine.jackknife`), when it ran.
+    jackknife: Any = None
     #: Why the refined X was not reported (the solve then reports the certified L∞ optimum;
     #: :func:`implausible`), else None.
     rejected: Optional[str] = None
@@ -97,6 +100,8 @@ class Refinement:
             d["rejected"] = self.rejected
         if self.pose_noise is not None:
             d["pose_noise"] = self.pose_noise.to_dict()
+        if self.jackknife is not None:
+            d["jackknife"] = self.jackknife.to_dict()
         if self.model_choice is not None:
             d["model_choice"] = self.model_choice.to_dict()
         if self.tracks is not None:

@@ -226,7 +226,8 @@ MODEL_COVARIANCE_METHOD = ("1-sigma: the refinement model's covariance of X, mar
 
 def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, loss: str = "linear",
                 f_scale: float = 1.0, suggest: bool = True,
-                covariance: Optional[np.ndarray] = None) -> Uncertainty:
+                covariance: Optional[np.ndarray] = None,
+                method: Optional[str] = None) -> Uncertainty:
     """1-sigma of X from the residuals of the correspondences in ``mask`` (see the module doc).
 
     ``covariance``: a (6, 6) covariance of X (ω about the camera axes [rad], δt along the
@@ -234,7 +235,9 @@ def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, lo
     errors, :mod:`bbhec.refine.tracksnoise`); it is then reported instead of the pairwise one,
     and the next motion is scored as the information it adds to it.  Measured on synthetic
     chains with robot noise: that covariance's RMS of error over sigma is 0.6-1.1 per axis,
-    the pairwise one's at the same X 0.1-0.2 (five to ten times too large)."""
+    the pairwise one's at the same X 0.1-0.2 (five to ten times too large).  ``method``: how
+    that covariance was found (result.json ``uncertainty.method``; default
+    :data:`MODEL_COVARIANCE_METHOD`)."""
     res = residuals_for(problem, X, mask)
     r, ok = res.at(res.R0, res.t0)
     J = res.jacobian(np.zeros(6))[ok]
@@ -289,7 +292,7 @@ def uncertainty(problem, X: np.ndarray, mask: Optional[np.ndarray] = None, *, lo
         except np.linalg.LinAlgError:
             info = H / sigma2
     u = from_covariance(C, var, scale=scale, units=problem.units, warnings=warnings,
-                        method=MODEL_COVARIANCE_METHOD if covariance is not None
+                        method=(method or MODEL_COVARIANCE_METHOD) if covariance is not None
                         and not singular.any() else None)
     wr, wt, kind = u.weakest_rotation_deg, u.weakest_translation, u.weakest
     warn_t = TRANSLATION_WARN_REL * scale
