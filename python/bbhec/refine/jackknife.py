@@ -5,20 +5,22 @@ The tracks-view-noise model (:mod:`bbhec.refine.tracksnoise`) states the covaria
 its own normal equations, which treat every view's robot-pose error as independent.  On
 synthetic chains whose robot errors are independent that covariance is right (RMS of error
 over sigma 0.55-1.1 per axis over 8 seeds of 18 views), but on real rigs two calibrations of
-one rig differ by more than it allows.  Measured with ``z² = dᵀ (Σ_a + Σ_b)⁻¹ d`` of the
-difference ``d`` of two sets' X (3 on average for true covariances): natural features of
-koide_calib_a against koide3/st_handeye_graph's calib_b (the same rig and camera, 22 and 19
-views, ``bbhec match`` defaults) 14.2 in rotation, 3.8 in translation; kuka_1 against
-RWHE-Calib's kuka_3 (board corners as 2D-2D) 2.9 and 4.8.
+one rig differ by more than it allows.  Measured with ``z² = Σ_i d_i² / (σ_a,i² + σ_b,i²)``
+over the three rotation (translation) axes of the difference ``d`` of two sets' X (3 on
+average for true sigmas): natural features of koide_calib_a against koide3/st_handeye_graph's
+calib_b (the same rig and camera, 22 and 19 views, ``bbhec match`` defaults) 14.6 in rotation
+(3.6 sigma about the camera's y axis), 4.5 in translation; kuka_1 against RWHE-Calib's kuka_3
+(board corners as 2D-2D) 3.0 and 5.1.
 
 So X is re-fitted with each run of consecutive views left out in turn, with every motion that
 uses one of them, and the stated covariance is the model's with its rotation and translation
 blocks sized by the refits' scatter (:mod:`bbhec.jackknife`).  Each refit starts at the full
 X and holds the full fit's noise sigmas (no variance component rounds; one Levenberg–Marquardt
 run of :data:`REFIT_ITERATIONS`, which converges: 10 and 30 give the same factors on kuka_1
-and kuka_3, 5 does not).  Measured with the held sigmas: the factors are 1.8 / 2.5 (rotation /
-translation variance) on koide_calib_a's natural features, 2.8 / 3.5 on calib_b's, 2.2 / 4.5
-on kuka_1, 2.3 / 4.4 on kuka_3; the pairs' z² become 6.0 / 1.3 (koide) and 1.3 / 1.1 (kuka).
+and kuka_3, 5 does not).  Measured with the held sigmas: the factors are 1.8 / 2.1 (rotation /
+translation variance) on koide_calib_a's natural features, 3.5 / 6.1 on calib_b's, 2.2 / 4.5
+on kuka_1, 2.0 / 3.4 on kuka_3, and the pairs' z² become 5.5 / 1.2 (koide) and 1.4 / 1.4
+(kuka), at 1.2 s more on kuka_1 (2 threads; 9.3 s for the whole solve).
 On the synthetic chains with independent robot errors the median factors are 1.5 / 2.0 and
 the RMS of error over the stated sigma 0.4-0.85 per axis: conservative, as the jackknife is
 for smooth estimators, the right side to err on for an uncertainty.  (Refits that re-estimate
