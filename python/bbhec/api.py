@@ -595,14 +595,12 @@ def solve(
             refinement.X = refinement.pose_noise.X
             if model == "tracks-view-noise" and opts.refine_jackknife_blocks > 0:
                 from .refine.jackknife import tracks_jackknife
-                from .refine.select import FOLD_THREADS, FOLD_THREADS_MIN_CORRESPONDENCES
+                from .refine.select import fold_workers
 
                 progress({"message": "sizing the 1-sigma by a block jackknife over the views"})
-                workers = 1 if int(inliers.sum()) < FOLD_THREADS_MIN_CORRESPONDENCES else \
-                    min(opts.threads or (os.cpu_count() or 1), FOLD_THREADS)
                 refinement.jackknife = tracks_jackknife(
                     problem, full_fit, inliers, n_blocks=opts.refine_jackknife_blocks,
-                    workers=workers)
+                    workers=fold_workers(opts.threads, int(inliers.sum())))
         from .geometry import transform_difference
         from .refine.lsq import implausible
 

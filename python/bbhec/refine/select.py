@@ -59,8 +59,8 @@ from .tracks import has_tracks
 from .tracksnoise import refine_tracks_view_noise
 from .viewnoise import refine_view_noise
 
-__all__ = ["ModelChoice", "choose_model", "MIN_MOTIONS", "robot_noise_candidate",
-           "unresolved_choice"]
+__all__ = ["ModelChoice", "choose_model", "fold_workers", "MIN_MOTIONS",
+           "robot_noise_candidate", "unresolved_choice"]
 
 #: Fewer motions than this: no cross-validation (too few to hold any out); plain is used.
 MIN_MOTIONS = 6
@@ -150,10 +150,7 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
-        workers = min(threads or (os.cpu_count() or 1), FOLD_THREADS)
-        if int(mask.sum()) < FOLD_THREADS_MIN_CORRESPONDENCES:
-            workers = 1
-        ex = ThreadPoolExecutor(workers)
+        ex = ThreadPoolExecutor(fold_workers(threads, int(mask.sum())))
         try:
             per_fold = [f for f in ex.map(fold, range(K)) if f is not None]
         finally:
@@ -168,6 +165,15 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
     rejected = mean > MARGIN and mean > Z_REJECT * se
     return ModelChoice(chosen="plain" if rejected else eiv_name, scores=scores,
                        folds=len(per_fold), relative_difference=mean, standard_error=se)
+
+
+def fold_workers(threads: int, n_corr: int) -> int:
+    """Refits of a robot-noise model on ``n_corr`` correspondences run at once (the model
+    choice's folds, the jackknife's blocks): ``threads`` (0: the cores), at most
+    :data:`FOLD_THREADS`, one below :data:`FOLD_THREADS_MIN_CORRESPONDENCES`."""
+    if n_corr < FOLD_THREADS_MIN_CORRESPONDENCES:
+        return 1
+    return min(threads or (os.cpu_count() or 1), FOLD_THREADS)
 
 
 def robot_noise_candidate(problem, mask: np.ndarray):
