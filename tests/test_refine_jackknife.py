@@ -102,6 +102,13 @@ def test_too_few_views_or_motions_skip_it_and_say_so():
     assert j.skipped is None
     j = tracks_jackknife(p, replace(fit, covariance_X=None), mask)
     assert "no covariance" in j.skipped
+    # A refit that fails is said, not averaged in.
+    from bbhec.jackknife import summarize
+    off = np.zeros((4, 6))
+    off[2, 1] = np.nan
+    j = summarize([np.array([0, 1]), np.array([2, 3]), np.array([4, 5]), np.array([6, 7])], off,
+                  np.eye(6), method="m")
+    assert j.skipped is not None and "[4]" in j.skipped and j.k_rotation == 1.0
 
 
 def test_solve_states_the_jackknifed_sigma_and_says_how(cli, tmp_path):

@@ -170,6 +170,11 @@ def summarize(blocks: list, offsets: np.ndarray, model_deg: np.ndarray, *, metho
     """The jackknife of the refits' ``offsets`` ((B, 6), :func:`offset_deg`) against the
     model's covariance ``model_deg`` (:func:`covariance_deg`) (module doc)."""
     th = np.asarray(offsets, dtype=float)
+    if not np.all(np.isfinite(th)):
+        bad = [int(b[0]) for b, o in zip(blocks, th) if not np.all(np.isfinite(o))]
+        return JackknifeResult(method=method, skipped=(
+            f"the refits without the views from {bad} gave no finite X (the stated 1-sigma is "
+            "the model's)"))
     c = th - th.mean(axis=0)
     B = len(blocks)
     Cj = (B - 1) / B * (c.T @ c)
