@@ -24,8 +24,6 @@ __all__ = ["Options", "solve", "evaluate", "core"]
 
 ProblemLike = Union[Problem, str, "os.PathLike[str]"]
 
-#: The pose-noise model needs this many motions to estimate the robot's noise scale.
-POSE_NOISE_MIN_MOTIONS = 4
 #: Noise models of the refinement (Options.refine_model).
 REFINE_MODELS = ("auto", "tracks-view-noise", "tracks", "view-noise", "pose-noise", "plain")
 
@@ -474,6 +472,8 @@ def solve(
     keeps the certified optimum; ``lower_bound_rad`` is the certificate, valid for every X.
     """
     from .refine import refine, refine_pose_noise, refine_view_noise, uncertainty
+    # (The least motions of the robot-noise models.)
+    from .refine.posenoise import MIN_MOTIONS as POSE_NOISE_MIN_MOTIONS
     from .robust import finish_removal, remove_outliers
 
     problem = load_corr(problem)

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..jackknife import (JACKKNIFE_BLOCKS, JackknifeResult, covariance_deg, offset_deg,
                          run_refits, summarize, too_few_views, view_blocks)
-from .posenoise import PoseNoiseRefinement
+from .posenoise import MIN_MOTIONS, PoseNoiseRefinement
 
 __all__ = ["tracks_jackknife", "METHOD", "REFIT_ITERATIONS", "MIN_MOTIONS_LEFT"]
 
@@ -42,9 +42,9 @@ METHOD = ("delete-a-block jackknife over runs of consecutive views (with every m
           "(module bbhec.refine.jackknife)")
 #: Levenberg–Marquardt iterations of each refit (module doc).
 REFIT_ITERATIONS = 10
-#: Every refit must keep this many motions (the tracks-view-noise model's least), else the
+#: Every refit must keep this many motions (the robot-noise models' least), else the
 #: jackknife is skipped.
-MIN_MOTIONS_LEFT = 4
+MIN_MOTIONS_LEFT = MIN_MOTIONS
 
 
 def tracks_jackknife(problem, fit: PoseNoiseRefinement, mask: np.ndarray, *,

@@ -40,7 +40,11 @@ from .lsq import _rho, _robust_sigma
 from .uncertainty import _weights
 from .residuals import Residuals, residuals_for
 
-__all__ = ["PoseNoiseRefinement", "refine_pose_noise"]
+__all__ = ["PoseNoiseRefinement", "refine_pose_noise", "MIN_MOTIONS"]
+
+#: The robot-noise models (this one, :mod:`.viewnoise`, :mod:`.tracksnoise`) need this many
+#: motions to estimate the robot's noise scale.
+MIN_MOTIONS = 4
 
 
 @dataclass

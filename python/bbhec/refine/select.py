@@ -54,6 +54,7 @@ from typing import Any, Optional
 import numpy as np
 
 from .lsq import refine, robust_cost
+from .posenoise import MIN_MOTIONS as EIV_MIN_MOTIONS
 from .residuals import residuals_for
 from .tracks import has_tracks
 from .tracksnoise import refine_tracks_view_noise
@@ -135,7 +136,7 @@ def choose_model(problem, X0: np.ndarray, mask: np.ndarray, *, loss: str, folds:
         held = np.flatnonzero(np.isin(pairs, views[k::K]).any(axis=1))
         test = mask & np.isin(problem.pair_index, held)
         train = mask & ~test
-        if not test.any() or np.unique(problem.pair_index[train]).size < 4:
+        if not test.any() or np.unique(problem.pair_index[train]).size < EIV_MIN_MOTIONS:
             return None
         plain = refine(problem, base.X, train, loss=loss)
         eiv = eiv_fit(problem, plain.X, train)
