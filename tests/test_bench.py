@@ -160,3 +160,64 @@ def test_rust_only_bench_takes_several_files_after_one_corr(core, tmp_path):
         assert code == 0
         runs.append([r["N"] for r in json.loads(out.getvalue())["problems"]])
     assert runs == [[180, 180], [180, 180]]
+
+
+def test_threads_scaling_bench_alternates_and_checks_the_same_search(core):
+    """`bbhec bench --threads-scaling`: each problem on 1 and 2 threads, alternated; the same
+    cubes and E on every run (the search's decisions change between batches only), the
+    speedup the median of the adjacent pairs' ratios, CPU times beside the wall times."""
+    from pathlib import Path
+
+    from bbhec.cli import main
+
+    sample = Path(__file__).resolve().parents[1] / "data" / "sample.npz"
+    out = io.StringIO()
+    with redirect_stdout(out):
+        code = main(["bench", "--threads-scaling", "--threads", "2", "--repeat", "2", "--corr",
+                     str(sample), "--tol", "0.3", "--json", "--no-warmup"])
+    rep = json.loads(out.getvalue())
+    assert code == 0 and rep["format"] == "bbhec-bench-threads"
+    (r,) = rep["problems"]
+    assert r["threads"] == 2 and r["same_search"] and r["optimal"]
+    assert len(r["runs_1"]) == len(r["runs_n"]) == 2
+    assert {x["threads"] for x in r["runs_1"]} == {1} and {x["threads"] for x in r["runs_n"]} == {2}
+    assert {x["cubes"] for x in r["runs_1"] + r["runs_n"]} == {r["cubes"]}
+    pairs = sorted(a["wall_s"] / b["wall_s"] for a, b in zip(r["runs_1"], r["runs_n"]))
+    assert r["speedup"] == pytest.approx(sum(pairs) / 2)
+    assert r["speedup_min"] == pytest.approx(pairs[0]) and r["speedup_max"] == pytest.approx(pairs[1])
+    assert all(x["cpu_s"] > 0 for x in r["runs_1"] + r["runs_n"])
+    assert r["busy"] == pytest.approx(r["cpu_n_s"] / (2 * r["time_n_s"]))
+    assert r["long"] == (r["time_n_s"] >= 1.0)
+    s = rep["summary"]
+    assert s["threads"] == 2 and s["all_same_search"] and s["median_speedup"] == r["speedup"]
+
+
+def test_threads_scaling_flags_a_search_that_differs_between_thread_counts():
+    """A row whose runs visited different cubes (or ended at a different E) is not the same
+    search: the command's exit code is 4 then."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from bbhec.bench import BenchProblem
+    from bbhec.bench_threads import _row
+
+    bp = BenchProblem("p", SimpleNamespace(rays1=np.zeros((3, 3)), R_B=np.zeros((2, 3, 3))), None)
+
+    def run(threads, wall, cubes=100, E=0.01):
+        return dict(wall_s=wall, cpu_s=wall * threads * 0.9, threads=threads, cubes=cubes,
+                    error_rad=E, lower_bound_rad=E * 0.99, status="optimal")
+
+    same = _row(bp, [run(1, 2.0), run(1, 2.2), run(1, 1.8)], [run(2, 1.0), run(2, 1.0), run(2, 1.2)])
+    assert same["same_search"] and same["speedup"] == pytest.approx(2.0)
+    assert same["speedup_min"] == pytest.approx(1.5) and same["speedup_max"] == pytest.approx(2.2)
+    assert same["busy"] == pytest.approx(0.9) and same["long"]
+    assert not _row(bp, [run(1, 2.0)], [run(2, 1.0, cubes=101)])["same_search"]
+    assert not _row(bp, [run(1, 2.0)], [run(2, 1.0, E=0.011)])["same_search"]
+
+
+def test_threads_scaling_usage_errors(core):
+    from bbhec.cli import main
+
+    assert main(["bench", "--threads-scaling", "--threads", "1"]) == 2
+    assert main(["bench", "--threads-scaling", "--rust-only"]) == 2

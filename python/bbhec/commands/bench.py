@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import sys
 
@@ -61,7 +62,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"absolute tolerance in degrees (default {math.degrees(golden.ABS_TOL):.3g})")
     p.add_argument("--max-translation", type=float, default=None, metavar="T",
                    help="t_max of both solvers (default 10 x the largest robot translation)")
-    p.add_argument("--repeat", type=int, default=1, metavar="K", help="runs per solver; the median time is shown (default 1)")
+    p.add_argument("--repeat", type=int, default=None, metavar="K",
+                   help="runs per solver; the median time is shown (default 1; 3 pairs with "
+                        "--threads-scaling)")
     p.add_argument("--threads", type=int, default=0, metavar="N", help="Rust worker threads (default 0 = all cores)")
     p.add_argument("--no-warmup", action="store_true",
                    help="skip the untimed first run of each solver (by default the first problem is "
@@ -71,6 +74,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="the Rust solver alone (for real files, e.g. --corr FILES --tol 0.01 "
                    "--time-limit 60): N, M, cubes, time, E, the certified L and L/E per problem; "
                    "exit 0 when every problem is solved to tolerance")
+    p.add_argument("--threads-scaling", action="store_true",
+                   help="the Rust solver alone, on 1 thread against --threads N (default every "
+                   "core), --repeat K runs of each alternated (default 3 here): median speedup "
+                   "of the adjacent pairs and its range, the cores kept busy, the extra CPU "
+                   "work, the machine's steal time and other load; exit 0 when every problem "
+                   "is solved to tolerance with the same cubes and E on every run")
     p.add_argument("--json", action="store_true", help="print the machine-readable report (JSON) instead of the table")
     add_verbosity(p)
     return p
@@ -83,8 +92,16 @@ def run(args) -> int:
         import bbhec._core  # noqa: F401
     except ImportError as exc:
         raise UsageError(f"bbhec bench needs the compiled extension bbhec._core ({exc})") from None
+    if args.repeat is None:
+        args.repeat = 3 if args.threads_scaling else 1
     if args.repeat < 1:
         raise UsageError("--repeat: must be >= 1")
+    if args.threads_scaling and args.rust_only:
+        raise UsageError("--threads-scaling and --rust-only: choose one (both time the Rust "
+                         "solver alone)")
+    if args.threads_scaling and (args.threads or os.cpu_count() or 1) < 2:
+        raise UsageError(f"--threads-scaling: needs more than one thread (--threads {args.threads}"
+                         f" on {os.cpu_count()} cores); give --threads N with N > 1")
     if not (args.tol >= 0 and args.abs_tol > 0):
         raise UsageError("--tol must be >= 0 and --abs-tol > 0")
     # One BLAS thread from the start: building the problems already calls numpy, and OpenBLAS
@@ -116,7 +133,14 @@ def _run(args) -> int:
     if not quiet and not args.json:
         def progress(msg):
             print(msg, file=sys.stderr, flush=True)
-    run, table = (run_rust_only, format_rust_table) if args.rust_only else (run_bench, format_table)
+    if args.threads_scaling:
+        from ..bench_threads import format_scaling_table, run_thread_scaling
+
+        run, table = run_thread_scaling, format_scaling_table
+    elif args.rust_only:
+        run, table = run_rust_only, format_rust_table
+    else:
+        run, table = run_bench, format_table
     report = run(problems, rel_tol=args.tol, abs_tol=math.radians(args.abs_tol),
                  t_max=args.max_translation, repeat=args.repeat, threads=args.threads,
                  time_limit_s=args.time_limit, progress=progress, warmup=not args.no_warmup)
@@ -124,6 +148,9 @@ def _run(args) -> int:
         print(json.dumps(report, indent=1, allow_nan=False))
     elif not quiet:
         print(table(report))
+    if args.threads_scaling:
+        s = report["summary"]
+        return EXIT_OK if s["all_optimal"] and s["all_same_search"] else EXIT_NOT_SOLVED
     if args.rust_only:
         return EXIT_OK if report["summary"]["all_optimal"] else EXIT_NOT_SOLVED
     ok = report["summary"]["all_agree"] and report["summary"]["all_optimal"]
