@@ -237,8 +237,15 @@ pub fn solve_with<const N: usize>(
             ws.remove(j);
         }
         // The direction: −c in the null space of W, else a coordinate move that keeps c · x.
-        let mut p = ws.project(&(-c));
-        if p.norm() <= EPS * scale_c {
+        // In exact arithmetic c · P(−c) = −|P(−c)|². Projected once, P(−c) carries rounding
+        // of the order of |c|, which is all of it where c is in the span of W to rounding
+        // (measured in the polish of kuka_1's seed: a |P(−c)| of 2e-12 with c · p = +3e-16,
+        // whose ratio test took a step of 2e10 and raised the objective by 6e-6 of 1.5e-2).
+        // Projected twice ("twice is enough"), the rounding left is of the order of |P(−c)|
+        // itself, and a direction whose computed descent is not at least half of |P(−c)|² is
+        // taken for rounding: the point is a minimiser on W.
+        let mut p = ws.project(&ws.project(&(-c)));
+        if p.norm() <= EPS * scale_c || c.dot(&p) > -0.5 * p.norm_squared() {
             // The coordinate direction whose projection is longest, `|P e_v|² = 1 − Σ_b b_v²`
             // over the orthonormal basis (one pass instead of N projections).
             let v = (0..N)
@@ -254,6 +261,11 @@ pub fn solve_with<const N: usize>(
             p = ws.project(&e);
             if p.norm() <= EPS {
                 return answer(&x, &ws, None);
+            }
+            // The move keeps W either way; of the two senses, the one that does not raise c · x
+            // (c is in the span of W only to rounding).
+            if c.dot(&p) > 0.0 {
+                p = -p;
             }
         }
         // Ratio test: the first constraint outside W that the move reaches.
@@ -466,6 +478,110 @@ mod tests {
             }
             assert!(x.iter().zip(&lo).all(|(a, b)| a >= &(b - 1e-12)));
             assert!(x.iter().zip(&hi).all(|(a, b)| a <= &(b + 1e-12)));
+        }
+    }
+
+    /// A row whose normal is −c to within 1e-6 (a correspondence of the polish whose error
+    /// barely moves with the step) at the start: `P(−c)` is rounding once a few rows join
+    /// it, and must not be taken for a descent direction. Recorded in the polish of kuka_1's
+    /// seed, where the method returned s = 0.0146734 from a start of 0.0146609 and called it
+    /// optimal (a step of 2e10 along a `P(−c)` of norm 2e-12 whose c · p was +3e-16); then
+    /// random instances with such a row.
+    #[test]
+    fn a_row_along_the_objective_does_not_raise_it() {
+        let recorded: Vec<([f64; 7], f64)> = vec![
+            (
+                [
+                    9.218060342819356e-7,
+                    7.598088824778415e-9,
+                    -6.774095173689432e-9,
+                    0.0,
+                    0.0,
+                    0.0,
+                    -1.0,
+                ],
+                -0.014660873056633888,
+            ),
+            (
+                [
+                    -0.12840154078874733,
+                    0.07380793002817465,
+                    -0.054990402951690665,
+                    0.003318538039850938,
+                    -0.08090667677485008,
+                    -0.021678973234628973,
+                    -1.0,
+                ],
+                -0.014601880712913046,
+            ),
+            (
+                [
+                    -0.11615823355265453,
+                    0.05886686475949088,
+                    -0.005060624194003216,
+                    0.0009248900950664662,
+                    -0.02254479774740914,
+                    -0.00604088676650627,
+                    -1.0,
+                ],
+                -0.014299071659347278,
+            ),
+        ];
+        let mut rng = Rng::new(79);
+        let mut c = [0.0; 7];
+        c[6] = 1.0;
+        for trial in 0..400 {
+            let (rows, rho) = if trial == 0 {
+                (recorded.clone(), 0.04)
+            } else {
+                let m = [3, 5, 20, 100][trial % 4];
+                let flat = 10f64.powi(-[4, 6, 7, 9][(trial / 4) % 4]);
+                let rows: Vec<([f64; 7], f64)> = (0..m)
+                    .map(|k| {
+                        let scale = if k == 0 {
+                            flat
+                        } else {
+                            rng.uniform(0.001, 0.2)
+                        };
+                        let mut h = [0.0; 7];
+                        for v in h.iter_mut().take(6) {
+                            *v = scale * rng.uniform(-1.0, 1.0);
+                        }
+                        h[6] = -1.0;
+                        // The flat row is the largest error: it decides the start.
+                        let e = if k == 0 {
+                            0.0147
+                        } else {
+                            0.0147 * rng.uniform(0.95, 1.0)
+                        };
+                        (h, -e)
+                    })
+                    .collect();
+                (rows, [0.04, 0.3][trial % 2])
+            };
+            let mut lo = [-rho; 7];
+            let mut hi = [rho; 7];
+            lo[6] = -1.0;
+            hi[6] = 10.0;
+            let mut start = [0.0; 7];
+            start[6] = rows.iter().map(|r| -r.1).fold(f64::NEG_INFINITY, f64::max);
+            let x = solve(&rows, &c, &lo, &hi, &start)
+                .expect("feasible start")
+                .x;
+            let y = crate::lp::minimize(&rows, &c, &lo, &hi, trial as u64).expect("feasible");
+            assert!(
+                x[6] <= start[6] + 1e-15,
+                "trial {trial}: {} above the start {}",
+                x[6],
+                start[6]
+            );
+            assert!(
+                x[6] - y[6] <= 1e-9,
+                "trial {trial}: active set {} vs Seidel {} (start {})",
+                x[6],
+                y[6],
+                start[6]
+            );
         }
     }
 
