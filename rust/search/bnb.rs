@@ -103,7 +103,7 @@ use crate::second_order::{SecondOrder, SecondOrderCounts};
 use crate::seed::seed_rotation;
 use crate::so3::initial_cubes;
 use crate::solution::{Progress, Solution, Stats, Status};
-use crate::upper::{best_translation, polish, probe, Candidate};
+use crate::upper::{best_translation, polish, polish_seed, probe, Candidate};
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use std::sync::atomic::Ordering;
@@ -503,7 +503,7 @@ impl<'a> Search<'a> {
                 self.offer(c);
                 if self.options.polish {
                     let cpu = self.schedule.now();
-                    let c = polish(
+                    let c = polish_seed(
                         self.problem,
                         self.best,
                         0.02,

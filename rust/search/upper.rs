@@ -94,6 +94,63 @@ pub fn probe(
     (c.error < target * (1.0 + 1e-9) + 1e-12).then_some(c)
 }
 
+/// The seed's subset for [`polish_seed`]: every `SEED_SUBSET_STRIDE`-th correspondence, at
+/// most [`SEED_SUBSET_MAX`], where that leaves at least [`SEED_SUBSET_MIN`].
+const SEED_SUBSET_STRIDE: usize = 8;
+/// See [`SEED_SUBSET_STRIDE`].
+const SEED_SUBSET_MIN: usize = 256;
+/// See [`SEED_SUBSET_STRIDE`].
+const SEED_SUBSET_MAX: usize = 2048;
+
+/// The polish of the search's first candidate (the seed rotation's best translation), which
+/// starts far from the optimum: on problems of at least `SEED_SUBSET_STRIDE ·
+/// SEED_SUBSET_MIN` correspondences first over a subset (every k-th of them, at most
+/// [`SEED_SUBSET_MAX`]), whose optimum lies near the full one's, then over all of them from
+/// the better of the start and the subset's answer (by the exact `E` over all). Each step of
+/// [`polish`] evaluates every error, so its first steps, which cross most of the distance, cost
+/// a fraction over the subset. Measured on kuka_1 (13,804 correspondences; the seed 1.12° from
+/// an optimum of 0.0686°; `bench_case` at `1e-2`, 1 thread, thread CPU time): 0.28-0.36 s over
+/// all of them (0.21 s once the active-set LP no longer took rounding for descent), 0.04 s
+/// with the subset of 1,725 first, the same `E` and 202,476 cubes (202,500); subsets of 256
+/// and 2,048 took 0.12 and 0.08 s. koide_calib_a (2,079; a subset of 259): 0.034-0.045 s ->
+/// 0.015 s, the same cubes. Where the seed is already near the optimum it costs a few
+/// iterations more (synthetic chains of 3,600 correspondences: 7.5 -> 13-21 ms; a step's rows
+/// cost the same over a subset of at least `ACTIVE_MAX`). The candidate returned is the same
+/// for any number of threads.
+pub fn polish_seed(
+    problem: &Problem,
+    start: Candidate,
+    step: f64,
+    t_max: f64,
+    max_iterations: usize,
+    good_enough: f64,
+) -> Candidate {
+    let n = problem.correspondences.len();
+    let keep = (n / SEED_SUBSET_STRIDE).min(SEED_SUBSET_MAX);
+    let mut from = start;
+    if keep >= SEED_SUBSET_MIN {
+        let stride = n.div_ceil(keep);
+        let subset = Problem {
+            motions: problem.motions.clone(),
+            correspondences: (0..n)
+                .step_by(stride)
+                .map(|k| problem.correspondences[k])
+                .collect(),
+            prior_rotation: None,
+        };
+        let sub_start = Candidate {
+            error: max_error(&subset, &start.rotation, &start.translation),
+            ..start
+        };
+        let c = polish(&subset, sub_start, step, t_max, max_iterations, good_enough);
+        let error = max_error(problem, &c.rotation, &c.translation);
+        if error < from.error {
+            from = Candidate { error, ..c };
+        }
+    }
+    polish(problem, from, step, t_max, max_iterations, good_enough)
+}
+
 /// Local refinement of `(R, t)` by sequential linear programming with a trust region, the
 /// classical method for minimax problems (e.g. Madsen, "Minimax solution of non-linear
 /// equations without calculating derivatives", Math. Prog. Study 3, 1975).
@@ -280,4 +337,58 @@ pub fn polish(
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{synth, Synth};
+
+    /// The seed's polish over a subset first ends where the polish over every correspondence
+    /// does (to a fraction of the error), never worse than its start, on a problem large
+    /// enough for the subset (4,000 correspondences, a start 2° from the truth); below that
+    /// size it is the plain polish, bit for bit.
+    #[test]
+    fn the_seed_polish_over_a_subset_ends_where_the_plain_one_does() {
+        for (points, subset) in [(400, true), (100, false)] {
+            let (problem, r_true, t_true) = synth(&Synth {
+                seed: 11,
+                motions: 10,
+                points,
+                noise_px: 0.5,
+                ..Default::default()
+            });
+            let n = problem.correspondences.len();
+            assert_eq!(n / SEED_SUBSET_STRIDE >= SEED_SUBSET_MIN, subset, "n = {n}");
+            let turn = so3::exp(&(Vector3::new(1.0, -2.0, 0.5).normalize() * 2f64.to_radians()));
+            let rotation = turn * r_true;
+            let start = Candidate {
+                rotation,
+                translation: t_true,
+                error: max_error(&problem, &rotation, &t_true),
+            };
+            let t_max = 10.0 * problem.translation_scale();
+            let plain = polish(&problem, start, 0.02, t_max, 60, 1e-9);
+            let staged = polish_seed(&problem, start, 0.02, t_max, 60, 1e-9);
+            assert!(staged.error <= start.error);
+            assert_eq!(
+                staged.error,
+                max_error(&problem, &staged.rotation, &staged.translation)
+            );
+            if subset {
+                assert!(
+                    (staged.error - plain.error).abs() <= 0.02 * plain.error,
+                    "staged {} vs plain {} (start {})",
+                    staged.error.to_degrees(),
+                    plain.error.to_degrees(),
+                    start.error.to_degrees()
+                );
+                let off = so3::angle(&(staged.rotation * r_true.transpose())).to_degrees();
+                assert!(off < 0.2, "{off}° from the truth");
+            } else {
+                assert_eq!(staged.error, plain.error);
+                assert_eq!(staged.rotation, plain.rotation);
+            }
+        }
+    }
 }
