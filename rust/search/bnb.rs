@@ -344,9 +344,13 @@ impl<'a> Search<'a> {
         let rel = self.options.rel_tol.max(1e-6);
         let mut counts = TestCounts::default();
         let target = u * (1.0 - rel / 2.0);
+        // The cascade's subsets first: most candidates fail, and a subset tells it for a
+        // fraction of the full test (see `probe`).
+        let subsets: Vec<&Tester> = self.coarse.iter().map(|c| &c.tester).collect();
         let cand = with_scratch(|s| {
             probe(
                 &self.tester,
+                &subsets,
                 &c.rotation,
                 target,
                 rel / 4.0,

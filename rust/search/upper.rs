@@ -79,9 +79,18 @@ pub fn best_translation(
 }
 
 /// Probes `rotation` for an error below `target`; on success refines the translation.
+///
+/// `subsets` are testers over subsets of `tester`'s correspondences (the search's cascade,
+/// smallest first), each tested at `target` before the full problem: a subset with no
+/// translation of error at most `target` proves that the full problem has none (its
+/// constraints are a subset of the full ones, as for the cubes, `CoarseSubset`), so the answer
+/// is the one of the full test alone. Most probes fail: on kuka_1 (13,804 correspondences,
+/// `--tol 1e-2`) the candidates' probes, two per batch, were 12 % of the tests' time, each a
+/// full first-order test of 0.2-2.6 ms, the longest items of their batches.
 #[allow(clippy::too_many_arguments)]
 pub fn probe(
     tester: &Tester,
+    subsets: &[&Tester],
     rotation: &Matrix3<f64>,
     target: f64,
     rel: f64,
@@ -90,6 +99,11 @@ pub fn probe(
     s: &mut Scratch,
     counts: &mut TestCounts,
 ) -> Option<Candidate> {
+    for sub in subsets {
+        if let Verdict::Infeasible { .. } = sub.test(rotation, target, warm, seed, s, counts) {
+            return None;
+        }
+    }
     let c = best_translation(tester, rotation, target, rel, 1e-12, warm, seed, s, counts)?;
     (c.error < target * (1.0 + 1e-9) + 1e-12).then_some(c)
 }
@@ -342,7 +356,83 @@ pub fn polish(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testutil::{synth, Synth};
+    use crate::search::coarse::CoarseSubset;
+    use crate::testutil::{synth, Rng, Synth};
+
+    /// A probe that tests the cascade's subsets first gives the answer of the full test alone
+    /// (160 rotations up to 2° from the truth of a problem of 4,000 correspondences, each at
+    /// targets below and above its best error), and the subsets decide some of the failures.
+    #[test]
+    fn a_probe_through_the_subsets_answers_as_the_full_test() {
+        let (problem, r_true, _) = synth(&Synth {
+            seed: 12,
+            motions: 10,
+            points: 400,
+            noise_px: 0.5,
+            ..Default::default()
+        });
+        let scale = problem.translation_scale();
+        let (t_max, margin) = (10.0 * scale, 1e-9 * scale);
+        let subsets: Vec<CoarseSubset> = [64, 256]
+            .iter()
+            .filter_map(|&k| CoarseSubset::new(&problem, k))
+            .collect();
+        let testers: Vec<Tester> = subsets
+            .iter()
+            .map(|c| Tester::new(&c.problem, t_max, margin, 50).numbered(&c.full_of))
+            .collect();
+        let subs: Vec<&Tester> = testers.iter().collect();
+        let full = Tester::new(&problem, t_max, margin, 50);
+        let mut rng = Rng::new(5);
+        let (mut s, mut counts) = (Scratch::default(), TestCounts::default());
+        let (mut found, mut failed, mut by_subset) = (0, 0, 0);
+        for trial in 0..160u64 {
+            let angle = [2.0, 0.3, 0.05, 0.01][trial as usize % 4] * rng.uniform(0.0, 1.0);
+            let r = so3::exp(&(rng.unit_vector() * angle.to_radians())) * r_true;
+            let best = best_translation(&full, &r, 1.0, 1e-4, 1e-12, None, 1, &mut s, &mut counts)
+                .expect("feasible at 1 rad");
+            let target = best.error * [0.6, 0.9, 1.01, 1.3][(trial / 4) as usize % 4];
+            let with = probe(
+                &full,
+                &subs,
+                &r,
+                target,
+                1e-3,
+                None,
+                trial,
+                &mut s,
+                &mut counts,
+            );
+            let without = probe(
+                &full,
+                &[],
+                &r,
+                target,
+                1e-3,
+                None,
+                trial,
+                &mut s,
+                &mut counts,
+            );
+            assert_eq!(with.is_some(), without.is_some(), "trial {trial}");
+            if let (Some(a), Some(b)) = (with, without) {
+                assert_eq!(a.error, b.error, "trial {trial}");
+                found += 1;
+            } else {
+                failed += 1;
+                by_subset += subs.iter().any(|t| {
+                    !t.test(&r, target, None, trial, &mut s, &mut counts)
+                        .is_feasible()
+                }) as usize;
+            }
+        }
+        eprintln!("found {found}, failed {failed}, {by_subset} of them decided by a subset");
+        assert!(found > 30 && failed > 30, "found {found}, failed {failed}");
+        assert!(
+            by_subset > 15,
+            "the subsets decided {by_subset} of {failed} failures"
+        );
+    }
 
     /// The seed's polish over a subset first ends where the polish over every correspondence
     /// does (to a fraction of the error), never worse than its start, on a problem large
