@@ -23,11 +23,10 @@ from __future__ import annotations
 
 import math
 import os
-import statistics
 import time
 from typing import Optional, Sequence
 
-from .bench import BenchProblem, _options, _run_rust, one_blas_thread
+from .bench import BenchProblem, _median, _options, _run_rust, one_blas_thread
 from .reference import golden
 
 __all__ = ["run_thread_scaling", "format_scaling_table", "TARGET_SPEEDUP", "LONG_SOLVE_S"]
@@ -78,10 +77,6 @@ def _other_load(run: dict) -> Optional[float]:
         return None
     cores = os.cpu_count() or 1
     return max(0.0, run["machine_busy"] * cores - run["cpu_s"] / run["wall_s"])
-
-
-def _median(xs):
-    return float(statistics.median(xs))
 
 
 def _row(bp: BenchProblem, one: list[dict], many: list[dict]) -> dict:

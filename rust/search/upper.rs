@@ -12,6 +12,7 @@ use crate::error::{
 };
 use crate::feasibility::{Scratch, TestCounts, Tester, Verdict};
 use crate::problem::Problem;
+use crate::search::coarse::CoarseSubset;
 use crate::so3;
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
@@ -142,21 +143,23 @@ pub fn polish_seed(
     let n = problem.correspondences.len();
     let keep = (n / SEED_SUBSET_STRIDE).min(SEED_SUBSET_MAX);
     let mut from = start;
-    if keep >= SEED_SUBSET_MIN {
-        let stride = n.div_ceil(keep);
-        let subset = Problem {
-            motions: problem.motions.clone(),
-            correspondences: (0..n)
-                .step_by(stride)
-                .map(|k| problem.correspondences[k])
-                .collect(),
-            prior_rotation: None,
-        };
+    // Every k-th correspondence, as the cascade forms its subsets.
+    let subset = (keep >= SEED_SUBSET_MIN)
+        .then(|| CoarseSubset::new(problem, keep))
+        .flatten();
+    if let Some(sub) = subset {
         let sub_start = Candidate {
-            error: max_error(&subset, &start.rotation, &start.translation),
+            error: max_error(&sub.problem, &start.rotation, &start.translation),
             ..start
         };
-        let c = polish(&subset, sub_start, step, t_max, max_iterations, good_enough);
+        let c = polish(
+            &sub.problem,
+            sub_start,
+            step,
+            t_max,
+            max_iterations,
+            good_enough,
+        );
         let error = max_error(problem, &c.rotation, &c.translation);
         if error < from.error {
             from = Candidate { error, ..c };
@@ -356,7 +359,6 @@ pub fn polish(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::search::coarse::CoarseSubset;
     use crate::testutil::{synth, Rng, Synth};
 
     /// A probe that tests the cascade's subsets first gives the answer of the full test alone
