@@ -23,6 +23,8 @@ use nalgebra::SVector;
 const MAX_STEPS: usize = 400;
 /// Relative tolerance of the sign tests (of `a · p` and of multipliers).
 const EPS: f64 = 1e-12;
+/// Below this share of |c| the projected `−c` is projected once more (see [`solve_with`]).
+const REPROJECT: f64 = 1e-6;
 /// Ids of box sides in [`Answer::basis`] (and [`crate::lp::dual`]): `BOX_SIDE + 2v` is
 /// `x_v ≥ lo_v`, `BOX_SIDE + 2v + 1` is `x_v ≤ hi_v`; smaller ids are rows.
 pub const BOX_SIDE: usize = 1 << 40;
@@ -243,8 +245,15 @@ pub fn solve_with<const N: usize>(
         // whose ratio test took a step of 2e10 and raised the objective by 6e-6 of 1.5e-2).
         // Projected twice ("twice is enough"), the rounding left is of the order of |P(−c)|
         // itself, and a direction whose computed descent is not at least half of |P(−c)|² is
-        // taken for rounding: the point is a minimiser on W.
-        let mut p = ws.project(&ws.project(&(-c)));
+        // taken for rounding: the point is a minimiser on W. (The second pass only where
+        // |P(−c)| is below `REPROJECT` |c|: above it the first pass's rounding is far below
+        // |P(−c)|, and every step would pay for it: callgrind, golden 16 / 17 218.6 / 234.6 M
+        // instructions with the second pass on every step, 217.1 / 232.8 M with it only here,
+        // the same cubes.)
+        let mut p = ws.project(&(-c));
+        if p.norm() < REPROJECT * scale_c {
+            p = ws.project(&p);
+        }
         if p.norm() <= EPS * scale_c || c.dot(&p) > -0.5 * p.norm_squared() {
             // The coordinate direction whose projection is longest, `|P e_v|² = 1 − Σ_b b_v²`
             // over the orthonormal basis (one pass instead of N projections).
