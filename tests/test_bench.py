@@ -187,6 +187,10 @@ def test_threads_scaling_bench_alternates_and_checks_the_same_search(core):
     assert r["speedup_min"] == pytest.approx(pairs[0]) and r["speedup_max"] == pytest.approx(pairs[1])
     assert all(x["cpu_s"] > 0 for x in r["runs_1"] + r["runs_n"])
     assert r["busy"] == pytest.approx(r["cpu_n_s"] / (2 * r["time_n_s"]))
+    # speedup = threads x busy / work, each from the medians (the speedup of the medians).
+    assert r["speedup_of_medians"] == pytest.approx(
+        2 * r["busy"] / r["extra_work"] * r["time_1_s"] / r["cpu_1_s"])
+    assert r["speedup_at_equal_work"] == pytest.approx(2 * r["busy"] * r["time_1_s"] / r["cpu_1_s"])
     assert r["long"] == (r["time_n_s"] >= 1.0)
     s = rep["summary"]
     assert s["threads"] == 2 and s["all_same_search"] and s["median_speedup"] == r["speedup"]

@@ -10,8 +10,11 @@ their range. Beside the wall times each run records
 
 * its process CPU time (every thread's, ``time.process_time``): ``busy`` = CPU time /
   (threads x wall) is the share of the N cores the solve kept working, and ``extra_work`` =
-  the N-thread runs' CPU time over the 1-thread runs' says whether threads did more work
-  (contention, spinning) or waited (idle cores, serial sections);
+  the N-thread runs' CPU time over the 1-thread runs' says whether the same work took longer
+  on the cores (contention for them or their caches, spinning) or they waited (idle cores,
+  serial sections). speedup = threads x busy / extra_work (times the 1-thread runs' wall over
+  CPU time, 1 on an idle machine), so ``speedup_at_equal_work`` (threads x busy, so
+  corrected) is the solver's own scaling where a machine slows its cores when all are taken;
 * the machine's steal time and other load (``/proc/stat``, Linux only): a hypervisor that
   takes the cores away shows there, not in the solver.
 
@@ -100,6 +103,9 @@ def _row(bp: BenchProblem, one: list[dict], many: list[dict]) -> dict:
         speedup_of_medians=t1 / tn if tn > 0 else math.nan,
         busy=cn / (threads * tn) if tn > 0 and threads > 0 else math.nan,
         extra_work=cn / c1 if c1 > 0 else math.nan,
+        # speedup = threads x busy / extra_work x (time_1 / cpu_1): the speedup with the
+        # cores as fast under the N-thread run as under the 1-thread one (extra_work = 1).
+        speedup_at_equal_work=cn / tn * t1 / c1 if tn > 0 and c1 > 0 else math.nan,
         long=tn >= LONG_SOLVE_S,
         same_search=same,
         optimal=all(r["status"] == "optimal" for r in runs),
@@ -139,6 +145,7 @@ def run_thread_scaling(problems: Sequence[BenchProblem], *, threads: int = 0,
                                  f"(cpu {run['cpu_s']:.3f}s, {run['cubes']} cubes)")
             rows.append(_row(bp, one, many))
     long = [r["speedup"] for r in rows if r["long"]]
+    long_equal = [r["speedup_at_equal_work"] for r in rows if r["long"]]
     return dict(
         format="bbhec-bench-threads", format_version=1,
         options=_options(rel_tol, abs_tol, t_max, repeat, threads, time_limit_s, blas_threads,
@@ -151,6 +158,7 @@ def run_thread_scaling(problems: Sequence[BenchProblem], *, threads: int = 0,
             median_speedup=_median([r["speedup"] for r in rows]) if rows else None,
             long_solves=len(long),
             min_speedup_long=min(long) if long else None,
+            min_speedup_at_equal_work_long=min(long_equal) if long_equal else None,
             target_speedup=TARGET_SPEEDUP, long_solve_s=LONG_SOLVE_S,
             all_same_search=all(r["same_search"] for r in rows),
             all_optimal=all(r["optimal"] for r in rows),
@@ -181,7 +189,8 @@ def format_scaling_table(report: dict) -> str:
     s, o = report["summary"], report["options"]
     if s["problems"]:
         long = (f"solves over {s['long_solve_s']:g} s: min {s['min_speedup_long']:.2f}x over "
-                f"{s['long_solves']} (target {s['target_speedup']:g}x)" if s["long_solves"]
+                f"{s['long_solves']} (target {s['target_speedup']:g}x; "
+                f"{s['min_speedup_at_equal_work_long']:.2f}x at equal work)" if s["long_solves"]
                 else f"no solve over {s['long_solve_s']:g} s")
         lines.append(
             f"speedup 1 -> {n} threads (median of {o['repeat']} alternated pairs): median "
@@ -190,6 +199,9 @@ def format_scaling_table(report: dict) -> str:
             f"{o['rel_tol']:g}, time limit "
             f"{o['time_limit_s'] if o['time_limit_s'] is not None else 'none'}")
         lines.append("busy: CPU time / (threads x wall) of the many-thread runs; work: their CPU "
-                     "time over the 1-thread runs'; steal / load: the hypervisor's share and "
-                     "other processes' cores during the runs (most of any run)")
+                     "time over the 1-thread runs' (above 1: the cores ran the same work slower "
+                     "with all of them taken); speedup = threads x busy / work (x the 1-thread "
+                     "runs' wall / CPU), and at equal work threads x busy; steal / load: the "
+                     "hypervisor's share and other processes' cores during the runs (most of "
+                     "any run)")
     return "\n".join(lines)
