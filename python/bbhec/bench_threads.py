@@ -9,10 +9,10 @@ paired with the N-thread run beside it; the speedup is the median of those pairs
 their range. Beside the wall times each run records
 
 * its process CPU time (every thread's, ``time.process_time``): ``busy`` = CPU time /
-  (threads x wall) is the share of the N cores the solve kept working, and ``extra_work`` =
-  the N-thread runs' CPU time over the 1-thread runs' says whether the same work took longer
-  on the cores (contention for them or their caches, spinning) or they waited (idle cores,
-  serial sections). speedup = threads x busy / extra_work (times the 1-thread runs' wall over
+  (threads x wall) is the share of the N cores the solve kept working (below 1: idle cores,
+  serial sections), and ``extra_work`` = the N-thread runs' CPU time over the 1-thread runs'
+  (above 1: the same work took longer on the cores, from contention for them or their caches,
+  or spinning). speedup = threads x busy / extra_work (times the 1-thread runs' wall over
   CPU time, 1 on an idle machine), so ``speedup_at_equal_work`` (threads x busy, so
   corrected) is the solver's own scaling where a machine slows its cores when all are taken;
 * the machine's steal time and other load (``/proc/stat``, Linux only): a hypervisor that
