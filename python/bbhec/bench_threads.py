@@ -32,7 +32,7 @@ from typing import Optional, Sequence
 from .bench import BenchProblem, _median, _options, _run_rust, one_blas_thread
 from .reference import golden
 
-__all__ = ["run_thread_scaling", "format_scaling_table", "TARGET_SPEEDUP", "LONG_SOLVE_S"]
+__all__ = ["run_thread_scaling", "check_threads", "format_scaling_table", "TARGET_SPEEDUP", "LONG_SOLVE_S"]
 
 #: The speedup issue 10 asks of 2 threads on 2 cores (for solves over LONG_SOLVE_S).
 TARGET_SPEEDUP = 1.85
@@ -115,6 +115,14 @@ def _row(bp: BenchProblem, one: list[dict], many: list[dict]) -> dict:
     )
 
 
+def check_threads(threads: int) -> None:
+    """ValueError unless ``threads`` (0: every core) is more than one thread."""
+    if threads < 0 or (threads or os.cpu_count() or 1) < 2:
+        raise ValueError(f"the thread scaling needs more than one thread (threads {threads} on "
+                         f"{os.cpu_count()} cores; give N > 1, or 0 on a machine of more than "
+                         "one core)")
+
+
 def run_thread_scaling(problems: Sequence[BenchProblem], *, threads: int = 0,
                        rel_tol: float = golden.REL_TOL, abs_tol: float = golden.ABS_TOL,
                        t_max: Optional[float] = None, repeat: int = 3,
@@ -125,9 +133,7 @@ def run_thread_scaling(problems: Sequence[BenchProblem], *, threads: int = 0,
     ``warmup``: one untimed run on the first problem first (thread start-up, page faults)."""
     if repeat < 1:
         raise ValueError("repeat must be >= 1")
-    if (threads or os.cpu_count() or 1) < 2:
-        raise ValueError("the thread scaling needs more than one thread (--threads N with N > 1, "
-                         f"or 0 on a machine of more than one core; this one has {os.cpu_count()})")
+    check_threads(threads)
     rows = []
     with one_blas_thread() as blas_threads:
         if warmup and problems:

@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import re
 import sys
 
@@ -99,9 +98,13 @@ def run(args) -> int:
     if args.threads_scaling and args.rust_only:
         raise UsageError("--threads-scaling and --rust-only: choose one (both time the Rust "
                          "solver alone)")
-    if args.threads_scaling and (args.threads or os.cpu_count() or 1) < 2:
-        raise UsageError(f"--threads-scaling: needs more than one thread (--threads {args.threads}"
-                         f" on {os.cpu_count()} cores); give --threads N with N > 1")
+    if args.threads_scaling:
+        from ..bench_threads import check_threads
+
+        try:
+            check_threads(args.threads)
+        except ValueError as exc:
+            raise UsageError(f"--threads-scaling: {exc}") from None
     if not (args.tol >= 0 and args.abs_tol > 0):
         raise UsageError("--tol must be >= 0 and --abs-tol > 0")
     # One BLAS thread from the start: building the problems already calls numpy, and OpenBLAS
