@@ -34,7 +34,7 @@ from ..jackknife import (JACKKNIFE_BLOCKS, JackknifeResult, covariance_deg, offs
                          run_refits, summarize, too_few_views, view_blocks)
 from .posenoise import MIN_MOTIONS, PoseNoiseRefinement
 
-__all__ = ["tracks_jackknife", "METHOD", "REFIT_ITERATIONS", "MIN_MOTIONS_LEFT"]
+__all__ = ["tracks_jackknife", "METHOD", "REFIT_ITERATIONS"]
 
 #: result.json ``refined.jackknife.method``.
 METHOD = ("delete-a-block jackknife over runs of consecutive views (with every motion that uses "
@@ -42,9 +42,6 @@ METHOD = ("delete-a-block jackknife over runs of consecutive views (with every m
           "(module bbhec.refine.jackknife)")
 #: Levenberg–Marquardt iterations of each refit (module doc).
 REFIT_ITERATIONS = 10
-#: Every refit must keep this many motions (the robot-noise models' least), else the
-#: jackknife is skipped.
-MIN_MOTIONS_LEFT = MIN_MOTIONS
 
 
 def tracks_jackknife(problem, fit: PoseNoiseRefinement, mask: np.ndarray, *,
@@ -67,10 +64,11 @@ def tracks_jackknife(problem, fit: PoseNoiseRefinement, mask: np.ndarray, *,
     for blk in blocks:
         left = mask & ~np.isin(pairs, blk).any(axis=1)[problem.pair_index]
         n_left = np.unique(problem.pair_index[left]).size
-        if n_left < MIN_MOTIONS_LEFT:
+        # Every refit keeps the robot-noise models' least motions, else no jackknife.
+        if n_left < MIN_MOTIONS:
             return JackknifeResult(method=METHOD, skipped=(
                 f"leaving out views {blk[0]}-{blk[-1]} leaves {n_left} motions (at least "
-                f"{MIN_MOTIONS_LEFT}; the stated 1-sigma is the model's)"))
+                f"{MIN_MOTIONS}; the stated 1-sigma is the model's)"))
         masks.append(left)
     sigmas = (fit.sigma_r_rad, max(fit.sigma_rot_rad, 1e-12), max(fit.sigma_trans, 1e-12))
 
