@@ -50,9 +50,12 @@
 //!   prefilter of its own ([`SMALL_PREFILTER`]).
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
 //!   per call so the library is fork-safe; the siblings of a batch in order by one task,
-//!   [`SIBLING_HINTS`](super::cube_test::SIBLING_HINTS); the tasks by list scheduling, longest predicted first,
-//!   [`pool::run_in_order`]); `U` is updated between batches, so every batch
-//!   prunes with the newest `U`, and the result does not depend on the number of threads.
+//!   [`SIBLING_HINTS`](super::cube_test::SIBLING_HINTS); the tasks longest predicted first).
+//!   The batches are pipelined ([`super::pipeline`]): within a level, the next batch is
+//!   queued before the one in flight is landed, so it prunes with the `U` (and the hints) of
+//!   the batch landed before that one; `U` and everything else a batch reads are updated
+//!   as each batch is landed, in order, so the result does not depend on the number of
+//!   threads.
 //!   Once more than `max_open_cubes` cubes are open, batches are taken from the newest children
 //!   (depth-first) until the count falls back, which bounds the memory of any search.
 //! * When no cube is left, `L = U − tol` is certified: since `U − max(abs_tol, rel_tol·U)` grows
@@ -80,7 +83,7 @@
 //!   in `L`); the order depends on the cubes alone, so the answer is the same for any
 //!   number of threads. Measured on kuka_1 at `--tol 1e-3`, 1 thread: `L ≥ 0.9 E` after
 //!   34 s instead of 57 s (same cubes tested).
-//! * The candidates for `U` chosen from one batch are probed while the next batch is tested
+//! * The candidates for `U` chosen from one batch are probed with the batch queued next
 //!   (they read only the `U` of when they were chosen), not in a serial section between the
 //!   two; the answer stays independent of the number of threads.
 //!   A search stopped by a limit then bisects the cubes that hold `L` down, lowest first,
@@ -97,7 +100,7 @@ use crate::error::errors_parallel;
 use crate::feasibility::{Hints, TestCounts, Tester};
 use crate::options::Options;
 use crate::problem::Problem;
-use crate::search::pool;
+use crate::search::pipeline::{longest_first, Job, Queue, Slots};
 use crate::search::schedule::Schedule;
 use crate::second_order::{SecondOrder, SecondOrderCounts};
 use crate::seed::seed_rotation;
@@ -107,6 +110,7 @@ use crate::upper::{best_translation, polish, polish_seed, probe, Candidate};
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Cubes tested between two updates of `U` (and progress, limit and cancel checks).
@@ -169,7 +173,10 @@ pub fn solve(problem: &Problem, options: &Options) -> Result<Solution, String> {
         .into_iter()
         .filter_map(|keep| CoarseSubset::new(problem, keep))
         .collect();
-    Ok(pool.install(|| Search::new(problem, options, threads, &coarse).run()))
+    Ok(pool.install(|| {
+        let (search, state) = Search::new(problem, options, threads, &coarse);
+        search.run(state)
+    }))
 }
 
 pub(super) struct Search<'a> {
@@ -199,16 +206,21 @@ pub(super) struct Search<'a> {
     pub(super) small_problem: bool,
     /// Its second pass, over `MID_FACTOR` times as many, on problems of at least twice that.
     pub(super) second_mid: Option<SecondOrder<'a>>,
+    pub(super) start: Instant,
+    /// The thread-scaling model (`BBHEC_SCHEDULE`).
+    pub(super) schedule: Schedule,
+}
+
+/// What the search changes as it goes (kept apart from [`Search`], which the workers read
+/// while the search's thread updates this between batches, [`super::pipeline`]).
+pub(super) struct State {
     pub(super) second_counts: SecondOrderCounts,
     pub(super) stats: Stats,
     pub(super) counts: TestCounts,
     pub(super) best: Candidate,
-    pub(super) start: Instant,
     pub(super) last_progress: Instant,
     /// The largest certified lower bound so far (every one is valid, so their maximum is).
     pub(super) lower: f64,
-    /// The thread-scaling model (`BBHEC_SCHEDULE`).
-    pub(super) schedule: Schedule,
     /// Per depth: the cubes that the middle tier kept and the full second-order test then
     /// tested by the rule of [`FULL_PRUNE_RATE`](super::cube_test::FULL_PRUNE_RATE), and how many of them it pruned.
     pub(super) after_mid: Vec<[u64; 2]>,
@@ -218,11 +230,61 @@ pub(super) struct Search<'a> {
     /// still depends on the batches alone. Callgrind, 1 thread, `--tol 1e-2`: kuka_1 39.77 ->
     /// 37.33 G instructions, koide_calib_a 13.71 -> 13.48 G, CS_synthetic_1 11.11 -> 10.36 G,
     /// RWHE-Calib's kuka_2 203.8 -> 198.9 G; not on small problems (the README sample 6.31 ->
-    /// 6.40 G, golden 16 / 9 +0.5 / +0.3 %).
+    /// 6.40 G, golden 16 / 9 +0.5 / +0.3 %). (With the pipeline, the batch queued before the
+    /// last one was landed starts from the certificate of the one landed before.)
     pub(super) batch_hints: Vec<u32>,
-    /// Per depth, from the batches before this one: whether the full test follows the middle
-    /// tier on every cube (`FULL_PRUNE_RATE`), and whether the depth is still sampled.
+    /// Per depth, from the batches landed before this one was queued: whether the full test
+    /// follows the middle tier on every cube (`FULL_PRUNE_RATE`), and whether the depth is
+    /// still sampled.
     pub(super) full_depths: Vec<(bool, bool)>,
+}
+
+/// A batch queued for its tests ([`Search::launch`]) with everything they read, and its results.
+pub(super) struct Flight<'s, 'a> {
+    search: &'s Search<'a>,
+    /// The results by item: the probes, then the families.
+    slots: Slots<Done>,
+    batch: Vec<Node>,
+    /// The families of siblings: ranges of `batch`.
+    families: Vec<std::ops::Range<usize>>,
+    /// The threshold of the tests.
+    eps: f64,
+    /// The candidates for `U` probed beside the tests, and the `U` below which they are.
+    pending: Vec<Pending>,
+    u: f64,
+    /// Whether the staged tests are due (see `STAGED_AFTER_CUBES`), and the second-order test
+    /// from larger cubes on small problems (`LONG_SEARCH_CUBES`).
+    staged_due: bool,
+    long: bool,
+    /// `State::batch_hints` and `State::full_depths` when the batch was queued.
+    hints: Vec<u32>,
+    full_depths: Vec<(bool, bool)>,
+    /// The least bound of the batch's cubes (open until the batch is landed).
+    lb: f64,
+}
+
+/// The result of one item of a batch.
+enum Done {
+    Family(Vec<(Tested, Work)>, Vec<u32>),
+    Probe(Option<Candidate>, TestCounts, f64),
+}
+
+impl Job for Flight<'_, '_> {
+    fn run(&self, i: usize) {
+        self.slots.put_with(i, || self.search.run_item(self, i));
+    }
+}
+
+impl State {
+    fn offer(&mut self, c: Candidate) -> bool {
+        if c.error < self.best.error {
+            self.best = c;
+            self.stats.ub_updates += 1;
+            true
+        } else {
+            false
+        }
+    }
 }
 
 impl<'a> Search<'a> {
@@ -231,7 +293,7 @@ impl<'a> Search<'a> {
         options: &'a Options,
         threads: usize,
         coarse: &'a [CoarseSubset],
-    ) -> Search<'a> {
+    ) -> (Search<'a>, State) {
         let scale = problem.translation_scale().max(1e-12);
         let t_max = options.max_translation.unwrap_or(10.0 * scale);
         let tester = Tester::new(
@@ -294,7 +356,7 @@ impl<'a> Search<'a> {
                 sub_of: &c.sub_of,
             })
             .collect();
-        Search {
+        let search = Search {
             problem,
             options,
             tester,
@@ -307,6 +369,10 @@ impl<'a> Search<'a> {
             small_problem: n <= options.second_order_prefilter,
             hint_stage,
             second_mid,
+            start: Instant::now(),
+            schedule: Schedule::new(),
+        };
+        let state = State {
             second_counts: SecondOrderCounts::default(),
             stats: Stats {
                 threads,
@@ -318,24 +384,13 @@ impl<'a> Search<'a> {
                 translation: t0,
                 error: e0,
             },
-            start: Instant::now(),
             last_progress: Instant::now(),
             lower: 0.0,
-            schedule: Schedule::new(),
             after_mid: Vec::new(),
             batch_hints: Vec::new(),
             full_depths: Vec::new(),
-        }
-    }
-
-    fn offer(&mut self, c: Candidate) -> bool {
-        if c.error < self.best.error {
-            self.best = c;
-            self.stats.ub_updates += 1;
-            true
-        } else {
-            false
-        }
+        };
+        (search, state)
     }
 
     /// The best translation at `rotation` below `u`, or `None` (the probe of a candidate; it
@@ -364,121 +419,161 @@ impl<'a> Search<'a> {
     }
 
     /// Offers a probed candidate for `U`, and polishes it locally where it is the new best.
-    fn accept(&mut self, cand: Option<Candidate>, step: f64) {
+    fn accept(&self, st: &mut State, cand: Option<Candidate>, step: f64) {
         if let Some(c) = cand {
-            if self.offer(c) && self.options.polish {
+            if st.offer(c) && self.options.polish {
                 let cpu = self.schedule.now();
                 let c = polish(
                     self.problem,
-                    self.best,
+                    st.best,
                     step,
                     self.tester.t_max,
                     POLISH_ITERATIONS,
                     self.options.abs_tol,
                 );
                 self.schedule.polish(self.schedule.now() - cpu);
-                self.offer(c);
+                st.offer(c);
             }
         }
     }
 
-    /// Tests `batch` at `eps` (each cube by [`Search::test_node`]) and, beside it, probes the
-    /// candidates `pending` below `u` (the `U` when they were chosen); offers those, then
-    /// returns the batch's results. The probes of one batch's candidates run during the next batch instead of between the two, where
-    /// they were a serial section (two probes per 256 cubes): every schedule probes the same
-    /// candidates at the same `u`, so the answer still does not depend on the thread count.
+    /// Queues `batch` for its tests at `eps` (each cube by [`Search::test_node`]) and, beside
+    /// them, the probes of the candidates `pending` below `u` (the `U` when they were chosen);
+    /// [`Search::land`] reads the results. The probes of one batch's candidates run with a
+    /// later batch instead of between the two, where they were a serial section (two probes
+    /// per 256 cubes): every schedule probes the same candidates at the same `u`, so the answer
+    /// still does not depend on the thread count. Everything the tests read of the search's
+    /// state (`batch_hints`, `full_depths`, the cubes visited) is taken now, so the batch may
+    /// run while the one queued before it is landed ([`super::pipeline`]).
     ///
     /// The items (each probe, and each family of siblings, tested in order by one task) are
-    /// run by [`pool::run_in_order`]: probes first, then the families by their predicted cost
-    /// (the seconds of their parent's test times their size), longest first.
-    fn test_batch_probing(
-        &mut self,
-        batch: &[Node],
+    /// queued probes first, then the families by their predicted cost (the seconds of their
+    /// parent's test times their size), longest first.
+    #[allow(clippy::too_many_arguments)]
+    fn launch<'s>(
+        &'s self,
+        st: &State,
+        batch: Vec<Node>,
         eps: f64,
-        pending: &[Pending],
+        pending: Vec<Pending>,
         u: f64,
-    ) -> Vec<(Tested, Work)> {
-        // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
-        let staged_due = self.stats.cubes_visited >= STAGED_AFTER_CUBES;
-        // Likewise the second-order test from larger cubes on small problems.
-        let long = self.stats.cubes_visited >= LONG_SEARCH_CUBES;
+        queue: &Queue<Flight<'s, 'a>>,
+    ) -> Arc<Flight<'s, 'a>> {
         // Siblings (the children of one cube, consecutive in a batch) are tested in order by
         // one task, each hinted by the lenses that pruned the last one; families in parallel.
-        let families: Vec<&[Node]> = batch.chunk_by(|a, b| a.family == b.family).collect();
+        let mut families: Vec<std::ops::Range<usize>> = Vec::new();
+        for (i, n) in batch.iter().enumerate() {
+            match families.last_mut() {
+                Some(f) if batch[f.start].family == n.family => f.end = i + 1,
+                _ => families.push(i..i + 1),
+            }
+        }
         let np = pending.len();
         let costs: Vec<f64> = (0..np)
             .map(|_| f64::MAX)
             .chain(
                 families
                     .iter()
-                    .map(|f| f.iter().map(|n| n.cost as f64).sum()),
+                    .map(|f| batch[f.clone()].iter().map(|n| n.cost as f64).sum()),
             )
             .collect();
-        enum Done {
-            Family(Vec<(Tested, Work)>, Vec<u32>),
-            Probe(Option<Candidate>, TestCounts, f64),
+        let lb = batch.iter().fold(f64::INFINITY, |m, n| m.min(n.lb));
+        let flight = Arc::new(Flight {
+            search: self,
+            slots: Slots::new(np + families.len()),
+            batch,
+            families,
+            eps,
+            pending,
+            u,
+            // The staged tests only for batches after the first `STAGED_AFTER_CUBES` cubes.
+            staged_due: st.stats.cubes_visited >= STAGED_AFTER_CUBES,
+            // Likewise the second-order test from larger cubes on small problems.
+            long: st.stats.cubes_visited >= LONG_SEARCH_CUBES,
+            // (Each family starts from the last certificate of the batch landed last, except
+            // on small problems: see `State::batch_hints`.)
+            hints: if self.small_problem {
+                Vec::new()
+            } else {
+                st.batch_hints.clone()
+            },
+            full_depths: st.full_depths.clone(),
+            lb,
+        });
+        queue.push(&flight, &longest_first(&costs));
+        flight
+    }
+
+    /// Runs item `i` of `f`: a probe, or the tests of a family of siblings in order.
+    fn run_item(&self, f: &Flight<'_, 'a>, i: usize) -> Done {
+        let np = f.pending.len();
+        if i < np {
+            let cpu = self.schedule.now();
+            let (cand, counts) = self.probe_candidate(&f.pending[i], f.u);
+            return Done::Probe(cand, counts, self.schedule.now() - cpu);
         }
-        let done = {
-            let this = &*self;
-            pool::run_in_order(&pool::longest_first(&costs), |i| {
-                if i < np {
-                    let cpu = this.schedule.now();
-                    let (cand, counts) = this.probe_candidate(&pending[i], u);
-                    Done::Probe(cand, counts, this.schedule.now() - cpu)
-                } else {
-                    let mut siblings = Hints::default();
-                    // (Each family starts from the last certificate of the batch before,
-                    // except on small problems: see `Search::batch_hints`.)
-                    let mut second = SecondSiblings::new(if this.small_problem {
-                        Vec::new()
-                    } else {
-                        this.batch_hints.clone()
-                    });
-                    let r = families[i - np]
-                        .iter()
-                        .map(|node| {
-                            this.test_node(node, eps, staged_due, long, &mut siblings, &mut second)
-                        })
-                        .collect();
-                    Done::Family(r, second.hints)
-                }
+        let mut siblings = Hints::default();
+        let mut second = SecondSiblings::new(f.hints.clone());
+        let r = f.batch[f.families[i - np].clone()]
+            .iter()
+            .map(|node| {
+                self.test_node(
+                    node,
+                    f.eps,
+                    f.staged_due,
+                    f.long,
+                    &f.full_depths,
+                    &mut siblings,
+                    &mut second,
+                )
             })
-        };
+            .collect();
+        Done::Family(r, second.hints)
+    }
+
+    /// The results of `f` (once all are in): offers its probes' candidates and takes the
+    /// certificate its last family handed on. `drained`: nothing was queued after it (for the
+    /// schedule model).
+    fn land(&self, st: &mut State, f: &Flight<'_, 'a>, drained: bool) -> Vec<(Tested, Work)> {
+        let np = f.pending.len();
         let mut probed = Vec::with_capacity(np);
-        let mut results = Vec::with_capacity(batch.len());
-        for d in done {
+        let mut results = Vec::with_capacity(f.batch.len());
+        for d in f.slots.take() {
             match d {
                 Done::Probe(cand, counts, s) => probed.push((cand, counts, s)),
                 Done::Family(r, h) => {
                     results.extend(r);
                     if !h.is_empty() {
-                        self.batch_hints = h;
+                        st.batch_hints = h;
                     }
                 }
             }
         }
         if self.schedule.on {
-            // One item per family: its cubes are tested in order by one task.
-            let mut items: Vec<f64> = Vec::new();
-            for (i, (_, w)) in results.iter().enumerate() {
-                match items.last_mut() {
-                    Some(last) if i > 0 && batch[i].family == batch[i - 1].family => {
-                        *last += w.whole_s
-                    }
-                    _ => items.push(w.whole_s),
-                }
-            }
-            items.extend(probed.iter().map(|p| p.2));
-            self.schedule.batch(&items);
+            // One item per family (its cubes are tested in order by one task), in the order
+            // they were queued.
+            let mut items: Vec<f64> = probed.iter().map(|p| p.2).collect();
+            let families: Vec<f64> = f
+                .families
+                .iter()
+                .map(|r| results[r.clone()].iter().map(|(_, w)| w.whole_s).sum())
+                .collect();
+            let costs: Vec<f64> = f
+                .families
+                .iter()
+                .map(|r| f.batch[r.clone()].iter().map(|n| n.cost as f64).sum())
+                .collect();
+            items.extend(longest_first(&costs).into_iter().map(|k| families[k]));
+            self.schedule.batch(&items, drained);
         }
-        for (c, (cand, counts, _)) in pending.iter().zip(probed) {
-            self.counts += counts;
-            self.accept(cand, c.step);
+        for (c, (cand, counts, _)) in f.pending.iter().zip(probed) {
+            st.counts += counts;
+            self.accept(st, cand, c.step);
         }
         results
     }
 
-    fn seed_upper_bound(&mut self) {
+    fn seed_upper_bound(&self, st: &mut State) {
         let prior = self.problem.prior_rotation.or_else(|| {
             if self.options.sfm_seed {
                 seed_rotation(self.problem, None)
@@ -502,21 +597,21 @@ impl<'a> Search<'a> {
                     &mut counts,
                 )
             });
-            self.counts += counts;
+            st.counts += counts;
             if let Some(c) = cand {
-                self.offer(c);
+                st.offer(c);
                 if self.options.polish {
                     let cpu = self.schedule.now();
                     let c = polish_seed(
                         self.problem,
-                        self.best,
+                        st.best,
                         0.02,
                         self.tester.t_max,
                         POLISH_ITERATIONS,
                         self.options.abs_tol,
                     );
                     self.schedule.polish(self.schedule.now() - cpu);
-                    self.offer(c);
+                    st.offer(c);
                 }
             }
         }
@@ -536,7 +631,7 @@ impl<'a> Search<'a> {
         self.start.elapsed().as_secs_f64()
     }
 
-    fn limit_reached(&self) -> Option<Status> {
+    fn limit_reached(&self, st: &State) -> Option<Status> {
         if let Some(c) = &self.options.cancel {
             if c.load(Ordering::Relaxed) {
                 return Some(Status::Cancelled);
@@ -548,7 +643,7 @@ impl<'a> Search<'a> {
             }
         }
         if let Some(n) = self.options.node_limit {
-            if self.stats.cubes_visited >= n {
+            if st.stats.cubes_visited >= n {
                 return Some(Status::NodeLimit);
             }
         }
@@ -559,31 +654,31 @@ impl<'a> Search<'a> {
     /// so far was discarded at one at least as large), lowered to `open`, the least bound of
     /// the cubes open (and of the min-size ones). Called after every batch, so the bound is
     /// the same for any number of threads.
-    fn raise_lower(&mut self, open: f64) {
-        let l = self.threshold(self.best.error).max(0.0).min(open);
-        self.lower = self.lower.max(l);
+    fn raise_lower(&self, st: &mut State, open: f64) {
+        let l = self.threshold(st.best.error).max(0.0).min(open);
+        st.lower = st.lower.max(l);
     }
 
-    fn report(&mut self, frontier: usize, depth: u32) {
+    fn report(&self, st: &mut State, frontier: usize, depth: u32) {
         if self.options.progress.is_none()
-            || self.last_progress.elapsed().as_secs_f64() < self.options.progress_interval_s
+            || st.last_progress.elapsed().as_secs_f64() < self.options.progress_interval_s
         {
             return;
         }
-        self.send(self.lower, frontier as u64, depth);
+        self.send(st, st.lower, frontier as u64, depth);
     }
 
     /// A progress call with bound `lower` and `frontier` cubes open.
-    fn send(&mut self, lower: f64, frontier: u64, depth: u32) {
+    fn send(&self, st: &mut State, lower: f64, frontier: u64, depth: u32) {
         let Some(cb) = &self.options.progress else {
             return;
         };
-        self.last_progress = Instant::now();
+        st.last_progress = Instant::now();
         cb(&Progress {
-            upper_bound: self.best.error,
+            upper_bound: st.best.error,
             lower_bound: lower,
-            cubes_visited: self.stats.cubes_visited,
-            cubes_pruned: self.stats.cubes_pruned,
+            cubes_visited: st.stats.cubes_visited,
+            cubes_pruned: st.stats.cubes_pruned,
             frontier,
             depth,
             elapsed_s: self.elapsed(),
@@ -592,7 +687,7 @@ impl<'a> Search<'a> {
 
     /// Lower bounds of the cubes in `nodes` (in parallel), each below `hi`; cubes not reached
     /// within `budget_s` seconds keep the bound they carry.
-    fn bound_cubes(&mut self, nodes: &[Node], hi: f64, budget_s: f64) -> f64 {
+    fn bound_cubes(&self, st: &mut State, nodes: &[Node], hi: f64, budget_s: f64) -> f64 {
         let seed = self.options.seed;
         let tester = &self.tester;
         let start = Instant::now();
@@ -609,13 +704,13 @@ impl<'a> Search<'a> {
         let mut lb = hi;
         for (l, c) in results {
             lb = lb.min(l);
-            self.counts += c;
+            st.counts += c;
         }
         lb
     }
 
-    fn run(mut self) -> Solution {
-        self.seed_upper_bound();
+    fn run(&self, mut st: State) -> Solution {
+        self.seed_upper_bound(&mut st);
         let mut frontier: Vec<Node> = initial_cubes(4)
             .into_iter()
             .enumerate()
@@ -651,199 +746,273 @@ impl<'a> Search<'a> {
         let mut stopped: Option<Status> = None;
         // The candidates for `U` chosen from the last batch, and the `U` they are probed below.
         let mut pending: Vec<Pending> = Vec::new();
-        let mut pending_u = self.best.error;
-        loop {
-            if frontier.is_empty() && next.is_empty() && !deferred.is_empty() {
-                // Every other cube is done: the deferred ones now, shallowest first and in
-                // the order they were made (the frontier is taken from the back).
-                defer = false;
-                frontier = std::mem::take(&mut deferred);
-                frontier.reverse();
-                frontier.sort_by_key(|n| std::cmp::Reverse(n.depth));
-                depth = frontier.last().map_or(depth, |n| n.depth);
-                frontier_min = prefix_min(&frontier);
-                deferred_min = f64::INFINITY;
-            }
-            if frontier.is_empty() {
-                if next.is_empty() {
-                    break;
-                }
-                next.reverse();
-                if std::env::var_os("BBHEC_DEBUG").is_some() {
-                    eprintln!(
+        let mut pending_u = st.best.error;
+        // The batches in flight ([`super::pipeline`]): one is queued beside the one before it
+        // when it can be taken from the cubes open now (breadth-first, within the level, no
+        // stop due), so that no worker waits at the end of a batch; else the one in flight is
+        // landed first. Which of the two happens depends on the landed batches alone, so the
+        // answer does not depend on the number of threads.
+        let queue: Queue<Flight<'_, 'a>> = Queue::new();
+        let threads = st.stats.threads;
+        rayon::scope(|s| {
+            let mut flight: Option<Arc<Flight<'_, 'a>>> = None;
+            'search: loop {
+                let mut queued: Option<Arc<Flight<'_, 'a>>> = None;
+                let budget = self.options.max_open_cubes;
+                if flight.is_some() {
+                    let depth_first =
+                        frontier.len() + next.len() + deferred.len() > budget && !next.is_empty();
+                    let u = st.best.error;
+                    let eps = self.threshold(u);
+                    let beside = !frontier.is_empty()
+                        && !depth_first
+                        && self.limit_reached(&st).is_none()
+                        && !self.options.target_error.is_some_and(|t| u <= t)
+                        && eps > 0.0;
+                    if beside {
+                        let take = frontier.len().min(BATCH);
+                        let batch: Vec<Node> = frontier
+                            .split_off(frontier.len() - take)
+                            .into_iter()
+                            .rev()
+                            .collect();
+                        let q = self.launch(
+                            &st,
+                            batch,
+                            eps,
+                            std::mem::take(&mut pending),
+                            pending_u,
+                            &queue,
+                        );
+                        for _ in 1..threads {
+                            s.spawn(|_| queue.work());
+                        }
+                        queued = Some(q);
+                    }
+                } else {
+                    if frontier.is_empty() && next.is_empty() && !deferred.is_empty() {
+                        // Every other cube is done: the deferred ones now, shallowest first and
+                        // in the order they were made (the frontier is taken from the back).
+                        defer = false;
+                        frontier = std::mem::take(&mut deferred);
+                        frontier.reverse();
+                        frontier.sort_by_key(|n| std::cmp::Reverse(n.depth));
+                        depth = frontier.last().map_or(depth, |n| n.depth);
+                        frontier_min = prefix_min(&frontier);
+                        deferred_min = f64::INFINITY;
+                    }
+                    if frontier.is_empty() {
+                        if next.is_empty() {
+                            break 'search;
+                        }
+                        next.reverse();
+                        if std::env::var_os("BBHEC_DEBUG").is_some() {
+                            eprintln!(
                         "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.4} full after mid {:?}",
                         next.len(),
-                        self.best.error.to_degrees(),
-                        self.stats.cubes_visited,
+                        st.best.error.to_degrees(),
+                        st.stats.cubes_visited,
                         self.elapsed(),
-                        self.after_mid
+                        st.after_mid
                     );
-                }
-                std::mem::swap(&mut frontier, &mut next);
-                frontier_min = prefix_min(&frontier);
-                next_min = f64::INFINITY;
-                depth += 1;
-            }
-            if let Some(s) = self.limit_reached() {
-                stopped = Some(s);
-                break;
-            }
-            let u = self.best.error;
-            if self.options.target_error.is_some_and(|t| u <= t) {
-                stopped = Some(Status::TargetReached);
-                break;
-            }
-            let eps = self.threshold(u);
-            if eps <= 0.0 {
-                // Nothing can have a negative error: every cube left is discarded.
-                self.stats.cubes_pruned += (frontier.len() + next.len() + deferred.len()) as u64;
-                frontier.clear();
-                next.clear();
-                deferred.clear();
-                break;
-            }
-            // Breadth-first while the open cubes fit the budget; beyond it the newest children
-            // are taken first (depth-first), which prunes or splits them before more of the
-            // level is opened, so the open cubes stay near the budget.
-            // (Issue 10 item 5: the default budget keeps a search of any length under 1 GB; the
-            // schedule depends on the cubes alone, so the answer is the same for any number of
-            // threads.)
-            let budget = self.options.max_open_cubes;
-            let source =
-                if frontier.len() + next.len() + deferred.len() > budget && !next.is_empty() {
-                    self.stats.depth_first_batches += 1;
-                    &mut next
-                } else {
-                    &mut frontier
-                };
-            let take = source.len().min(BATCH);
-            let batch: Vec<Node> = source
-                .split_off(source.len() - take)
-                .into_iter()
-                .rev()
-                .collect();
-            let results = self.test_batch_probing(&batch, eps, &pending, pending_u);
-            // (key, index, witness): the cubes whose centres are candidates for `U`.
-            let mut feasible: Vec<(f64, usize, [f64; 3])> = Vec::new();
-            for (i, (tested, work)) in results.into_iter().enumerate() {
-                self.counts += work.counts;
-                self.second_counts += work.second;
-                self.stats.cubes_visited += 1;
-                self.stats.staged_tests += work.staged as u64;
-                self.stats.first_order_s += work.times[0];
-                self.stats.second_order_s += work.times[1];
-                self.stats.staged_s += work.times[2];
-                self.stats.second_order_sibling_tests += work.sibling[0];
-                self.stats.second_order_sibling_pruned += work.sibling[1];
-                let node = batch[i];
-                if let Some(pruned) = work.after_mid {
-                    let d = node.depth as usize;
-                    if self.after_mid.len() <= d {
-                        self.after_mid.resize(d + 1, [0, 0]);
-                    }
-                    self.after_mid[d][0] += 1;
-                    self.after_mid[d][1] += pruned as u64;
-                }
-                // (Truncated: only consecutive siblings are compared.)
-                let number = self.stats.cubes_visited as u32;
-                self.stats.max_depth = self.stats.max_depth.max(node.depth);
-                let d = node.depth as usize;
-                if self.stats.cubes_per_depth.len() <= d {
-                    self.stats.cubes_per_depth.resize(d + 1, 0);
-                }
-                self.stats.cubes_per_depth[d] += 1;
-                match tested {
-                    Tested::Pruned => self.stats.cubes_pruned += 1,
-                    Tested::Feasible {
-                        t,
-                        residual,
-                        hints,
-                        lb,
-                        better,
-                        tbox,
-                    } => {
-                        // A centre whose staged test was feasible fits below the threshold:
-                        // those come first.
-                        match better {
-                            Some(tb) => feasible.push((f64::NEG_INFINITY, i, tb)),
-                            None => feasible.push((residual, i, t)),
                         }
-                        if node.cube.half_side <= self.options.min_half_side {
-                            min_size_min = min_size_min.min(lb);
-                            min_size_count += 1;
-                            min_size.push(Node {
-                                warm: Some(t),
-                                hints,
-                                lb,
-                                ..node
-                            });
-                            if min_size.len() >= 2 * BOUND_CUBES_MAX {
-                                // Only the lowest are bounded at the end: the others cap the
-                                // bound at theirs (memory stays bounded on a long search).
-                                min_size.sort_by(|a, b| a.lb.total_cmp(&b.lb));
-                                let dropped = min_size.split_off(BOUND_CUBES_MAX);
-                                min_size_cap = min_size_cap.min(dropped[0].lb);
+                        std::mem::swap(&mut frontier, &mut next);
+                        frontier_min = prefix_min(&frontier);
+                        next_min = f64::INFINITY;
+                        depth += 1;
+                    }
+                    if let Some(status) = self.limit_reached(&st) {
+                        stopped = Some(status);
+                        break 'search;
+                    }
+                    let u = st.best.error;
+                    if self.options.target_error.is_some_and(|t| u <= t) {
+                        stopped = Some(Status::TargetReached);
+                        break 'search;
+                    }
+                    let eps = self.threshold(u);
+                    if eps <= 0.0 {
+                        // Nothing can have a negative error: every cube left is discarded.
+                        st.stats.cubes_pruned +=
+                            (frontier.len() + next.len() + deferred.len()) as u64;
+                        frontier.clear();
+                        next.clear();
+                        deferred.clear();
+                        break 'search;
+                    }
+                    // Breadth-first while the open cubes fit the budget; beyond it the newest
+                    // children are taken first (depth-first), which prunes or splits them before
+                    // more of the level is opened, so the open cubes stay near the budget.
+                    // (Issue 10 item 5: the default budget keeps a search of any length under 1
+                    // GB; the schedule depends on the cubes alone, so the answer is the same for
+                    // any number of threads.)
+                    let depth_first =
+                        frontier.len() + next.len() + deferred.len() > budget && !next.is_empty();
+                    let source = if depth_first {
+                        st.stats.depth_first_batches += 1;
+                        &mut next
+                    } else {
+                        &mut frontier
+                    };
+                    let take = source.len().min(BATCH);
+                    let batch: Vec<Node> = source
+                        .split_off(source.len() - take)
+                        .into_iter()
+                        .rev()
+                        .collect();
+                    flight = Some(self.launch(
+                        &st,
+                        batch,
+                        eps,
+                        std::mem::take(&mut pending),
+                        pending_u,
+                        &queue,
+                    ));
+                    for _ in 1..threads {
+                        s.spawn(|_| queue.work());
+                    }
+                    continue;
+                }
+                // Land the batch in flight (running queued items meanwhile).
+                let Some(f) = flight.take() else { break };
+                queue.help_until(&f.slots);
+                let results = self.land(&mut st, &f, queued.is_none());
+                // (key, index, witness): the cubes whose centres are candidates for `U`.
+                let mut feasible: Vec<(f64, usize, [f64; 3])> = Vec::new();
+                for (i, (tested, work)) in results.into_iter().enumerate() {
+                    st.counts += work.counts;
+                    st.second_counts += work.second;
+                    st.stats.cubes_visited += 1;
+                    st.stats.staged_tests += work.staged as u64;
+                    st.stats.first_order_s += work.times[0];
+                    st.stats.second_order_s += work.times[1];
+                    st.stats.staged_s += work.times[2];
+                    st.stats.second_order_sibling_tests += work.sibling[0];
+                    st.stats.second_order_sibling_pruned += work.sibling[1];
+                    let node = f.batch[i];
+                    if let Some(pruned) = work.after_mid {
+                        let d = node.depth as usize;
+                        if st.after_mid.len() <= d {
+                            st.after_mid.resize(d + 1, [0, 0]);
+                        }
+                        st.after_mid[d][0] += 1;
+                        st.after_mid[d][1] += pruned as u64;
+                    }
+                    // (Truncated: only consecutive siblings are compared.)
+                    let number = st.stats.cubes_visited as u32;
+                    st.stats.max_depth = st.stats.max_depth.max(node.depth);
+                    let d = node.depth as usize;
+                    if st.stats.cubes_per_depth.len() <= d {
+                        st.stats.cubes_per_depth.resize(d + 1, 0);
+                    }
+                    st.stats.cubes_per_depth[d] += 1;
+                    match tested {
+                        Tested::Pruned => st.stats.cubes_pruned += 1,
+                        Tested::Feasible {
+                            t,
+                            residual,
+                            hints,
+                            lb,
+                            better,
+                            tbox,
+                        } => {
+                            // A centre whose staged test was feasible fits below the threshold:
+                            // those come first.
+                            match better {
+                                Some(tb) => feasible.push((f64::NEG_INFINITY, i, tb)),
+                                None => feasible.push((residual, i, t)),
                             }
-                        } else {
-                            let late = defer && lb >= DEFER_STAGE * eps;
-                            let (dest, dest_min) = if late {
-                                (&mut deferred, &mut deferred_min)
+                            if node.cube.half_side <= self.options.min_half_side {
+                                min_size_min = min_size_min.min(lb);
+                                min_size_count += 1;
+                                min_size.push(Node {
+                                    warm: Some(t),
+                                    hints,
+                                    lb,
+                                    ..node
+                                });
+                                if min_size.len() >= 2 * BOUND_CUBES_MAX {
+                                    // Only the lowest are bounded at the end: the others cap the
+                                    // bound at theirs (memory stays bounded on a long search).
+                                    min_size.sort_by(|a, b| a.lb.total_cmp(&b.lb));
+                                    let dropped = min_size.split_off(BOUND_CUBES_MAX);
+                                    min_size_cap = min_size_cap.min(dropped[0].lb);
+                                }
                             } else {
-                                (&mut next, &mut next_min)
-                            };
-                            *dest_min = dest_min.min(lb);
-                            for cube in node.cube.children() {
-                                if cube.meets_ball() {
-                                    dest.push(Node {
-                                        cube,
-                                        depth: node.depth + 1,
-                                        warm: Some(t),
-                                        hints,
-                                        lb,
-                                        family: number,
-                                        tbox: PackedBox::pack(tbox.as_ref()),
-                                        cost: work.seconds as f32,
-                                    });
+                                let late = defer && lb >= DEFER_STAGE * f.eps;
+                                let (dest, dest_min) = if late {
+                                    (&mut deferred, &mut deferred_min)
+                                } else {
+                                    (&mut next, &mut next_min)
+                                };
+                                *dest_min = dest_min.min(lb);
+                                for cube in node.cube.children() {
+                                    if cube.meets_ball() {
+                                        dest.push(Node {
+                                            cube,
+                                            depth: node.depth + 1,
+                                            warm: Some(t),
+                                            hints,
+                                            lb,
+                                            family: number,
+                                            tbox: PackedBox::pack(tbox.as_ref()),
+                                            cost: work.seconds as f32,
+                                        });
+                                    }
                                 }
                             }
                         }
                     }
                 }
+                st.full_depths = full_depths(&st.after_mid);
+                // Candidates: the centres of the most deeply feasible cubes.
+                // (Probed during the next batch, below the `U` of now.)
+                feasible.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                pending.clear();
+                pending.extend(
+                    feasible
+                        .iter()
+                        .take(CANDIDATES_PER_BATCH)
+                        .map(|&(_, i, t)| Pending {
+                            rotation: f.batch[i].cube.centre_rotation(),
+                            warm: Some(t),
+                            step: f.batch[i].cube.half_side.min(0.05),
+                        }),
+                );
+                pending_u = st.best.error;
+                // (`next_min` is the least bound of every child pushed this level, also of those
+                // already taken depth-first: a lower bound of those left, so still certified.)
+                let open = frontier
+                    .len()
+                    .checked_sub(1)
+                    .map_or(f64::INFINITY, |i| frontier_min[i]);
+                // (The batch queued beside this one is open too.)
+                let queued_lb = queued.as_ref().map_or(f64::INFINITY, |q| q.lb);
+                let queued_n = queued.as_ref().map_or(0, |q| q.batch.len());
+                self.raise_lower(
+                    &mut st,
+                    open.min(next_min)
+                        .min(min_size_min)
+                        .min(deferred_min)
+                        .min(queued_lb),
+                );
+                self.report(
+                    &mut st,
+                    frontier.len() + next.len() + deferred.len() + queued_n,
+                    depth,
+                );
+                flight = queued;
             }
-            self.full_depths = full_depths(&self.after_mid);
-            // Candidates: the centres of the most deeply feasible cubes.
-            // (Probed during the next batch, below the `U` of now.)
-            feasible.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            pending.clear();
-            pending.extend(
-                feasible
-                    .iter()
-                    .take(CANDIDATES_PER_BATCH)
-                    .map(|&(_, i, t)| Pending {
-                        rotation: batch[i].cube.centre_rotation(),
-                        warm: Some(t),
-                        step: batch[i].cube.half_side.min(0.05),
-                    }),
-            );
-            pending_u = self.best.error;
-            // (`next_min` is the least bound of every child pushed this level, also of those
-            // already taken depth-first: a lower bound of those left, so still certified.)
-            let open = frontier
-                .len()
-                .checked_sub(1)
-                .map_or(f64::INFINITY, |i| frontier_min[i]);
-            self.raise_lower(open.min(next_min).min(min_size_min).min(deferred_min));
-            self.report(frontier.len() + next.len() + deferred.len(), depth);
-        }
+        });
         // The last batch's candidates (unless cancelled: that returns at once).
         if !matches!(stopped, Some(Status::Cancelled)) {
             for c in std::mem::take(&mut pending) {
                 let (cand, counts) = self.probe_candidate(&c, pending_u);
-                self.counts += counts;
-                self.accept(cand, c.step);
+                st.counts += counts;
+                self.accept(&mut st, cand, c.step);
             }
         }
-        let u = self.best.error;
+        let u = st.best.error;
         let tol = tolerance(self.options, u);
         // Every cube discarded was discarded at a threshold at least the final one; the cubes
         // left open (a stop) and those of the minimum size lower it to their bounds.
@@ -851,7 +1020,7 @@ impl<'a> Search<'a> {
         left.extend(next);
         left.extend(deferred);
         let mut lower = self.threshold(u).max(0.0);
-        self.stats.min_size_cubes = min_size_count;
+        st.stats.min_size_cubes = min_size_count;
         // The cubes that hold the bound down: the min-size ones and, after a stop (not a
         // cancel, which returns at once, nor a reached target), the open ones below it. The
         // lowest (at most `BOUND_CUBES_MAX`) are bounded one by one within a time budget (a
@@ -873,7 +1042,7 @@ impl<'a> Search<'a> {
             // The cubes not bounded cap the bound: bound only where that can raise it.
             cap = tail.first().map_or(cap, |n| n.lb.min(cap));
             lower = if cap > head[0].lb {
-                self.bound_cubes(head, cap, budget)
+                self.bound_cubes(&mut st, head, cap, budget)
             } else {
                 head[0].lb
             };
@@ -881,8 +1050,8 @@ impl<'a> Search<'a> {
             lower = low.iter().fold(cap, |l, n| l.min(n.lb));
         }
         // Earlier bounds stay valid: never report less than one already reported.
-        lower = lower.max(self.lower);
-        self.lower = lower;
+        lower = lower.max(st.lower);
+        st.lower = lower;
         let status = match stopped {
             Some(s) => s,
             None if self.options.target_error.is_some_and(|t| lower >= t) => {
@@ -891,26 +1060,27 @@ impl<'a> Search<'a> {
             None if u - lower <= tol * (1.0 + 1e-12) => Status::Optimal,
             None => Status::ResolutionLimit,
         };
-        self.send(lower.min(self.best.error), left.len() as u64, depth);
-        self.finish(lower, tol, status)
+        let best = st.best.error;
+        self.send(&mut st, lower.min(best), left.len() as u64, depth);
+        self.finish(st, lower, tol, status)
     }
 
-    fn finish(mut self, lower: f64, tol: f64, status: Status) -> Solution {
-        let best = self.best;
+    fn finish(&self, mut st: State, lower: f64, tol: f64, status: Status) -> Solution {
+        let best = st.best;
         let errs = errors_parallel(self.problem, &best.rotation, &best.translation);
         let e = errs.iter().copied().fold(0.0, f64::max);
         let support: Vec<usize> = (0..errs.len())
             .filter(|&k| errs[k] >= e - (1e-9 * e).max(1e-12))
             .collect();
-        self.stats.lps = self.counts.lps;
-        self.stats.cut_rounds = self.counts.cut_rounds;
-        self.stats.witness_hits = self.counts.witness_hits;
-        self.stats.second_order_tests = self.second_counts.tests;
-        self.stats.second_order_pruned = self.second_counts.pruned;
-        self.stats.second_order_lps = self.second_counts.lps;
-        self.stats.full_after_mid_tests = self.after_mid.iter().map(|d| d[0]).sum();
-        self.stats.full_after_mid_pruned = self.after_mid.iter().map(|d| d[1]).sum();
-        self.stats.wall_time_s = self.elapsed();
+        st.stats.lps = st.counts.lps;
+        st.stats.cut_rounds = st.counts.cut_rounds;
+        st.stats.witness_hits = st.counts.witness_hits;
+        st.stats.second_order_tests = st.second_counts.tests;
+        st.stats.second_order_pruned = st.second_counts.pruned;
+        st.stats.second_order_lps = st.second_counts.lps;
+        st.stats.full_after_mid_tests = st.after_mid.iter().map(|d| d[0]).sum();
+        st.stats.full_after_mid_pruned = st.after_mid.iter().map(|d| d[1]).sum();
+        st.stats.wall_time_s = self.elapsed();
         self.schedule.print();
         let lower = lower.min(e);
         Solution {
@@ -924,7 +1094,7 @@ impl<'a> Search<'a> {
             errors: errs,
             support,
             max_translation: self.tester.t_max,
-            stats: self.stats,
+            stats: st.stats,
         }
     }
 }

@@ -365,6 +365,7 @@ impl<'a> Search<'a> {
         eps: f64,
         staged_due: bool,
         long: bool,
+        full_depths: &[(bool, bool)],
         siblings: &mut Hints,
         second_siblings: &mut SecondSiblings,
     ) -> (Tested, Work) {
@@ -391,7 +392,7 @@ impl<'a> Search<'a> {
         let adaptive = !by_bound
             && second_order
             && self.second_mid.is_some()
-            && self.full_after_mid(node, lp_seed);
+            && Self::full_after_mid(full_depths, node, lp_seed);
         let full = by_bound || adaptive;
         // Whether the full test ran after the middle tier kept the cube, and pruned it.
         let mut after_mid = None;
@@ -1012,15 +1013,17 @@ impl<'a> Search<'a> {
     }
 
     /// Whether the full second-order test follows the middle tier on `node` (whose
-    /// [`Node::lp_seed`] is `hash`) by the rule of [`FULL_PRUNE_RATE`]: at a depth decided for
-    /// it, or a sampled cube of a depth still sampled. A depth not measured yet takes the decision of the deepest one above it. The
+    /// [`Node::lp_seed`] is `hash`; `full_depths` as
+    /// [`State::full_depths`](super::bnb::State::full_depths)) by the rule of
+    /// [`FULL_PRUNE_RATE`]: at a depth decided for it, or a sampled cube of a depth still
+    /// sampled. A depth not measured yet takes the decision of the deepest one above it. The
     /// decisions change between batches only, so the answer is the same for any number of
     /// threads.
-    fn full_after_mid(&self, node: &Node, hash: u64) -> bool {
+    fn full_after_mid(full_depths: &[(bool, bool)], node: &Node, hash: u64) -> bool {
         let d = node.depth as usize;
-        let (full, sampled) = match self.full_depths.get(d) {
+        let (full, sampled) = match full_depths.get(d) {
             Some(&f) => f,
-            None => (self.full_depths.last().is_some_and(|f| f.0), true),
+            None => (full_depths.last().is_some_and(|f| f.0), true),
         };
         full || (sampled && (hash >> 20).is_multiple_of(FULL_SAMPLE))
     }

@@ -4,7 +4,7 @@ pub mod bnb;
 mod coarse;
 mod cube_test;
 mod node;
-pub(crate) mod pool;
+pub(crate) mod pipeline;
 pub(crate) mod schedule;
 pub mod seed;
 pub mod upper;

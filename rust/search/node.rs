@@ -36,7 +36,7 @@ pub(super) struct Node {
     /// error at most the parent's threshold, at least this cube's, so it is valid here.
     pub(super) tbox: PackedBox,
     /// Wall seconds of the parent's test (0 for an initial cube): the predicted cost of this
-    /// one's, which orders the batch's work ([`super::pool::longest_first`]) and nothing else.
+    /// one's, which orders the batch's work ([`super::pipeline::longest_first`]) and nothing else.
     pub(super) cost: f32,
 }
 

@@ -2,16 +2,21 @@
 //! whose timings with several threads are unreliable (shared cores): on a search of one
 //! thread, every cube's test and every probe is timed on its own in the thread's CPU time
 //! (not wall time: a thread the machine's other jobs preempt is not charged for it), the
-//! serial sections are the rest of the search thread's CPU time, and each batch is scheduled on
-//! `p` model threads greedily in its order (each item to the thread free first, as work
-//! stealing does at the grain of one cube), and the polish (a serial section whose rows and
+//! serial sections are the rest of the search thread's CPU time, and the items are scheduled on
+//! `p` model threads greedily in their order (each item to the thread free first, as the
+//! pipeline's queue does, [`super::pipeline`]) from one drain of the pipeline to the next (the
+//! batches between two drains overlap: a batch is queued before the one before it is done),
+//! and the polish (a serial section whose rows and
 //! errors are computed in parallel, [`crate::upper::polish`]) takes `1/p` of its one-thread
-//! time (its LP and sort, under a tenth of it, left out). The ratio of the one-thread total to
-//! the model's `p`-thread total is the speedup the schedule allows; what it leaves out (memory
-//! bandwidth, wake-ups) only lowers the real one. Printed to stderr where `BBHEC_SCHEDULE` is
-//! set.
+//! time (its LP and sort, under a tenth of it, left out). The serial sections are added on top
+//! of the items' makespan, though in the pipeline most of them run beside a queued batch: the
+//! model's speedup is a lower bound where the serial part is concerned ("batches alone" leaves
+//! it out). The ratio of the one-thread total to the model's `p`-thread total is the speedup
+//! the schedule allows; what it leaves out (memory bandwidth, wake-ups) only lowers the real
+//! one. Printed to stderr where `BBHEC_SCHEDULE` is set.
 
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
 
 /// Readings of the clock that measure its cost.
 const CALIBRATION_READINGS: usize = 1000;
@@ -23,12 +28,6 @@ const THREADS: [usize; 3] = [2, 4, 8];
 pub(crate) struct Schedule {
     /// Whether the model is kept (`BBHEC_SCHEDULE` set).
     pub on: bool,
-    /// Seconds of the items (cube tests and probes) of all batches, summed.
-    items_s: f64,
-    /// The items of all batches.
-    items: u64,
-    /// Seconds of each batch on each model thread count (`THREADS`), summed over batches.
-    makespan_s: [f64; THREADS.len()],
     /// The thread's CPU seconds when the search started.
     start_s: f64,
     /// CPU seconds of one reading of the clock (a system call, a few microseconds here: taken
@@ -36,12 +35,39 @@ pub(crate) struct Schedule {
     reading_s: f64,
     /// Readings of the clock.
     readings: AtomicU64,
+    /// The sums (the batches are added by the search's thread while others test cubes).
+    sums: Mutex<Sums>,
+}
+
+/// What [`Schedule`] adds up.
+#[derive(Default)]
+struct Sums {
+    /// Seconds of the items (cube tests and probes) of all batches, summed.
+    items_s: f64,
+    /// The items of all batches.
+    items: u64,
+    /// Seconds of the segments (the batches from one drain to the next) on each model thread
+    /// count (`THREADS`), summed over segments.
+    makespan_s: [f64; THREADS.len()],
+    /// The load of each model thread in the segment open now, per thread count.
+    load: [Vec<f64>; THREADS.len()],
     /// Batches.
     batches: u64,
-    /// Batches of fewer than 256 items (the ends of levels).
-    short_batches: u64,
+    /// Drains of the pipeline (the ends of segments).
+    drains: u64,
     /// Seconds in the polish (of the seed and of new incumbents).
     polish_s: f64,
+}
+
+impl Sums {
+    /// Closes the segment open now: its makespan on each model thread count.
+    fn drain(&mut self) {
+        for (m, load) in self.makespan_s.iter_mut().zip(self.load.iter_mut()) {
+            *m += load.iter().copied().fold(0.0, f64::max);
+            load.iter_mut().for_each(|l| *l = 0.0);
+        }
+        self.drains += 1;
+    }
 }
 
 impl Schedule {
@@ -74,34 +100,39 @@ impl Schedule {
         }
     }
 
-    /// Adds one batch: the CPU seconds of its items in their order.
-    pub fn batch(&mut self, items: &[f64]) {
+    /// Adds one batch: the CPU seconds of its items in the order they were queued; `drained`:
+    /// the pipeline was drained before the next batch was queued (a barrier).
+    pub fn batch(&self, items: &[f64], drained: bool) {
         if !self.on {
             return;
         }
-        self.batches += 1;
-        self.short_batches += (items.len() < 256) as u64;
-        // (Less the reading of the clock each holds.)
-        let items: Vec<f64> = items
-            .iter()
-            .map(|x| (x - self.reading_s).max(0.0))
-            .collect();
-        let items = &items[..];
-        self.items_s += items.iter().sum::<f64>();
-        self.items += items.len() as u64;
-        for (m, &p) in self.makespan_s.iter_mut().zip(&THREADS) {
-            let mut load = vec![0.0f64; p];
-            for &x in items {
-                let k = (0..p).min_by(|&a, &b| load[a].total_cmp(&load[b])).unwrap();
+        let mut sums = self.sums.lock().unwrap_or_else(|e| e.into_inner());
+        sums.batches += 1;
+        for (load, &p) in sums.load.iter_mut().zip(&THREADS) {
+            load.resize(p, 0.0);
+        }
+        for &x in items {
+            // (Less the reading of the clock each holds.)
+            let x = (x - self.reading_s).max(0.0);
+            sums.items_s += x;
+            sums.items += 1;
+            for load in sums.load.iter_mut() {
+                let k = (0..load.len())
+                    .min_by(|&a, &b| load[a].total_cmp(&load[b]))
+                    .unwrap_or(0);
                 load[k] += x;
             }
-            *m += load.iter().copied().fold(0.0, f64::max);
+        }
+        if drained {
+            sums.drain();
         }
     }
 
     /// Adds the seconds of one polish.
-    pub fn polish(&mut self, seconds: f64) {
-        self.polish_s += seconds;
+    pub fn polish(&self, seconds: f64) {
+        if self.on {
+            self.sums.lock().unwrap_or_else(|e| e.into_inner()).polish_s += seconds;
+        }
     }
 
     /// Prints the model (at the end of a search of one thread, on its thread).
@@ -109,15 +140,17 @@ impl Schedule {
         if !self.on {
             return;
         }
+        let mut sums = self.sums.lock().unwrap_or_else(|e| e.into_inner());
+        sums.drain();
         // (The items are counted without their readings of the clock: all are taken out.)
         let total_s = thread_cpu_s() - self.start_s;
         let readings = self.readings.load(Ordering::Relaxed) as f64;
-        let items = self.items_s;
+        let items = sums.items_s;
         let serial = (total_s - items - readings * self.reading_s).max(0.0);
         let one = serial + items;
         // The serial sections on `p` threads: the polish split between them.
-        let serial_on = |p: usize| serial - self.polish_s + self.polish_s / p as f64;
-        let speedups: Vec<String> = self
+        let serial_on = |p: usize| serial - sums.polish_s + sums.polish_s / p as f64;
+        let speedups: Vec<String> = sums
             .makespan_s
             .iter()
             .zip(&THREADS)
@@ -130,13 +163,14 @@ impl Schedule {
             })
             .collect();
         eprintln!(
-            "schedule: {} batches ({} short), items {:.4} s, serial {:.4} s ({:.1}%, polish {:.4} s); model: {}",
-            self.batches,
-            self.short_batches,
+            "schedule: {} batches ({} drains), {} items {:.4} s, serial {:.4} s ({:.1}%, polish {:.4} s); model: {}",
+            sums.batches,
+            sums.drains - 1,
+            sums.items,
             items,
             serial,
             100.0 * serial / one,
-            self.polish_s,
+            sums.polish_s,
             speedups.join(", ")
         );
     }
