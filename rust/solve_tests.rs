@@ -157,15 +157,20 @@ fn same_seed_same_answer_with_one_and_two_threads() {
         )
         .unwrap()
     };
-    let (a, b) = (run(1), run(2));
-    assert_eq!(a.rotation, b.rotation);
-    assert_eq!(a.translation, b.translation);
-    assert_eq!(a.error, b.error);
-    assert_eq!(a.lower_bound, b.lower_bound);
-    assert_eq!(a.status, b.status);
-    assert_eq!(a.stats.cubes_visited, b.stats.cubes_visited);
-    assert_eq!(a.stats.lps, b.stats.lps);
-    assert_eq!((a.stats.threads, b.stats.threads), (1, 2));
+    // (Three threads too: the pipelined batches interleave differently on each.)
+    let a = run(1);
+    for threads in [2, 3] {
+        let b = run(threads);
+        assert_eq!(a.rotation, b.rotation);
+        assert_eq!(a.translation, b.translation);
+        assert_eq!(a.error, b.error);
+        assert_eq!(a.lower_bound, b.lower_bound);
+        assert_eq!(a.status, b.status);
+        assert_eq!(a.stats.cubes_visited, b.stats.cubes_visited);
+        assert_eq!(a.stats.cubes_per_depth, b.stats.cubes_per_depth);
+        assert_eq!(a.stats.lps, b.stats.lps);
+        assert_eq!((a.stats.threads, b.stats.threads), (1, threads));
+    }
 }
 
 #[test]

@@ -51,11 +51,14 @@
 //! * Cubes are processed breadth-first in batches, the batch in parallel (rayon, a thread pool
 //!   per call so the library is fork-safe; the siblings of a batch in order by one task,
 //!   [`SIBLING_HINTS`](super::cube_test::SIBLING_HINTS); the tasks longest predicted first).
-//!   The batches are pipelined ([`super::pipeline`]): within a level, the next batch is
-//!   queued before the one in flight is landed, so it prunes with the `U` (and the hints) of
-//!   the batch landed before that one; `U` and everything else a batch reads are updated
-//!   as each batch is landed, in order, so the result does not depend on the number of
-//!   threads.
+//!   The batches are pipelined ([`super::pipeline`]): the next batch is queued before the
+//!   one in flight is landed, so it prunes with the `U` (and the hints) of the batch landed
+//!   before that one; `U` and everything else a batch reads are updated as each batch is
+//!   landed, in order, so the result does not depend on the number of threads. A level of
+//!   fewer than two batches' cubes is taken in two halves ([`level_batch`]), and once its
+//!   frontier is taken, the next level starts from the children landed so far (those of the
+//!   batch in flight join the level after), so the pipeline drains only at the deferred
+//!   cubes, a stop and the end.
 //!   Once more than `max_open_cubes` cubes are open, batches are taken from the newest children
 //!   (depth-first) until the count falls back, which bounds the memory of any search.
 //! * When no cube is left, `L = U − tol` is certified: since `U − max(abs_tol, rel_tol·U)` grows
@@ -148,6 +151,18 @@ const STAGED_AFTER_CUBES: u64 = 8192;
 /// correspondences). The count is taken at the batch's start, so the schedule is the same for
 /// any number of threads.
 pub(super) const LONG_SEARCH_CUBES: u64 = 16_384;
+/// The cubes per batch of a level of `n` cubes: `BATCH`, or half the level where it holds fewer
+/// than two batches' cubes, so that every level has at least two batches and the pipeline
+/// queues the next level's first batch (the children of the level's first half) beside the
+/// level's last ([`super::pipeline`]).
+pub(super) fn level_batch(n: usize) -> usize {
+    if n < 2 * BATCH {
+        n.div_ceil(2).max(1)
+    } else {
+        BATCH
+    }
+}
+
 /// `max(abs_tol, rel_tol · U)`.
 fn tolerance(options: &Options, u: f64) -> f64 {
     options.abs_tol.max(options.rel_tol * u)
@@ -747,6 +762,8 @@ impl<'a> Search<'a> {
         // The candidates for `U` chosen from the last batch, and the `U` they are probed below.
         let mut pending: Vec<Pending> = Vec::new();
         let mut pending_u = st.best.error;
+        // The batches of this level (see `level_batch`).
+        let mut level_take = level_batch(frontier.len());
         // The batches in flight ([`super::pipeline`]): one is queued beside the one before it
         // when it can be taken from the cubes open now (breadth-first, within the level, no
         // stop due), so that no worker waits at the end of a batch; else the one in flight is
@@ -759,6 +776,42 @@ impl<'a> Search<'a> {
             'search: loop {
                 let mut queued: Option<Arc<Flight<'_, 'a>>> = None;
                 let budget = self.options.max_open_cubes;
+                if flight.is_none() && frontier.is_empty() && next.is_empty() {
+                    if deferred.is_empty() {
+                        break 'search;
+                    }
+                    // Every other cube is done: the deferred ones now, shallowest first and
+                    // in the order they were made (the frontier is taken from the back).
+                    defer = false;
+                    frontier = std::mem::take(&mut deferred);
+                    frontier.reverse();
+                    frontier.sort_by_key(|n| std::cmp::Reverse(n.depth));
+                    depth = frontier.last().map_or(depth, |n| n.depth);
+                    frontier_min = prefix_min(&frontier);
+                    deferred_min = f64::INFINITY;
+                    level_take = level_batch(frontier.len());
+                }
+                if frontier.is_empty() && !next.is_empty() {
+                    // The next level: the children landed so far (with a batch in flight, its
+                    // children come with the level after).
+                    next.reverse();
+                    if std::env::var_os("BBHEC_DEBUG").is_some() {
+                        eprintln!(
+                            "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.4} \
+                             full after mid {:?}",
+                            next.len(),
+                            st.best.error.to_degrees(),
+                            st.stats.cubes_visited,
+                            self.elapsed(),
+                            st.after_mid
+                        );
+                    }
+                    std::mem::swap(&mut frontier, &mut next);
+                    frontier_min = prefix_min(&frontier);
+                    next_min = f64::INFINITY;
+                    depth += 1;
+                    level_take = level_batch(frontier.len());
+                }
                 if flight.is_some() {
                     let depth_first =
                         frontier.len() + next.len() + deferred.len() > budget && !next.is_empty();
@@ -770,7 +823,7 @@ impl<'a> Search<'a> {
                         && !self.options.target_error.is_some_and(|t| u <= t)
                         && eps > 0.0;
                     if beside {
-                        let take = frontier.len().min(BATCH);
+                        let take = frontier.len().min(level_take);
                         let batch: Vec<Node> = frontier
                             .split_off(frontier.len() - take)
                             .into_iter()
@@ -790,37 +843,6 @@ impl<'a> Search<'a> {
                         queued = Some(q);
                     }
                 } else {
-                    if frontier.is_empty() && next.is_empty() && !deferred.is_empty() {
-                        // Every other cube is done: the deferred ones now, shallowest first and
-                        // in the order they were made (the frontier is taken from the back).
-                        defer = false;
-                        frontier = std::mem::take(&mut deferred);
-                        frontier.reverse();
-                        frontier.sort_by_key(|n| std::cmp::Reverse(n.depth));
-                        depth = frontier.last().map_or(depth, |n| n.depth);
-                        frontier_min = prefix_min(&frontier);
-                        deferred_min = f64::INFINITY;
-                    }
-                    if frontier.is_empty() {
-                        if next.is_empty() {
-                            break 'search;
-                        }
-                        next.reverse();
-                        if std::env::var_os("BBHEC_DEBUG").is_some() {
-                            eprintln!(
-                        "depth {depth} done: {} children, U = {:.6}°, visited {} t={:.4} full after mid {:?}",
-                        next.len(),
-                        st.best.error.to_degrees(),
-                        st.stats.cubes_visited,
-                        self.elapsed(),
-                        st.after_mid
-                    );
-                        }
-                        std::mem::swap(&mut frontier, &mut next);
-                        frontier_min = prefix_min(&frontier);
-                        next_min = f64::INFINITY;
-                        depth += 1;
-                    }
                     if let Some(status) = self.limit_reached(&st) {
                         stopped = Some(status);
                         break 'search;
@@ -854,7 +876,9 @@ impl<'a> Search<'a> {
                     } else {
                         &mut frontier
                     };
-                    let take = source.len().min(BATCH);
+                    let take = source
+                        .len()
+                        .min(if depth_first { BATCH } else { level_take });
                     let batch: Vec<Node> = source
                         .split_off(source.len() - take)
                         .into_iter()
@@ -1102,6 +1126,18 @@ impl<'a> Search<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A level of fewer than two batches' cubes is taken in two halves, a larger one in
+    /// batches of `BATCH`.
+    #[test]
+    fn small_levels_are_taken_in_two_halves() {
+        assert_eq!(level_batch(1), 1);
+        assert_eq!(level_batch(24), 12);
+        assert_eq!(level_batch(25), 13);
+        assert_eq!(level_batch(2 * BATCH - 1), BATCH);
+        assert_eq!(level_batch(2 * BATCH), BATCH);
+        assert_eq!(level_batch(10_000), BATCH);
+    }
     use crate::error::max_error;
     use crate::testutil::{synth, Synth};
 

@@ -14,13 +14,18 @@
 //! them better than the parent's time, and splitting the families of the levels' last batches
 //! (which then lose their siblings' hints) cost more instructions than it saved (callgrind:
 //! kuka_1 +2.8 %, koide_calib_a +3.1 %, CS_synthetic_1 +1.2 %, for a model gain of 0.7-2.2 %).
-//! With the pipeline the model's 2-thread figure of the batches went 1.913x -> 1.941x, 1.959x ->
-//! 1.982x, 1.936x -> 1.987x (the waits left are at the levels' ends, where the next level's
-//! cubes are the children of the batch in flight), with the same cubes, `E` and `L` on the three
-//! (the batch queued beside another prunes with the `U` and hints of one batch earlier:
-//! callgrind, 1 thread, 17.82 -> 18.02 G, 8.99 -> 9.04 G, 10.71 -> 10.80 G instructions); in
-//! `bbhec bench --threads-scaling` the share of the two cores kept busy went 93 / 93 / 96 % ->
-//! 96-97 / 97 / 98 %.
+//! With the pipeline within each level the model's 2-thread figure of the batches went 1.913x ->
+//! 1.941x, 1.959x -> 1.982x, 1.936x -> 1.987x; what was left waited at the levels' ends (the
+//! next level's cubes were the children of the batch in flight), so small levels are now taken in
+//! two halves and the next level starts beside a level's last batch
+//! ([`super::bnb::level_batch`]): 1.990x, 1.997x, 1.999x (4 threads 3.27x -> 3.93x, 3.50x ->
+//! 3.98x, 3.59x -> 3.98x), with the same cubes, `E` and `L` on kuka_1 and koide_calib_a (a
+//! batch queued beside another prunes with the `U` and hints of one batch earlier) and 13,740 ->
+//! 13,772 cubes on CS_synthetic_1; callgrind, 1 thread: 17.82 -> 18.04 G, 8.99 -> 9.07 G, 10.71
+//! -> 10.71 G instructions, the golden cases 16 / 17 / 9 +0.3 / +0.4 / -0.2 % and the README
+//! sample -0.2 % (the same cubes). In `bbhec bench --threads-scaling --repeat 5` the share of the
+//! two cores kept busy went 93 / 93 / 96 % -> 97 / 97 / 98 % (`--tol 1e-2`; kuka_1 and
+//! koide_calib_a at `1e-3` 98 %).
 //!
 //! The order decides only which worker runs an item and when: each item is run once, with
 //! inputs fixed when its batch was queued, and its result is kept by its index; the search
