@@ -464,16 +464,21 @@ impl<'a> Search<'a> {
     /// The items (each probe, and each family of siblings, tested in order by one task) are
     /// queued probes first, then the families by their predicted cost (the seconds of their
     /// parent's test times their size), longest first.
-    #[allow(clippy::too_many_arguments)]
     fn launch<'s>(
         &'s self,
         st: &State,
-        batch: Vec<Node>,
+        (source, take): (&mut Vec<Node>, usize),
         eps: f64,
         pending: Vec<Pending>,
         u: f64,
-        queue: &Queue<Flight<'s, 'a>>,
+        (queue, scope): (&'s Queue<Flight<'s, 'a>>, &rayon::Scope<'s>),
     ) -> Arc<Flight<'s, 'a>> {
+        // The last `take` cubes of `source`, newest first (it is consumed from the back).
+        let batch: Vec<Node> = source
+            .split_off(source.len() - take)
+            .into_iter()
+            .rev()
+            .collect();
         // Siblings (the children of one cube, consecutive in a batch) are tested in order by
         // one task, each hinted by the lenses that pruned the last one; families in parallel.
         let mut families: Vec<std::ops::Range<usize>> = Vec::new();
@@ -516,6 +521,11 @@ impl<'a> Search<'a> {
             lb,
         });
         queue.push(&flight, &longest_first(&costs));
+        // Every worker but this thread runs the queue until it is empty (this one runs items
+        // while it waits for a batch, `Queue::help_until`).
+        for _ in 1..st.stats.threads {
+            scope.spawn(move |_| queue.work());
+        }
         flight
     }
 
@@ -769,8 +779,7 @@ impl<'a> Search<'a> {
         // stop due), so that no worker waits at the end of a batch; else the one in flight is
         // landed first. Which of the two happens depends on the landed batches alone, so the
         // answer does not depend on the number of threads.
-        let queue: Queue<Flight<'_, 'a>> = Queue::new();
-        let threads = st.stats.threads;
+        let queue: &Queue<Flight<'_, 'a>> = &Queue::new();
         rayon::scope(|s| {
             let mut flight: Option<Arc<Flight<'_, 'a>>> = None;
             'search: loop {
@@ -824,23 +833,14 @@ impl<'a> Search<'a> {
                         && eps > 0.0;
                     if beside {
                         let take = frontier.len().min(level_take);
-                        let batch: Vec<Node> = frontier
-                            .split_off(frontier.len() - take)
-                            .into_iter()
-                            .rev()
-                            .collect();
-                        let q = self.launch(
+                        queued = Some(self.launch(
                             &st,
-                            batch,
+                            (&mut frontier, take),
                             eps,
                             std::mem::take(&mut pending),
                             pending_u,
-                            &queue,
-                        );
-                        for _ in 1..threads {
-                            s.spawn(|_| queue.work());
-                        }
-                        queued = Some(q);
+                            (queue, s),
+                        ));
                     }
                 } else {
                     if let Some(status) = self.limit_reached(&st) {
@@ -879,22 +879,14 @@ impl<'a> Search<'a> {
                     let take = source
                         .len()
                         .min(if depth_first { BATCH } else { level_take });
-                    let batch: Vec<Node> = source
-                        .split_off(source.len() - take)
-                        .into_iter()
-                        .rev()
-                        .collect();
                     flight = Some(self.launch(
                         &st,
-                        batch,
+                        (source, take),
                         eps,
                         std::mem::take(&mut pending),
                         pending_u,
-                        &queue,
+                        (queue, s),
                     ));
-                    for _ in 1..threads {
-                        s.spawn(|_| queue.work());
-                    }
                     continue;
                 }
                 // Land the batch in flight (running queued items meanwhile).
