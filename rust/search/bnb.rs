@@ -276,6 +276,9 @@ pub(super) struct Flight<'s, 'a> {
     full_depths: Vec<(bool, bool)>,
     /// The least bound of the batch's cubes (open until the batch is landed).
     lb: f64,
+    /// The order in which its items were queued (probes first, then the families longest
+    /// predicted first).
+    order: Vec<usize>,
 }
 
 /// The result of one item of a batch.
@@ -498,6 +501,7 @@ impl<'a> Search<'a> {
             )
             .collect();
         let lb = batch.iter().fold(f64::INFINITY, |m, n| m.min(n.lb));
+        let order = longest_first(&costs);
         let flight = Arc::new(Flight {
             search: self,
             slots: Slots::new(np + families.len()),
@@ -519,8 +523,9 @@ impl<'a> Search<'a> {
             },
             full_depths: st.full_depths.clone(),
             lb,
+            order,
         });
-        queue.push(&flight, &longest_first(&costs));
+        queue.push(&flight, &flight.order);
         // Every worker but this thread runs the queue until it is empty (this one runs items
         // while it waits for a batch, `Queue::help_until`).
         for _ in 1..st.stats.threads {
@@ -575,20 +580,16 @@ impl<'a> Search<'a> {
             }
         }
         if self.schedule.on {
-            // One item per family (its cubes are tested in order by one task), in the order
-            // they were queued.
-            let mut items: Vec<f64> = probed.iter().map(|p| p.2).collect();
-            let families: Vec<f64> = f
-                .families
-                .iter()
-                .map(|r| results[r.clone()].iter().map(|(_, w)| w.whole_s).sum())
-                .collect();
-            let costs: Vec<f64> = f
-                .families
-                .iter()
-                .map(|r| f.batch[r.clone()].iter().map(|n| n.cost as f64).sum())
-                .collect();
-            items.extend(longest_first(&costs).into_iter().map(|k| families[k]));
+            // One item per probe and per family (its cubes are tested in order by one task),
+            // in the order they were queued.
+            let seconds = |i: usize| match i.checked_sub(np) {
+                None => probed[i].2,
+                Some(k) => results[f.families[k].clone()]
+                    .iter()
+                    .map(|(_, w)| w.whole_s)
+                    .sum(),
+            };
+            let items: Vec<f64> = f.order.iter().map(|&i| seconds(i)).collect();
             self.schedule.batch(&items, drained);
         }
         for (c, (cand, counts, _)) in f.pending.iter().zip(probed) {
