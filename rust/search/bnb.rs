@@ -776,9 +776,9 @@ impl<'a> Search<'a> {
         // The batches of this level (see `level_batch`).
         let mut level_take = level_batch(frontier.len());
         // The batches in flight ([`super::pipeline`]): one is queued beside the one before it
-        // when it can be taken from the cubes open now (breadth-first, within the level, no
-        // stop due), so that no worker waits at the end of a batch; else the one in flight is
-        // landed first. Which of the two happens depends on the landed batches alone, so the
+        // when it can be taken from the frontier open now (breadth-first, no stop due; a level
+        // whose frontier is taken starts the next one from the children landed so far), so
+        // that no worker waits at the end of a batch; else the one in flight is landed first. Which of the two happens depends on the landed batches alone, so the
         // answer does not depend on the number of threads.
         let queue: &Queue<Flight<'_, 'a>> = &Queue::new();
         rayon::scope(|s| {
@@ -822,9 +822,10 @@ impl<'a> Search<'a> {
                     depth += 1;
                     level_take = level_batch(frontier.len());
                 }
+                // (Breadth-first while the open cubes fit the budget, see below.)
+                let depth_first =
+                    frontier.len() + next.len() + deferred.len() > budget && !next.is_empty();
                 if flight.is_some() {
-                    let depth_first =
-                        frontier.len() + next.len() + deferred.len() > budget && !next.is_empty();
                     let u = st.best.error;
                     let eps = self.threshold(u);
                     let beside = !frontier.is_empty()
@@ -869,8 +870,6 @@ impl<'a> Search<'a> {
                     // (Issue 10 item 5: the default budget keeps a search of any length under 1
                     // GB; the schedule depends on the cubes alone, so the answer is the same for
                     // any number of threads.)
-                    let depth_first =
-                        frontier.len() + next.len() + deferred.len() > budget && !next.is_empty();
                     let source = if depth_first {
                         st.stats.depth_first_batches += 1;
                         &mut next
